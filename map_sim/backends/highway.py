@@ -1,0 +1,295 @@
+"""highway-env adapter: the only module that imports highway_env.
+
+We never call ``env.step``: its pandas observation and reward code cost most of a step and
+its meta-actions would drive the ego. Instead the env builds the scene at ``reset`` and each
+``step`` advances ``road.act(); road.step(dt)`` with the ego's continuous control applied
+directly, plus the env's own traffic spawning where it has one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+
+import numpy as np
+import shapely
+from highway_env.envs.highway_env import HighwayEnv
+from highway_env.envs.intersection_env import IntersectionEnv
+from highway_env.envs.merge_env import MergeEnv
+from highway_env.envs.roundabout_env import RoundaboutEnv
+from highway_env.road.lane import AbstractLane, LineType, StraightLane
+from highway_env.vehicle.kinematics import Vehicle
+
+from map_sim.geometry import polyline_arclength, wrap_angle
+from map_sim.scenarios import ScenarioSpec
+from map_sim.types import (
+    COMMAND_FORWARD,
+    COMMAND_LEFT,
+    COMMAND_RIGHT,
+    Agents,
+    Control,
+    EgoState,
+    Lane,
+    RoadMap,
+    Route,
+    ScenarioContext,
+    WorldState,
+)
+
+AGENT_CAPACITY = 64
+ROI_MARGIN_M = 80.0  # map kept around the route: beyond BEV range, so clipping is never seen
+SAMPLE_STEP_M = 1.0
+CLOSING_M = 0.75  # gaps narrower than 2 × this between lanes are drivable
+CONNECT_MAX_M = 8.0  # lane ends this close to a successor's start are joined
+_MARKED = (LineType.STRIPED, LineType.CONTINUOUS, LineType.CONTINUOUS_LINE)
+
+
+def _quiet(cls: type) -> type:
+    """Subclass whose reward code is inert: ``reset`` evaluates it, and roundabout/merge raise
+    there under ContinuousAction (an ndarray compared with a list)."""
+    return type(
+        f"Quiet{cls.__name__}",
+        (cls,),
+        {"_rewards": lambda self, action: {}, "_reward": lambda self, action: 0.0},
+    )
+
+
+ENV_CLASSES = {
+    "intersection": _quiet(IntersectionEnv),
+    "roundabout": _quiet(RoundaboutEnv),
+    "merge": _quiet(MergeEnv),
+    "highway": _quiet(HighwayEnv),
+}
+
+
+def highway_config(spec: ScenarioSpec, sim_hz: float) -> dict:
+    """The config dict handed to highway-env (it replaces nested dicts rather than merging)."""
+    if spec.env not in ENV_CLASSES:
+        raise ValueError(f"scenario {spec.id}: unknown highway-env env {spec.env!r}; valid: {', '.join(ENV_CLASSES)}")
+    hz = int(round(sim_hz))
+    if hz != sim_hz or hz < 1:
+        raise ValueError(f"sim_hz must be a positive integer for highway-env, got {sim_hz}")
+    config = {
+        # Continuous steering/acceleration makes the ego a plain kinematic Vehicle we drive.
+        "action": {"type": "ContinuousAction", "longitudinal": True, "lateral": True},
+        # Evaluated once at reset only (we read road.vehicles ourselves afterwards).
+        "observation": {"type": "Kinematics", "vehicles_count": 1},
+        "simulation_frequency": hz,
+        "policy_frequency": hz,
+        "duration": spec.duration_s,
+        "offroad_terminal": False,
+    }
+    if spec.env == "intersection":
+        # Fixed so highway-env draws nothing for it; the route's destination is drawn by us.
+        config["destination"] = "o1"
+    config.update(spec.env_config)
+    return config
+
+
+def _sample_lane(lane: AbstractLane, s0: float, s1: float, lateral: float = 0.0) -> np.ndarray:
+    """Points (N, 2) along ``lane`` from s0 to s1 at ``lateral`` offset, ~1 m apart."""
+    n = max(2, int(np.ceil((s1 - s0) / SAMPLE_STEP_M)) + 1)
+    s = np.linspace(s0, s1, n)
+    if type(lane) is StraightLane:  # SineLane subclasses StraightLane but bends
+        return lane.start + s[:, None] * lane.direction + lateral * lane.direction_lateral
+    return np.array([lane.position(si, lateral) for si in s])
+
+
+def _lanes(network) -> list[tuple[str, AbstractLane]]:
+    return [
+        (f"{a}->{b}:{k}", lane)
+        for a, tos in network.graph.items()
+        for b, lanes in tos.items()
+        for k, lane in enumerate(lanes)
+    ]
+
+
+def build_route(env, spec: ScenarioSpec, rng: np.random.Generator) -> Route:
+    """The ego's route along the network, destination drawn from ``spec.route`` by ``rng``."""
+    network, ego = env.road.network, env.vehicle
+    start, first, ego_lane_k = ego.lane_index
+    destination = spec.route.destinations[int(rng.integers(len(spec.route.destinations)))]
+    nodes = [start] + (network.shortest_path(first, destination) or [first])
+    if nodes[-1] != destination:
+        raise RuntimeError(f"scenario {spec.id}: no path from {first!r} to {destination!r}")
+    edges = list(zip(nodes[:-1], nodes[1:]))
+    pieces, ids = [], []
+    for n, (a, b) in enumerate(edges):
+        lanes = network.graph[a][b]
+        k = min(spec.route.lane_index if spec.route.lane_index is not None else ego_lane_k, len(lanes) - 1)
+        lane = lanes[k]
+        s0 = lane.local_coordinates(ego.position)[0] if n == 0 else 0.0
+        s1 = lane.length
+        if n == len(edges) - 1 and spec.route.end_offset_m is not None:
+            s1 = min(s1, spec.route.end_offset_m)
+        if spec.route.length_m is not None:
+            s1 = min(s1, s0 + spec.route.length_m)
+        pts = _sample_lane(lane, s0, s1)
+        pieces.append(pts if n == 0 else pts[1:])
+        ids.append(f"{a}->{b}:{k}")
+    centreline = np.concatenate(pieces)
+    s = polyline_arclength(centreline)
+    if spec.route.length_m is not None:
+        keep = s <= spec.route.length_m + 1e-6
+        centreline, s = centreline[keep], s[keep]
+    return Route(tuple(ids), centreline, s, _turn_command(centreline))
+
+
+def _turn_command(line: np.ndarray) -> int:
+    """Overall turn of a polyline: heading change beyond ±45° is a left/right turn."""
+    h0 = np.arctan2(*(line[1] - line[0])[::-1])
+    h1 = np.arctan2(*(line[-1] - line[-2])[::-1])
+    turn = float(wrap_angle(h1 - h0))
+    if turn > np.pi / 4:
+        return COMMAND_LEFT
+    if turn < -np.pi / 4:
+        return COMMAND_RIGHT
+    return COMMAND_FORWARD
+
+
+def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
+    """Lanes, drivable area, painted dividers and boundary of ``network`` clipped to ``roi``."""
+    lanes: list[Lane] = []
+    marked: list[shapely.LineString] = []
+    ends: dict[str, list[np.ndarray]] = {}  # node -> end edges (2, 2) of lanes arriving there
+    starts: dict[str, list[np.ndarray]] = {}  # node -> start edges of lanes leaving it
+    for lane_id, lane in _lanes(network):
+        centre = _sample_lane(lane, 0.0, lane.length)
+        inside = shapely.contains_xy(roi, centre[:, 0], centre[:, 1])
+        if inside.sum() < 2:
+            continue
+        idx = np.flatnonzero(inside)
+        s_lo, s_hi = idx[0], idx[-1]  # the ROI is convex, so the kept part is contiguous
+        s = np.linspace(0.0, lane.length, len(centre))[s_lo : s_hi + 1]
+        width = float(lane.width_at(0.0))
+        left = _sample_lane(lane, s[0], s[-1], width / 2)
+        right = _sample_lane(lane, s[0], s[-1], -width / 2)
+        polygon = shapely.make_valid(shapely.Polygon(np.concatenate([left, right[::-1]])))
+        lanes.append(Lane(lane_id, centre[s_lo : s_hi + 1], width, float(lane.speed_limit), polygon))
+        for side, edge in ((0, right), (1, left)):
+            if lane.line_types[side] in _MARKED:
+                marked.append(shapely.LineString(edge))
+        a, b = lane_id.split(":")[0].split("->")
+        ends.setdefault(b, []).append(np.stack([left[-1], right[-1]]))
+        starts.setdefault(a, []).append(np.stack([left[0], right[0]]))
+    # highway-env's lanes meet only roughly (a roundabout entry ends a few metres from where
+    # the ring lane it feeds starts): each arriving lane is joined to each leaving lane at the
+    # same node by the hull of their end edges, then small slivers are closed.
+    connectors = [
+        shapely.MultiPoint(np.concatenate([e, s_])).convex_hull
+        for node, arriving in ends.items()
+        for e in arriving
+        for s_ in starts.get(node, [])
+        if np.linalg.norm(e.mean(0) - s_.mean(0)) < CONNECT_MAX_M
+    ]
+    drivable = shapely.union_all([lane.polygon for lane in lanes] + connectors)
+    drivable = drivable.buffer(CLOSING_M).buffer(-CLOSING_M)
+    boundary = drivable.boundary
+    dividers = shapely.union_all(marked).difference(boundary.buffer(0.3)) if marked else shapely.MultiLineString()
+    digest = hashlib.sha1(
+        np.round(np.concatenate([lane.centreline for lane in lanes]), 2).tobytes()
+    ).hexdigest()[:12]
+    return RoadMap(f"{env_name}:{digest}", tuple(lanes), drivable, dividers, boundary, ())
+
+
+class HighwayBackend:
+    """Backend over highway-env's intersection, roundabout, merge and highway scenes."""
+
+    def __init__(self) -> None:
+        self._env = None
+        self._spec: ScenarioSpec | None = None
+        self._slots: dict[int, int] = {}
+        self._ids = itertools.count()
+        self._dt = 0.1
+        self._time = 0.0
+        self._step = 0
+        self._steps_per_second = 10
+
+    def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
+        if self._env is None or self._spec is None or self._spec.env != spec.env:
+            self.close()
+            self._env = ENV_CLASSES[spec.env](config=highway_config(spec, sim_hz))
+        else:
+            self._env.configure(highway_config(spec, sim_hz))
+        self._spec = spec
+        self._env.reset(seed=int(seed))
+        self._slots, self._ids = {}, itertools.count()
+        self._dt, self._time, self._step = 1.0 / sim_hz, 0.0, 0
+        self._steps_per_second = max(1, int(round(sim_hz)))
+        ego = self._env.vehicle
+        if type(ego) is not Vehicle:
+            raise RuntimeError(f"expected a kinematic ego Vehicle, got {type(ego).__name__}")
+        ego.action = {"steering": 0.0, "acceleration": 0.0}
+        # highway-env flags a crash on a *predicted* overlap and pushes the boxes apart, so they
+        # never intersect in the log. A non-solid ego passes through instead; collisions are
+        # then decided by our own polygon test on the logged boxes (rollout and metrics).
+        ego.solid = False
+        route = build_route(self._env, spec, np.random.default_rng([int(seed), 0x70A7E]))
+        lo, hi = route.centreline.min(0) - ROI_MARGIN_M, route.centreline.max(0) + ROI_MARGIN_M
+        road_map = build_road_map(self._env.road.network, shapely.box(*lo, *hi), spec.env)
+        context = ScenarioContext(spec.id, int(seed), road_map, route, self._dt, spec.duration_s)
+        return context, self._snapshot()
+
+    def step(self, control: Control) -> WorldState:
+        env = self._env
+        if env is None:
+            raise RuntimeError("step() before reset()")
+        env.vehicle.action = {"steering": float(control.steering), "acceleration": float(control.acceleration)}
+        env.road.act()
+        env.road.step(self._dt)
+        # highway-env's IDM traffic is not collision-free at junctions, and its wrecks stop for
+        # good, gridlocking the route. They are cleared at once: the ego (non-solid) is never
+        # among them, so this never hides an ego collision.
+        env.road.vehicles = [v for v in env.road.vehicles if v is env.vehicle or not v.crashed]
+        self._step += 1
+        if isinstance(env, IntersectionEnv) and self._step % self._steps_per_second == 0:
+            # The traffic source and sink of IntersectionEnv.step, without its observation, at
+            # its default rate (once per second: highway-env's policy step for this env).
+            env._clear_vehicles()
+            env._spawn_vehicle(spawn_probability=env.config["spawn_probability"])
+        self._time = self._step * self._dt
+        return self._snapshot()
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+        self._env = None
+
+    def _snapshot(self) -> WorldState:
+        env = self._env
+        ego_v = env.vehicle
+        others = [v for v in env.road.vehicles if v is not ego_v]
+        if len(others) > AGENT_CAPACITY:
+            others.sort(key=lambda v: float(np.hypot(*(v.position - ego_v.position))))
+            others = others[:AGENT_CAPACITY]
+        live = set()
+        agents = Agents.empty(AGENT_CAPACITY)
+        if others:
+            uid = []
+            for v in others:
+                if not hasattr(v, "_map_sim_id"):
+                    v._map_sim_id = next(self._ids)
+                uid.append(v._map_sim_id)
+            live = set(uid)
+            for gone in [u for u in self._slots if u not in live]:
+                del self._slots[gone]
+            free = iter(sorted(set(range(AGENT_CAPACITY)) - set(self._slots.values())))
+            slots = np.array([self._slots.setdefault(u, next(free)) for u in uid])
+            agents.ids[slots] = uid
+            agents.xy[slots] = [v.position for v in others]
+            agents.heading[slots] = [v.heading for v in others]
+            agents.speed[slots] = [v.speed for v in others]
+            agents.length[slots] = [v.LENGTH for v in others]
+            agents.width[slots] = [v.WIDTH for v in others]
+            agents.valid[slots] = True
+        else:
+            self._slots.clear()
+        ego = EgoState(
+            float(ego_v.position[0]),
+            float(ego_v.position[1]),
+            float(ego_v.heading),
+            float(ego_v.speed),
+            float(ego_v.LENGTH),
+            float(ego_v.WIDTH),
+        )
+        return WorldState(self._time, self._step, ego, agents)

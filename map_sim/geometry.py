@@ -1,0 +1,232 @@
+"""Planar geometry: SE(2) transforms, oriented boxes, polylines, grids and rasterisation.
+
+Angles in radians, lengths in metres. Array code is vectorised over leading axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def rotation(heading: np.ndarray | float) -> np.ndarray:
+    """(..., 2, 2) rotation matrices taking frame-local vectors into the parent frame."""
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def to_local(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
+    """Points (..., 2) in the parent frame -> the frame at ``origin`` (2,) rotated by ``heading``."""
+    c, s = np.cos(heading), np.sin(heading)
+    d = np.asarray(points, dtype=float) - origin
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+
+
+def to_parent(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
+    """Inverse of ``to_local``."""
+    c, s = np.cos(heading), np.sin(heading)
+    p = np.asarray(points, dtype=float)
+    return np.stack([c * p[..., 0] - s * p[..., 1], s * p[..., 0] + c * p[..., 1]], -1) + origin
+
+
+def box_corners(
+    xy: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
+) -> np.ndarray:
+    """Oriented box corners (..., 4, 2), counter-clockwise from front-left.
+
+    xy (..., 2) box centres, heading (...), length/width (...) full extents.
+    """
+    xy, heading = np.asarray(xy, float), np.asarray(heading, float)
+    half_l = np.asarray(length, float) / 2
+    half_w = np.asarray(width, float) / 2
+    sign_l = np.array([1.0, -1.0, -1.0, 1.0])
+    sign_w = np.array([1.0, 1.0, -1.0, -1.0])
+    local_x = half_l[..., None] * sign_l  # (..., 4)
+    local_y = half_w[..., None] * sign_w
+    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    return np.stack([c * local_x - s * local_y, s * local_x + c * local_y], -1) + xy[..., None, :]
+
+
+def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test for convex quadrilaterals a, b (..., 4, 2), broadcast; -> (...) bool.
+
+    Touching edges count as overlap (a closed-set test, as a polygon intersection would).
+    """
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    overlap = np.ones(a.shape[:-2], dtype=bool)
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=-2) - poly  # (..., 4, 2)
+        normals = np.stack([-edges[..., 1], edges[..., 0]], -1)
+        for k in range(2):  # a box has two distinct edge directions
+            n = normals[..., k, :][..., None, :]  # (..., 1, 2)
+            pa = (a * n).sum(-1)
+            pb = (b * n).sum(-1)
+            overlap &= (pa.max(-1) >= pb.min(-1)) & (pb.max(-1) >= pa.min(-1))
+    return overlap
+
+
+def polyline_arclength(points: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (N,) of a polyline (N, 2), starting at 0."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def project_to_polyline(
+    points: np.ndarray, line: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length of the closest point on ``line`` (N, 2) with arc lengths ``s`` (N,).
+
+    points (P, 2) -> (s_proj (P,), lateral distance (P,) m, signed positive to the left).
+    """
+    points = np.atleast_2d(points)
+    a, b = line[:-1], line[1:]  # (S, 2)
+    d = b - a
+    seg_len2 = np.maximum((d**2).sum(-1), 1e-12)
+    rel = points[:, None, :] - a[None]  # (P, S, 2)
+    u = np.clip((rel * d).sum(-1) / seg_len2, 0.0, 1.0)  # (P, S)
+    foot = a[None] + u[..., None] * d[None]
+    dist2 = ((points[:, None, :] - foot) ** 2).sum(-1)
+    k = dist2.argmin(axis=1)
+    rows = np.arange(len(points))
+    cross = d[k, 0] * rel[rows, k, 1] - d[k, 1] * rel[rows, k, 0]
+    s_proj = s[k] + u[rows, k] * np.sqrt(seg_len2[k])
+    return s_proj, np.sign(cross) * np.sqrt(dist2[rows, k])
+
+
+def interpolate_polyline(line: np.ndarray, s: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Points (Q, 2) at arc lengths ``query`` (Q,), extrapolating along the end segments."""
+    query = np.asarray(query, float)
+    k = np.clip(np.searchsorted(s, query, side="right") - 1, 0, len(s) - 2)
+    seg = np.maximum(s[k + 1] - s[k], 1e-12)
+    u = (query - s[k]) / seg
+    return line[k] + u[:, None] * (line[k + 1] - line[k])
+
+
+def polyline_heading(line: np.ndarray, s: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Tangent heading (Q,) rad at arc lengths ``query``."""
+    k = np.clip(np.searchsorted(s, np.asarray(query, float), side="right") - 1, 0, len(s) - 2)
+    d = line[k + 1] - line[k]
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+@dataclass(frozen=True)
+class Grid:
+    """An ego-centred raster: ``size`` × ``size`` cells of ``resolution`` m.
+
+    Row 0 is farthest ahead (x = +half_extent), column 0 farthest left (y = +half_extent), so an
+    image shows the scene with the ego driving up the page.
+    """
+
+    size: int = 200
+    resolution: float = 0.512
+
+    @property
+    def half_extent(self) -> float:
+        return self.size * self.resolution / 2
+
+    @cached_property
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """x (H, W) and y (H, W) of every cell centre in the ego frame."""
+        c = self.half_extent - (np.arange(self.size) + 0.5) * self.resolution
+        return np.meshgrid(c, c, indexing="ij")
+
+    @cached_property
+    def polar(self) -> tuple[np.ndarray, np.ndarray]:
+        """Range (H, W) m and bearing (H, W) rad of every cell centre from the ego."""
+        x, y = self.cell_centres
+        return np.hypot(x, y), np.arctan2(y, x)
+
+    def index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ego-frame points (..., 2) -> row, col (int) and an in-grid mask."""
+        row = np.floor((self.half_extent - points[..., 0]) / self.resolution).astype(np.int64)
+        col = np.floor((self.half_extent - points[..., 1]) / self.resolution).astype(np.int64)
+        inside = (row >= 0) & (row < self.size) & (col >= 0) & (col < self.size)
+        return row, col, inside
+
+
+def rasterize_boxes(grid: Grid, corners: np.ndarray) -> np.ndarray:
+    """Fill oriented boxes (N, 4, 2, ego frame) into a (H, W) bool raster.
+
+    Each box is tested only over the cells of its bounding window, so cost scales with box
+    area, not grid area.
+    """
+    out = np.zeros((grid.size, grid.size), dtype=bool)
+    if len(corners) == 0:
+        return out
+    x, y = grid.cell_centres
+    row, col, _ = grid.index(corners)
+    r0 = np.clip(row.min(1), 0, grid.size)
+    r1 = np.clip(row.max(1) + 1, 0, grid.size)
+    c0 = np.clip(col.min(1), 0, grid.size)
+    c1 = np.clip(col.max(1) + 1, 0, grid.size)
+    edges = np.roll(corners, -1, axis=1) - corners  # (N, 4, 2)
+    for k in np.flatnonzero((r1 > r0) & (c1 > c0)):
+        wx = x[r0[k] : r1[k], c0[k] : c1[k]]
+        wy = y[r0[k] : r1[k], c0[k] : c1[k]]
+        # Inside a counter-clockwise convex polygon: left of every edge.
+        cross = edges[k, :, 0, None, None] * (wy[None] - corners[k, :, 1, None, None]) - edges[
+            k, :, 1, None, None
+        ] * (wx[None] - corners[k, :, 0, None, None])
+        out[r0[k] : r1[k], c0[k] : c1[k]] |= (cross >= 0).all(0)
+    return out
+
+
+@dataclass(frozen=True)
+class WorldRaster:
+    """Map layers rasterised once in the world frame and packed one bit per layer.
+
+    ``bits`` (H, W) uint8: bit k is layer k; cell (i, j) has centre
+    (x0 + (j + 0.5) res, y0 + (i + 0.5) res).
+    """
+
+    bits: np.ndarray
+    x0: float
+    y0: float
+    resolution: float
+    layers: tuple[str, ...]
+
+    def sample(self, points: np.ndarray) -> np.ndarray:
+        """Packed bits at world points (..., 2), nearest cell; 0 outside the raster."""
+        j = np.floor((points[..., 0] - self.x0) / self.resolution).astype(np.int64)
+        i = np.floor((points[..., 1] - self.y0) / self.resolution).astype(np.int64)
+        h, w = self.bits.shape
+        inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+        out = self.bits[np.clip(i, 0, h - 1), np.clip(j, 0, w - 1)]
+        return np.where(inside, out, 0).astype(np.uint8)
+
+
+def rasterize_world(
+    layers: dict[str, shapely.Geometry], bounds: tuple[float, float, float, float], resolution: float
+) -> WorldRaster:
+    """Rasterise geometries (one per layer, at most 8) over ``bounds`` (minx, miny, maxx, maxy).
+
+    A cell is set where its centre lies in the geometry; line layers should be buffered to a
+    width first. Costs O(cells) per layer via shapely's prepared ``contains_xy``.
+    """
+    if len(layers) > 8:
+        raise ValueError(f"at most 8 layers fit one byte, got {len(layers)}")
+    minx, miny, maxx, maxy = bounds
+    w = int(np.ceil((maxx - minx) / resolution))
+    h = int(np.ceil((maxy - miny) / resolution))
+    xs = minx + (np.arange(w) + 0.5) * resolution
+    ys = miny + (np.arange(h) + 0.5) * resolution
+    gx, gy = np.meshgrid(xs, ys)
+    bits = np.zeros((h, w), dtype=np.uint8)
+    for k, geom in enumerate(layers.values()):
+        if geom is None or geom.is_empty:
+            continue
+        shapely.prepare(geom)
+        # Only test cells inside the geometry's bounding box.
+        gminx, gminy, gmaxx, gmaxy = geom.bounds
+        j0, j1 = np.clip(np.floor((np.array([gminx, gmaxx]) - minx) / resolution).astype(int) + [0, 1], 0, w)
+        i0, i1 = np.clip(np.floor((np.array([gminy, gmaxy]) - miny) / resolution).astype(int) + [0, 1], 0, h)
+        inside = shapely.contains_xy(geom, gx[i0:i1, j0:j1], gy[i0:i1, j0:j1])
+        bits[i0:i1, j0:j1] |= inside.astype(np.uint8) << k
+    return WorldRaster(bits, minx, miny, resolution, tuple(layers))

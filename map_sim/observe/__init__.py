@@ -1,0 +1,1 @@
+"""Observation synthesis: sensor-like BEV, clean map masks, CAN-bus status."""

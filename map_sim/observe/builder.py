@@ -1,0 +1,115 @@
+"""Builds the Observation a policy sees from the recent world states of an episode."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from map_sim.geometry import Grid, to_local
+from map_sim.observe.bev import (
+    PerceptionConfig,
+    agent_layers,
+    dropout_mask,
+    occlusion_ranges,
+    visible_agents,
+    visible_mask,
+)
+from map_sim.observe.can_bus import can_bus_from_poses, route_command
+from map_sim.observe.map_mask import MAP_LAYERS, crop_bits, unpack, world_raster
+from map_sim.types import Observation, Privileged, ScenarioContext, WorldState
+
+CAN_DT_MODES = ("actual", "fixed")
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Grid, BEV layers and CAN-bus convention.
+
+    agent_history_s: ages (s) of the agent frames drawn, newest first; can_bus_dt: "actual"
+    differences poses over their real intervals, "fixed" over the nominal simulator step.
+    """
+
+    grid: Grid = field(default_factory=Grid)
+    agent_history_s: tuple[float, ...] = (0.0, 0.5, 1.0)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    can_bus_dt: str = "actual"
+
+    def __post_init__(self) -> None:
+        if self.can_bus_dt not in CAN_DT_MODES:
+            raise ValueError(f"can_bus_dt must be one of {CAN_DT_MODES}, got {self.can_bus_dt!r}")
+        if not self.agent_history_s or any(a < 0 for a in self.agent_history_s):
+            raise ValueError(f"agent_history_s must be non-empty ages >= 0, got {self.agent_history_s}")
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return tuple(f"agents@-{a:.1f}s" for a in self.agent_history_s) + ("road_surface", "lane_markings")
+
+
+class ObservationBuilder:
+    """Per-episode builder: ``reset`` once, then ``build`` at each planner call.
+
+    Holds only what is fixed for the episode (the cached map raster) and the perception noise
+    generator; everything else comes from the world-state history it is given.
+    """
+
+    def __init__(self, config: ObservationConfig | None = None) -> None:
+        self.config = config or ObservationConfig()
+        self._context: ScenarioContext | None = None
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, context: ScenarioContext) -> None:
+        self._context = context
+        self._raster = world_raster(context.road_map, self.config.grid.resolution)
+        self._rng = np.random.default_rng([context.seed, 0xBE5])
+
+    def build(self, history: Sequence[WorldState], privileged: bool = False) -> Observation:
+        """Observation at ``history[-1]``; history is the episode's world states, oldest first."""
+        if self._context is None:
+            raise RuntimeError("build() before reset()")
+        cfg, grid, ctx = self.config, self.config.grid, self._context
+        world = history[-1]
+        ego, agents = world.ego, world.agents
+        per = cfg.perception
+
+        corners = to_local(agents.corners(), ego.xy, ego.heading)[agents.valid]  # (N, 4, 2)
+        occ = occlusion_ranges(corners) if per.occlusion else np.full(1440, np.inf)
+        seen = np.zeros(agents.capacity, dtype=bool)
+        seen[agents.valid] = visible_agents(corners, occ, per.range_m)
+        jitter = self._rng.normal(0.0, per.jitter_m, (agents.capacity, 2))
+        frames = []
+        for age in cfg.agent_history_s:
+            back = min(int(round(age / ctx.sim_dt)), len(history) - 1)
+            frames.append(history[-1 - back].agents)
+        agent_bev = agent_layers(grid, ego, frames, seen, jitter)
+
+        dx, dy = self._rng.normal(0.0, per.jitter_m, 2)
+        dh = self._rng.normal(0.0, per.jitter_rad)
+        seen_bits = crop_bits(self._raster, grid, ego.x + dx, ego.y + dy, ego.heading + dh)
+        seen_map = unpack(seen_bits, [0, 1]).astype(bool)  # drivable, divider
+        seen_map[1] |= unpack(seen_bits, [3])[0].astype(bool)  # paint includes the road edge
+        keep = visible_mask(grid, occ, per.range_m)
+        if per.dropout > 0:
+            keep &= dropout_mask(grid, per.dropout, per.dropout_block_px, self._rng)
+        seen_map &= keep[None]
+
+        bev = np.concatenate([agent_bev, seen_map]).astype(np.uint8) * np.uint8(255)
+
+        recent = history[-3:]
+        can_bus = can_bus_from_poses(
+            np.array([w.time for w in recent]),
+            np.array([(w.ego.x, w.ego.y, w.ego.heading) for w in recent]),
+            reported_speed=ego.speed,
+            command=route_command(ctx.route, ego.x, ego.y, ego.heading, ego.speed),
+            fixed_dt=ctx.sim_dt if cfg.can_bus_dt == "fixed" else None,
+        )
+        priv = None
+        if privileged:
+            priv = Privileged(world, ctx, self.map_masks(world))
+        return Observation(world.time, bev, cfg.channels, can_bus, priv)
+
+    def map_masks(self, world: WorldState) -> np.ndarray:
+        """(4, H, W) uint8 {0, 1} clean layers MAP_LAYERS at the exact ego pose."""
+        bits = crop_bits(self._raster, self.config.grid, world.ego.x, world.ego.y, world.ego.heading)
+        return unpack(bits, range(len(MAP_LAYERS)))

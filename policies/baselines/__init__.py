@@ -1,0 +1,1 @@
+"""Calibration baselines: a privileged expert and constant velocity."""

@@ -1,0 +1,178 @@
+"""Privileged expert: follows the route and yields to predicted conflicts.
+
+It is the demonstrator learned planners imitate. Each call it samples longitudinal profiles
+along the route centreline (from hard braking to accelerating, each capped by a curvature-
+and speed-limit-aware speed profile), predicts every agent at constant speed along every lane
+sequence it may take (``prediction.py``), and keeps the fastest profile whose inflated
+ego box stays clear of every predicted agent box over the check horizon. A plain IDM driver
+crashes in 25–30 % of intersection episodes because it never looks at crossing traffic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from map_sim.geometry import (
+    box_corners,
+    boxes_overlap,
+    interpolate_polyline,
+    polyline_heading,
+    project_to_polyline,
+    to_local,
+)
+from policies.baselines.prediction import LaneGraph, conflict_zones, predict_boxes
+from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan, Route, ScenarioContext
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """accels: candidate accelerations m/s²; lateral_accel_max and brake_comfort (m/s²) shape
+    the speed cap; check_horizon_s the conflict horizon; margins in m (front grows with speed);
+    stop_gap_m: where to stop before a conflict zone; zone_tolerance_m: how far the front may
+    reach into a zone (which starts CONFLICT_DISTANCE_M before the crossing lane) and still stop."""
+
+    accels: tuple[float, ...] = (2.0, 1.0, 0.0, -1.0, -2.0, -3.5, -5.0, -8.0)
+    lateral_accel_max: float = 2.5
+    brake_comfort: float = 2.0
+    brake_max: float = 8.0
+    check_horizon_s: float = 5.0
+    stop_gap_m: float = 1.0
+    zone_tolerance_m: float = 2.0
+    step_s: float = 0.1
+    front_margin_m: float = 1.5
+    front_margin_s: float = 0.8
+    side_margin_m: float = 0.4
+    agent_margin_m: float = 0.5
+
+
+def speed_cap(route: Route, speed_limit: float, lateral_accel_max: float, brake: float) -> np.ndarray:
+    """Speed cap (N,) m/s at the route samples: curvature and speed limit, braked into ahead."""
+    heading = polyline_heading(route.centreline, route.s, route.s)
+    ds = np.maximum(np.gradient(route.s), 1e-6)
+    curvature = np.abs(np.gradient(np.unwrap(heading)) / ds)
+    # Smooth over ~5 m: sampled arcs have noisy per-sample curvature.
+    kernel = np.ones(5) / 5
+    curvature = np.convolve(curvature, kernel, mode="same")
+    cap = np.minimum(speed_limit, np.sqrt(lateral_accel_max / np.maximum(curvature, 1e-6)))
+    # Backward pass: never faster than what can brake down to the cap ahead at `brake`.
+    for k in range(len(cap) - 2, -1, -1):
+        cap[k] = min(cap[k], np.sqrt(cap[k + 1] ** 2 + 2 * brake * (route.s[k + 1] - route.s[k])))
+    return cap
+
+
+class ExpertPolicy:
+    """Route-following, conflict-aware privileged expert (see module docstring)."""
+
+    name = "expert"
+    needs_privileged = True
+
+    def __init__(self, config: ExpertConfig | None = None) -> None:
+        self.config = config or ExpertConfig()
+        self.reset(0)
+
+    def reset(self, seed: int) -> None:
+        self._route_for: tuple[str, int] | None = None
+        self._graph_for = ""
+        self._graph: LaneGraph | None = None
+
+    def _route_info(self, ctx: ScenarioContext) -> tuple[np.ndarray, list[tuple[float, float]]]:
+        """Speed cap along the route and its conflict zones, computed once per episode."""
+        key = (ctx.scenario_id, ctx.seed)
+        if self._route_for != key:
+            limits = {lane.id: lane.speed_limit for lane in ctx.road_map.lanes}
+            limit = min(limits.get(i, np.inf) for i in ctx.route.lane_ids)
+            limit = limit if np.isfinite(limit) else 10.0
+            cfg = self.config
+            self._cap = speed_cap(ctx.route, limit, cfg.lateral_accel_max, cfg.brake_comfort)
+            self._zones = conflict_zones(ctx.road_map, ctx.route)
+            self._route_for = key
+        return self._cap, self._zones
+
+    def act(self, observation: Observation) -> Plan:
+        priv = observation.privileged
+        if priv is None:
+            raise ValueError("expert needs privileged observations")
+        cfg, world, route = self.config, priv.world, priv.context.route
+        ego = world.ego
+        cap, zones = self._route_info(priv.context)
+        s0 = float(project_to_polyline(ego.xy[None], route.centreline, route.s)[0][0])
+        half = ego.length / 2
+
+        # Candidates: one per acceleration, plus stopping at the next conflict zone's entry.
+        accels = list(cfg.accels)
+        envelopes = [np.inf] * len(accels)
+        # A zone the front has entered by at most zone_tolerance_m can still be stopped for.
+        ahead = [z for z in zones if s0 + half < z[0] + cfg.zone_tolerance_m]
+        if ahead:
+            accels.append(cfg.accels[1])
+            envelopes.append(max(s0, ahead[0][0] - half - cfg.stop_gap_m))
+        accels_arr, stop_at = np.array(accels), np.array(envelopes)
+        n_steps = int(round(PLAN_STEPS * PLAN_DT / cfg.step_s))
+        s = np.zeros((len(accels_arr), n_steps + 1))
+        v = np.full(len(accels_arr), ego.speed)
+        s[:, 0] = s0
+        for k in range(n_steps):
+            v_cap = np.interp(s[:, k], route.s, cap, right=cap[-1])
+            # Speed from which the stop point is still reachable braking at brake_comfort.
+            v_stop = np.sqrt(2 * cfg.brake_comfort * np.clip(stop_at - s[:, k], 0.0, None))
+            v_max = np.minimum(np.maximum(v_cap, 0.0), v_stop)
+            v = np.clip(v + accels_arr * cfg.step_s, 0.0, np.maximum(v_max, v - cfg.brake_max * cfg.step_s))
+            s[:, k + 1] = s[:, k] + v * cfg.step_s
+        s = np.minimum(s, np.where(np.isfinite(stop_at), stop_at, np.inf)[:, None].clip(min=s0))
+
+        first_conflict = self._first_conflict(s, route, world, priv.context.road_map)
+        end_speed = (s[:, -1] - s[:, -2]) / cfg.step_s
+        # Ending the horizon stopped with the front inside a conflict zone blocks crossing traffic.
+        blocking = np.array(
+            [any(lo + cfg.zone_tolerance_m < se + half and se - half < hi for lo, hi in zones) for se in s[:, -1]]
+        ) & (end_speed < 0.5)
+        acceptable = (first_conflict > cfg.check_horizon_s) & ~blocking
+        if acceptable.any():
+            best = int(np.flatnonzero(acceptable)[np.argmax(s[acceptable, -1])])
+        else:  # everything conflicts: delay contact as long as possible, then brake hardest
+            best = int(np.lexsort((accels_arr, -first_conflict))[0])
+
+        t_idx = np.arange(1, PLAN_STEPS + 1) * int(round(PLAN_DT / cfg.step_s))
+        pts = interpolate_polyline(route.centreline, route.s, s[best, t_idx])
+        waypoints = to_local(pts, ego.xy, ego.heading)
+        return Plan(
+            waypoints,
+            info={
+                "accel": float(accels_arr[best]),
+                "stop_line": bool(np.isfinite(stop_at[best])),
+                "first_conflict_s": float(first_conflict[best]),
+            },
+        )
+
+    def _first_conflict(self, s: np.ndarray, route: Route, world, road_map) -> np.ndarray:
+        """(C,) time (s) of the first predicted overlap of each candidate; inf if none."""
+        cfg = self.config
+        agents = world.agents
+        n_check = int(round(cfg.check_horizon_s / cfg.step_s))
+        t = np.arange(1, n_check + 1) * cfg.step_s  # (K,)
+        if not agents.valid.any():
+            return np.full(len(s), np.inf)
+        if self._graph_for != road_map.map_id:
+            self._graph, self._graph_for = LaneGraph.from_map(road_map), road_map.map_id
+        agent_boxes, owner = predict_boxes(road_map, self._graph, agents, t, cfg.agent_margin_m)  # (K, M, 4, 2)
+
+        # Ego along each candidate: (C, K) poses, box pushed forward by a speed-dependent margin.
+        ss = s[:, 1 : n_check + 1]
+        flat = ss.ravel()
+        centre = interpolate_polyline(route.centreline, route.s, flat).reshape(*ss.shape, 2)
+        ego_heading = polyline_heading(route.centreline, route.s, flat).reshape(ss.shape)
+        speed = np.diff(s[:, : n_check + 1], axis=1) / cfg.step_s
+        front = cfg.front_margin_m + cfg.front_margin_s * speed
+        centre = centre + np.stack([np.cos(ego_heading), np.sin(ego_heading)], -1) * (front / 2)[..., None]
+        ego_boxes = box_corners(
+            centre, ego_heading, world.ego.length + front, np.full(ss.shape, world.ego.width + cfg.side_margin_m)
+        )  # (C, K, 4, 2)
+
+        # Agents already overlapping the ego now (a crash in progress) would block every plan.
+        e = world.ego
+        touching = boxes_overlap(box_corners(e.xy, e.heading, e.length, e.width)[None], agents.corners())
+        hit = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None]) & ~touching[owner]  # (C, K, M)
+        any_hit = hit.any(-1)  # (C, K)
+        return np.where(any_hit.any(1), t[np.argmax(any_hit, axis=1)], np.inf)
