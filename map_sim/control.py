@@ -59,10 +59,10 @@ def track(plan: WorldPlan, ego: EgoState, time: float, config: TrackerConfig = T
     s_ego, _ = project_to_polyline(ego.xy[None], plan.path, plan.s)
     # Speed feedback plus a distance term, so the ego keeps to the plan's timing (and stops
     # where a stopping plan ends) rather than only matching its speeds.
-    s_ref = float(np.interp(tau + config.speed_preview_s, plan.times, plan.s))
+    s_err = float(np.interp(tau, plan.times, plan.s)) - float(s_ego[0])
     v_ref = plan.speed_at(tau + config.speed_preview_s)
-    accel = config.speed_gain * (v_ref - ego.speed) + config.distance_gain * (s_ref - float(s_ego[0]))
-    if v_ref < 0.05 and s_ref - float(s_ego[0]) < 0.5:
+    accel = config.speed_gain * (v_ref - ego.speed) + config.distance_gain * s_err
+    if v_ref < 0.05 and s_err < 0.5:
         accel = min(accel, config.speed_gain * (0.0 - ego.speed))  # hold a stop, never creep
     accel = float(np.clip(accel, config.accel_min, config.accel_max))
 

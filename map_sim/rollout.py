@@ -124,7 +124,9 @@ class ClosedLoop:
         return ""
 
     def log(self, policy: str) -> EpisodeLog:
-        return EpisodeLog(self.context, policy, tuple(self.frames), self.termination or "running")
+        return EpisodeLog(
+            self.context, policy, tuple(self.frames), self.termination or "running", self.config.plan_budget_ms
+        )
 
     def close(self) -> None:
         self.backend.close()

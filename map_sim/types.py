@@ -270,6 +270,7 @@ class EpisodeLog:
     policy: str
     frames: tuple[Frame, ...]
     termination: str
+    plan_budget_ms: float = 100.0
 
     @property
     def dt(self) -> float:

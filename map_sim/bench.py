@@ -1,0 +1,83 @@
+"""A benchmark run: one policy on one scenario over consecutive seeds, written as it goes."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+from map_sim.metrics.aggregate import aggregate, score_episode
+from map_sim.metrics.facts import EpisodeFacts
+from map_sim.policy import make_policy
+from map_sim.results import EpisodeWriter, config_dict, write_summary
+from map_sim.rollout import ClosedLoop, RunConfig, run_episode
+from map_sim.scenarios import get_scenario
+from map_sim.types import EpisodeLog
+
+CALIBRATION_POLICIES = ("expert", "constant-velocity")
+
+
+def episode_record(log: EpisodeLog) -> dict:
+    """The JSON line written for one finished episode."""
+    facts = EpisodeFacts(log)
+    return {
+        "scenario": log.context.scenario_id,
+        "policy": log.policy,
+        "seed": log.context.seed,
+        "termination": log.termination,
+        "steps": len(log.frames) - 1,
+        "sim_time_s": float(log.times[-1]),
+        "route_length_m": log.context.route.length,
+        "metrics": score_episode(log),
+        "contacts": [dataclasses.asdict(c) for c in facts.contacts],
+    }
+
+
+def run_bench(
+    scenario: str,
+    policy: str,
+    episodes: int,
+    seed: int,
+    out_dir: Path,
+    config: RunConfig | None = None,
+    on_episode: Callable[[dict], None] | None = None,
+) -> dict:
+    """Run ``episodes`` episodes (seeds ``seed`` … ``seed + episodes - 1``) and write
+    ``out_dir/episodes.jsonl`` line by line and ``out_dir/summary.json`` at the end.
+
+    Episodes already in ``episodes.jsonl`` for the same scenario and policy are kept, not rerun.
+    ``on_episode`` is called with each record (new or resumed) for progress display.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    config = config or RunConfig()
+    spec = get_scenario(scenario)
+    planner = make_policy(policy)
+    writer = EpisodeWriter(out_dir, spec.id, planner.name)
+    seeds = list(range(seed, seed + episodes))
+    loop = ClosedLoop(spec, config)
+    try:
+        for s in seeds:
+            resumed = [r for r in writer.records if int(r["seed"]) == s]
+            if resumed:
+                record = resumed[0]
+            else:
+                record = episode_record(run_episode(spec, planner, s, loop=loop))
+                writer.append(record)
+            if on_episode:
+                on_episode(record)
+    finally:
+        loop.close()
+    by_seed = {int(r["seed"]): r for r in writer.records}
+    records = [by_seed[s] for s in seeds]
+    summary = {
+        "scenario": spec.id,
+        "policy": planner.name,
+        "episodes": episodes,
+        "seed": seed,
+        "config": config_dict(config),
+        "metrics": aggregate([r["metrics"] for r in records]),
+        "terminations": {k: sum(r["termination"] == k for r in records) for k in sorted({r["termination"] for r in records})},
+    }
+    write_summary(out_dir, summary)
+    return summary

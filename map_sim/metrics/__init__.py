@@ -1,0 +1,1 @@
+"""Metrics: a registry of pure functions over episode logs, and their aggregation."""
