@@ -98,6 +98,7 @@ class ClosedLoop:
         problem = plan_problem(plan)
         used: Plan = fallback_plan(world.ego.speed) if problem else plan  # type: ignore[assignment]
         call = PlanCall(used, float(latency_ms), bool(problem), problem)
+        self.last_plan_call = call
         anchored = WorldPlan.from_plan(used, world.ego, world.time)
         for _ in range(self.config.steps_per_plan):
             control = track(anchored, self.history[-1].ego, self.history[-1].time, self.config.tracker)

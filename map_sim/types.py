@@ -172,7 +172,7 @@ class ScenarioContext:
 class CanBus:
     """Ego CAN-bus status from pose differences.
 
-    speed m/s, accel_lon / accel_lat m/s² in the ego frame, yaw_rate rad/s, heading rad (world),
+    speed m/s, accel_lon / accel_lat m/s² in the ego frame, yaw_rate rad/s, heading rad (world, wrapped to [-pi, pi)),
     command (COMMAND_*), dt the interval used for the differences (s).
     """
 

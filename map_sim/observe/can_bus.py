@@ -40,7 +40,7 @@ def can_bus_from_poses(
     ``reported_speed`` and the derivatives are zero; with two, accelerations are zero.
     """
     times, poses = np.asarray(times, float), np.asarray(poses, float)
-    heading = float(poses[-1, 2])
+    heading = float(wrap_angle(poses[-1, 2]))
     if len(poses) < 2:
         return CanBus(float(reported_speed), 0.0, 0.0, 0.0, heading, command, 0.0)
     dts = np.full(len(times) - 1, fixed_dt) if fixed_dt is not None else np.diff(times)
