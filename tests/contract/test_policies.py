@@ -1,0 +1,59 @@
+"""Every registered policy honours the Policy protocol on a real observation."""
+
+import numpy as np
+import pytest
+
+from map_sim.policy import check_policy, make_policy, policy_names
+from map_sim.registry import UnknownNameError
+from map_sim.rollout import ClosedLoop
+from map_sim.scenarios import get_scenario
+from map_sim.types import Plan
+
+
+@pytest.fixture(scope="module")
+def observation():
+    loop = ClosedLoop(get_scenario("intersection"))
+    loop.reset(0)
+    obs = loop.observe(privileged=True)
+    loop.close()
+    return obs
+
+
+def test_builtin_policies_are_registered():
+    assert {"expert", "constant-velocity"} <= set(policy_names())
+
+
+@pytest.mark.parametrize("name", policy_names())
+def test_policy_contract(name, observation):
+    policy = make_policy(name)
+    plan = check_policy(policy, observation)
+    assert isinstance(plan, Plan) and plan.waypoints.shape == (10, 2)
+    assert policy.name == name
+
+
+def test_unknown_policy_lists_valid_names():
+    with pytest.raises(UnknownNameError, match="valid: .*constant-velocity.*expert"):
+        make_policy("mapp")
+
+
+class _Bad:
+    name = "bad"
+    needs_privileged = False
+
+    def reset(self, seed):
+        pass
+
+    def act(self, obs):
+        return Plan(np.full((10, 2), np.nan))
+
+
+def test_check_policy_rejects_nan_plans(observation):
+    with pytest.raises(ValueError, match="bad: invalid plan: waypoints contain NaN"):
+        check_policy(_Bad(), observation)
+
+
+def test_check_policy_requires_privileged_data_when_declared(observation):
+    expert = make_policy("expert")
+    stripped = type(observation)(observation.time, observation.bev, observation.channels, observation.can_bus)
+    with pytest.raises(ValueError, match="needs privileged"):
+        check_policy(expert, stripped)

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from map_sim.backends.highway import HighwayBackend, highway_config
+from map_sim.observe.map_mask import MAP_LAYERS, map_layer_geometries
+from map_sim.scenarios import get_scenario
+from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
+
+
+def test_highway_config_key_by_key():
+    spec = get_scenario("intersection")
+    cfg = highway_config(spec, 10)
+    assert cfg["action"] == {"type": "ContinuousAction", "longitudinal": True, "lateral": True}
+    assert cfg["observation"] == {"type": "Kinematics", "vehicles_count": 1}
+    assert cfg["simulation_frequency"] == 10 and cfg["policy_frequency"] == 10
+    assert cfg["duration"] == spec.duration_s and cfg["offroad_terminal"] is False
+    assert cfg["destination"] == "o1"
+    assert highway_config(get_scenario("highway"), 10)["vehicles_count"] == 30
+    with pytest.raises(ValueError, match="sim_hz"):
+        highway_config(spec, 7.5)
+
+
+@pytest.fixture(scope="module")
+def backend():
+    b = HighwayBackend()
+    yield b
+    b.close()
+
+
+def test_reset_gives_a_map_a_route_and_a_snapshot(backend):
+    spec = get_scenario("intersection")
+    ctx, world = backend.reset(spec, 3, 10)
+    assert ctx.scenario_id == "intersection-v1" and ctx.sim_dt == pytest.approx(0.1)
+    geoms = map_layer_geometries(ctx.road_map)
+    assert list(geoms) == list(MAP_LAYERS)
+    assert geoms["drivable"].area > 1000 and not geoms["divider"].is_empty and geoms["crosswalk"].is_empty
+    assert ctx.road_map.drivable.contains(__import__("shapely").Point(world.ego.x, world.ego.y))
+    assert ctx.route.length > 50 and ctx.route.s[0] == 0.0
+    assert world.agents.valid.any() and (world.agents.ids[world.agents.valid] >= 0).all()
+
+
+def test_destination_by_seed_covers_all_three_turns(backend):
+    spec = get_scenario("intersection")
+    commands = {backend.reset(spec, s, 10)[0].route.command for s in range(12)}
+    assert commands == {COMMAND_LEFT, COMMAND_RIGHT, COMMAND_FORWARD}
+
+
+def test_same_seed_same_world(backend):
+    spec = get_scenario("intersection")
+
+    def roll(seed):
+        _, w = backend.reset(spec, seed, 10)
+        for _ in range(20):
+            w = backend.step(Control(0.5, 0.02))
+        return w
+
+    a, b = roll(5), roll(5)
+    assert (a.ego.x, a.ego.y, a.ego.heading) == (b.ego.x, b.ego.y, b.ego.heading)
+    assert np.array_equal(a.agents.xy, b.agents.xy) and np.array_equal(a.agents.ids, b.agents.ids)
+
+
+def test_agent_slots_are_stable(backend):
+    _, w0 = backend.reset(get_scenario("highway"), 1, 10)
+    w1 = backend.step(Control(0.0, 0.0))
+    both = w0.agents.valid & w1.agents.valid
+    assert both.any() and np.array_equal(w0.agents.ids[both], w1.agents.ids[both])
+
+
+def test_control_drives_the_ego(backend):
+    _, w0 = backend.reset(get_scenario("merge"), 0, 10)
+    w = w0
+    for _ in range(10):
+        w = backend.step(Control(-3.0, 0.0))
+    assert w.ego.speed == pytest.approx(w0.ego.speed - 3.0, abs=1e-6)
+    assert w.time == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("name", ["roundabout", "merge", "highway"])
+def test_other_scenarios_reset_and_step(backend, name):
+    # roundabout/merge raise in their reward code under ContinuousAction unless quietened.
+    ctx, w = backend.reset(get_scenario(name), 0, 10)
+    w = backend.step(Control(0.0, 0.0))
+    assert ctx.road_map.drivable.geom_type == "Polygon"  # lane joints closed into one surface
+    assert w.step == 1
