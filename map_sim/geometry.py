@@ -151,31 +151,40 @@ class Grid:
         return row, col, inside
 
 
-def rasterize_boxes(grid: Grid, corners: np.ndarray) -> np.ndarray:
-    """Fill oriented boxes (N, 4, 2, ego frame) into a (H, W) bool raster.
+def rasterize_boxes(
+    grid: Grid, corners: np.ndarray, layer: np.ndarray | None = None, n_layers: int | None = None
+) -> np.ndarray:
+    """Fill convex quadrilaterals (N, 4, 2, ego frame, counter-clockwise) into a bool raster:
+    a cell is set where its centre lies inside.
 
-    Each box is tested only over the cells of its bounding window, so cost scales with box
-    area, not grid area.
+    Returns (H, W), or (n_layers, H, W) with box k drawn into layer ``layer[k]`` when given.
+    Every box is tested over the same small window of cells around its centre, sized for the
+    largest box, so all boxes are rasterised in one vectorised pass.
     """
-    out = np.zeros((grid.size, grid.size), dtype=bool)
+    layered = layer is not None
+    out = np.zeros((n_layers if layered else 1, grid.size, grid.size), dtype=bool)
     if len(corners) == 0:
-        return out
-    x, y = grid.cell_centres
-    row, col, _ = grid.index(corners)
-    r0 = np.clip(row.min(1), 0, grid.size)
-    r1 = np.clip(row.max(1) + 1, 0, grid.size)
-    c0 = np.clip(col.min(1), 0, grid.size)
-    c1 = np.clip(col.max(1) + 1, 0, grid.size)
+        return out if layered else out[0]
+    layer = np.asarray(layer if layered else np.zeros(len(corners), dtype=np.int64))
+    centre = corners.mean(axis=1)  # (N, 2)
+    radius = float(np.linalg.norm(corners - centre[:, None], axis=-1).max())
+    k = int(np.ceil(radius / grid.resolution)) + 1
+    offsets = np.arange(-k, k + 1)
+    row_c, col_c, _ = grid.index(centre)
+    rows = row_c[:, None, None] + offsets[None, :, None]  # (N, K, 1)
+    cols = col_c[:, None, None] + offsets[None, None, :]  # (N, 1, K)
+    x = grid.half_extent - (rows + 0.5) * grid.resolution
+    y = grid.half_extent - (cols + 0.5) * grid.resolution
+    inside = np.ones((len(corners), len(offsets), len(offsets)), dtype=bool)
     edges = np.roll(corners, -1, axis=1) - corners  # (N, 4, 2)
-    for k in np.flatnonzero((r1 > r0) & (c1 > c0)):
-        wx = x[r0[k] : r1[k], c0[k] : c1[k]]
-        wy = y[r0[k] : r1[k], c0[k] : c1[k]]
-        # Inside a counter-clockwise convex polygon: left of every edge.
-        cross = edges[k, :, 0, None, None] * (wy[None] - corners[k, :, 1, None, None]) - edges[
-            k, :, 1, None, None
-        ] * (wx[None] - corners[k, :, 0, None, None])
-        out[r0[k] : r1[k], c0[k] : c1[k]] |= (cross >= 0).all(0)
-    return out
+    for e in range(4):  # left of every edge of a counter-clockwise polygon
+        ex, ey = edges[:, e, 0, None, None], edges[:, e, 1, None, None]
+        px, py = corners[:, e, 0, None, None], corners[:, e, 1, None, None]
+        inside &= ex * (y - py) - ey * (x - px) >= 0
+    rows, cols, lay = np.broadcast_arrays(rows, cols, layer[:, None, None])
+    inside &= (rows >= 0) & (rows < grid.size) & (cols >= 0) & (cols < grid.size)
+    out[lay[inside], rows[inside], cols[inside]] = True
+    return out if layered else out[0]
 
 
 @dataclass(frozen=True)
@@ -183,7 +192,8 @@ class WorldRaster:
     """Map layers rasterised once in the world frame and packed one bit per layer.
 
     ``bits`` (H, W) uint8: bit k is layer k; cell (i, j) has centre
-    (x0 + (j + 0.5) res, y0 + (i + 0.5) res).
+    (x0 + (j + 0.5) res, y0 + (i + 0.5) res). The outermost rows and columns are always 0,
+    so clipping an index to the raster reads 0 for every point outside it.
     """
 
     bits: np.ndarray
@@ -194,12 +204,17 @@ class WorldRaster:
 
     def sample(self, points: np.ndarray) -> np.ndarray:
         """Packed bits at world points (..., 2), nearest cell; 0 outside the raster."""
-        j = np.floor((points[..., 0] - self.x0) / self.resolution).astype(np.int64)
-        i = np.floor((points[..., 1] - self.y0) / self.resolution).astype(np.int64)
+        return self.sample_xy(points[..., 0], points[..., 1])
+
+    def sample_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """As ``sample`` for coordinate arrays x, y of one shape (the per-step hot path)."""
         h, w = self.bits.shape
-        inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-        out = self.bits[np.clip(i, 0, h - 1), np.clip(j, 0, w - 1)]
-        return np.where(inside, out, 0).astype(np.uint8)
+        inv = 1.0 / self.resolution
+        j = np.floor((x - self.x0) * inv).astype(np.int64)
+        i = np.floor((y - self.y0) * inv).astype(np.int64)
+        np.clip(j, 0, w - 1, out=j)
+        np.clip(i, 0, h - 1, out=i)
+        return self.bits.ravel().take(i * w + j)
 
 
 def rasterize_world(
@@ -212,7 +227,9 @@ def rasterize_world(
     """
     if len(layers) > 8:
         raise ValueError(f"at most 8 layers fit one byte, got {len(layers)}")
-    minx, miny, maxx, maxy = bounds
+    # One empty cell of border on every side (see WorldRaster).
+    minx, miny = bounds[0] - resolution, bounds[1] - resolution
+    maxx, maxy = bounds[2] + resolution, bounds[3] + resolution
     w = int(np.ceil((maxx - minx) / resolution))
     h = int(np.ceil((maxy - miny) / resolution))
     xs = minx + (np.arange(w) + 0.5) * resolution
@@ -225,8 +242,8 @@ def rasterize_world(
         shapely.prepare(geom)
         # Only test cells inside the geometry's bounding box.
         gminx, gminy, gmaxx, gmaxy = geom.bounds
-        j0, j1 = np.clip(np.floor((np.array([gminx, gmaxx]) - minx) / resolution).astype(int) + [0, 1], 0, w)
-        i0, i1 = np.clip(np.floor((np.array([gminy, gmaxy]) - miny) / resolution).astype(int) + [0, 1], 0, h)
+        j0, j1 = np.clip(np.floor((np.array([gminx, gmaxx]) - minx) / resolution).astype(int) + [0, 1], 1, w - 1)
+        i0, i1 = np.clip(np.floor((np.array([gminy, gmaxy]) - miny) / resolution).astype(int) + [0, 1], 1, h - 1)
         inside = shapely.contains_xy(geom, gx[i0:i1, j0:j1], gy[i0:i1, j0:j1])
         bits[i0:i1, j0:j1] |= inside.astype(np.uint8) << k
     return WorldRaster(bits, minx, miny, resolution, tuple(layers))

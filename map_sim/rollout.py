@@ -59,10 +59,13 @@ class RunConfig:
 def ego_collides(world: WorldState) -> bool:
     """Whether the ego box overlaps any agent box in ``world`` (separating-axis test)."""
     a, e = world.agents, world.ego
-    if not a.valid.any():
+    # Only boxes whose circumcircles meet can overlap: a cheap filter before the polygon test.
+    reach = (np.hypot(e.length, e.width) + np.hypot(a.length, a.width)) / 2
+    near = a.valid & (np.hypot(*(a.xy - e.xy).T) <= reach)
+    if not near.any():
         return False
     ego = box_corners(e.xy, e.heading, e.length, e.width)
-    return bool(boxes_overlap(ego[None], a.corners()[a.valid]).any())
+    return bool(boxes_overlap(ego[None], a.corners()[near]).any())
 
 
 class ClosedLoop:

@@ -102,11 +102,10 @@ def agent_layers(
 ) -> np.ndarray:
     """(F, H, W) bool: boxes of the agents in ``seen`` (A,) slots at each of ``frames``,
     drawn in the current ego frame with position noise ``jitter`` (A, 2) m."""
-    out = np.zeros((len(frames), grid.size, grid.size), dtype=bool)
+    corners, layer = [], []
     for f, agents in enumerate(frames):
         keep = agents.valid & seen
-        if not keep.any():
-            continue
-        corners = agents.corners()[keep] + jitter[keep, None, :]
-        out[f] = rasterize_boxes(grid, to_local(corners, ego.xy, ego.heading))
-    return out
+        corners.append(agents.corners()[keep] + jitter[keep, None, :])
+        layer.append(np.full(int(keep.sum()), f))
+    local = to_local(np.concatenate(corners), ego.xy, ego.heading)
+    return rasterize_boxes(grid, local, np.concatenate(layer), len(frames))

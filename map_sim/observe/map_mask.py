@@ -53,8 +53,7 @@ def crop_bits(raster: WorldRaster, grid: Grid, x: float, y: float, heading: floa
     """Packed layer bits (H, W) uint8 of the ego-centred grid at pose (x, y, heading), world."""
     cx, cy = _flat_cells(grid)
     c, s = np.cos(heading), np.sin(heading)
-    pts = np.stack([x + c * cx - s * cy, y + s * cx + c * cy], -1)
-    return raster.sample(pts).reshape(grid.size, grid.size)
+    return raster.sample_xy(x + c * cx - s * cy, y + s * cx + c * cy).reshape(grid.size, grid.size)
 
 
 def unpack(bits: np.ndarray, layers: range | list[int]) -> np.ndarray:

@@ -97,12 +97,16 @@ def test_rasterize_boxes_area_and_position():
     row, col, _ = g.index(np.array([10.0, -5.0]))
     assert r[row, col]
     assert not rasterize_boxes(g, np.zeros((0, 4, 2))).any()
+    layered = rasterize_boxes(g, np.stack([box, box + np.array([5.0, 10.0])]), np.array([1, 1]), 3)
+    assert layered.shape == (3, 100, 100) and not layered[[0, 2]].any()
+    assert layered[1].sum() == 2 * r.sum()
 
 
 def test_rasterize_world_packs_layers():
     layers = {"a": shapely.box(0, 0, 10, 10), "b": shapely.box(5, 5, 20, 20), "c": shapely.Polygon()}
     r = rasterize_world(layers, (0.0, 0.0, 20.0, 20.0), 1.0)
-    assert r.bits.shape == (20, 20)
+    assert r.bits.shape == (22, 22)  # with its one-cell empty border
+    assert not r.bits[[0, -1]].any() and not r.bits[:, [0, -1]].any()
     assert (r.bits & 1).sum() == 100 and ((r.bits >> 1) & 1).sum() == 225 and not (r.bits & 4).any()
     assert r.sample(np.array([[7.5, 7.5], [2.5, 2.5], [-5.0, 0.0]])).tolist() == [3, 1, 0]
     with pytest.raises(ValueError, match="8 layers"):
