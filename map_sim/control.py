@@ -19,8 +19,8 @@ class TrackerConfig:
     """lookahead = clip(lookahead_s × speed, min, max) m; speed_gain 1/s, distance_gain 1/s²
     (on the arc-length error against the plan's timing); limits m/s², rad."""
 
-    lookahead_s: float = 0.9
-    lookahead_min_m: float = 4.0
+    lookahead_s: float = 0.6
+    lookahead_min_m: float = 3.0
     lookahead_max_m: float = 15.0
     speed_gain: float = 1.5
     distance_gain: float = 0.5
