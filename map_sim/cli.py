@@ -112,6 +112,36 @@ def result_table(scenario: str, episodes: int, seed: int, summaries: dict[str, d
 
 
 @app.command()
+def collect(
+    scenario: str = typer.Option("intersection", help="Scenario id or bare name."),
+    episodes: int = typer.Option(100, min=1, help="Number of expert episodes."),
+    seed: int = typer.Option(0, min=0, help="First episode seed."),
+    out: Path = typer.Option(..., help="New directory for the dataset."),
+) -> None:
+    """Record expert rollouts as training samples (see map_sim/dataset.py for the format)."""
+    from map_sim.dataset import collect as run_collect
+    from map_sim.registry import UnknownNameError
+
+    total = 0
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task(f"collecting {scenario}", total=episodes)
+
+        def advance(_seed: int, n: int) -> None:
+            nonlocal total
+            total += n
+            progress.advance(task)
+
+        try:
+            meta = run_collect(scenario, episodes, seed, out, on_episode=advance)
+        except UnknownNameError as exc:
+            fail(f"--scenario: {exc}")
+        except FileExistsError as exc:
+            fail(f"--out: {exc}")
+    console.print(f"{total} samples from {len(meta['seeds'])} episodes of {meta['scenario']} in {out}", highlight=False)
+
+
+@app.command()
 def scenarios() -> None:
     """List registered scenarios."""
     from map_sim.scenarios import get_scenario, scenario_ids

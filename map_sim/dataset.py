@@ -1,0 +1,268 @@
+"""Expert demonstrations as training samples: recorded closed loop, stored as memory-mappable
+shards of numpy arrays. One sample per planner call.
+
+Layout of ``DIR``::
+
+    meta.json                 fields, shapes, grid, channels, scenario, seeds, split rule
+    shard-00000/NAME.npy      one array per field, first axis = sample
+    shard-00001/...
+
+Fields (N samples, F = 10 future steps at 0.5 s, K obstacles, ego frame of the sample's time):
+
+    bev_bits       (N, C, H, W/8) uint8   np.packbits of the BEV raster > 0 along W
+    mask_bits      (N, 4, H, W/8) uint8   packed map masks: drivable, divider, crosswalk, boundary
+    ego_status     (N, 5) float32         speed, accel_lon, accel_lat, yaw_rate, heading
+    command        (N,) int64             0 right, 1 left, 2 forward
+    future_xy      (N, F, 2) float32      the expert's executed positions at t + 0.5 … 5 s, m
+    future_yaw     (N, F) float32         its headings there, rad (ego frame)
+    future_valid   (N, F) bool            False past the episode's end
+    obstacles      (N, F, K, 5) float32   x, y, yaw, length, width of the K agents nearest the
+                                          future ego position at each future step
+    obstacles_valid(N, F, K) bool
+    episode_seed   (N,) int64             the episode each sample came from (split key)
+    time_s         (N,) float32           simulation time of the sample
+
+Bits are unpacked with ``np.unpackbits(bits, axis=-1)`` (values 0/1). The split is by
+episode: seeds with ``seed % 10 == 9`` are validation, the rest training.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from map_sim.geometry import to_local, wrap_angle
+from map_sim.observe.map_mask import MAP_LAYERS
+from map_sim.types import PLAN_DT, PLAN_STEPS, EpisodeLog, Observation, Plan
+
+MAX_OBSTACLES = 16
+SHARD_SAMPLES = 2048
+FORMAT_VERSION = 1
+FIELDS = (
+    "bev_bits",
+    "mask_bits",
+    "ego_status",
+    "command",
+    "future_xy",
+    "future_yaw",
+    "future_valid",
+    "obstacles",
+    "obstacles_valid",
+    "episode_seed",
+    "time_s",
+)
+
+
+def is_validation(seed: int) -> bool:
+    """The split rule: one episode in ten, by seed."""
+    return seed % 10 == 9
+
+
+class RecordingPolicy:
+    """Wraps a privileged policy and keeps every observation it is given (for collection)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.needs_privileged = True
+        self.observations: list[Observation] = []
+
+    def reset(self, seed: int) -> None:
+        self.observations = []
+        self.inner.reset(seed)
+
+    def act(self, observation: Observation) -> Plan:
+        self.observations.append(observation)
+        return self.inner.act(observation)
+
+
+def samples_from_episode(log: EpisodeLog, observations: list[Observation]) -> dict[str, np.ndarray]:
+    """Training samples of one episode: each observation paired with the future the expert
+    actually drove (from the log), in the observation's ego frame."""
+    stride = int(round(PLAN_DT / log.dt))
+    times = log.times
+    ego = log.ego
+    agents = log.agents
+    out: dict[str, list] = {k: [] for k in FIELDS}
+    for obs in observations:
+        k0 = int(np.argmin(np.abs(times - obs.time)))
+        origin, heading = ego[k0, :2], ego[k0, 2]
+        idx = k0 + stride * np.arange(1, PLAN_STEPS + 1)
+        valid = idx < len(times)
+        idx_c = np.minimum(idx, len(times) - 1)
+        fut = to_local(ego[idx_c, :2], origin, heading)  # (F, 2)
+        fut_yaw = wrap_angle(ego[idx_c, 2] - heading)
+        # Agents at each future step, nearest the future ego position first.
+        a_xy = to_local(agents.xy[idx_c], origin, heading)  # (F, A, 2)
+        dist = np.where(agents.valid[idx_c], np.linalg.norm(a_xy - fut[:, None], axis=-1), np.inf)
+        order = np.argsort(dist, axis=1)[:, :MAX_OBSTACLES]  # (F, K)
+        rows = np.arange(PLAN_STEPS)[:, None]
+        obstacles = np.concatenate(
+            [
+                a_xy[rows, order],
+                wrap_angle(agents.heading[idx_c][rows, order] - heading)[..., None],
+                agents.length[idx_c][rows, order][..., None],
+                agents.width[idx_c][rows, order][..., None],
+            ],
+            axis=-1,
+        )
+        obs_valid = np.isfinite(dist[rows, order]) & valid[:, None]
+        masks = obs.privileged.map_masks
+        out["bev_bits"].append(np.packbits(obs.bev > 0, axis=-1))
+        out["mask_bits"].append(np.packbits(masks > 0, axis=-1))
+        out["ego_status"].append(obs.can_bus.vector())
+        out["command"].append(obs.command)
+        out["future_xy"].append(fut.astype(np.float32))
+        out["future_yaw"].append(fut_yaw.astype(np.float32))
+        out["future_valid"].append(valid)
+        out["obstacles"].append(np.where(obs_valid[..., None], obstacles, 0.0).astype(np.float32))
+        out["obstacles_valid"].append(obs_valid)
+        out["episode_seed"].append(log.context.seed)
+        out["time_s"].append(obs.time)
+    dtypes = {"command": np.int64, "episode_seed": np.int64, "time_s": np.float32}
+    return {k: np.asarray(v, dtype=dtypes.get(k)) for k, v in out.items()}
+
+
+class ShardWriter:
+    """Buffers samples and writes them as shards of at most SHARD_SAMPLES samples."""
+
+    def __init__(self, out_dir: Path, meta: dict) -> None:
+        self.out_dir = Path(out_dir)
+        if (self.out_dir / "meta.json").exists():
+            raise FileExistsError(f"{self.out_dir / 'meta.json'} exists: collect into a new --out directory")
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.meta = {**meta, "format_version": FORMAT_VERSION, "fields": list(FIELDS), "shards": [], "seeds": []}
+        self._buffer: list[dict[str, np.ndarray]] = []
+        self._buffered = 0
+
+    def add(self, samples: dict[str, np.ndarray], seed: int) -> None:
+        self._buffer.append(samples)
+        self._buffered += len(samples["command"])
+        self.meta["seeds"].append(int(seed))
+        if self._buffered >= SHARD_SAMPLES:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._buffer:
+            return
+        name = f"shard-{len(self.meta['shards']):05d}"
+        shard = self.out_dir / name
+        shard.mkdir()
+        arrays = {k: np.concatenate([b[k] for b in self._buffer]) for k in FIELDS}
+        for k, v in arrays.items():
+            np.save(shard / f"{k}.npy", v)
+        self.meta["shards"].append({"name": name, "samples": int(len(arrays["command"]))})
+        self._buffer, self._buffered = [], 0
+        # meta.json is rewritten after every shard, so an interrupted collection stays readable.
+        (self.out_dir / "meta.json").write_text(json.dumps(self.meta, indent=2))
+
+
+def collect(
+    scenario: str,
+    episodes: int,
+    seed: int,
+    out_dir: Path,
+    config=None,
+    on_episode: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Record ``episodes`` expert episodes (seeds seed … seed+N-1) into ``out_dir``."""
+    from map_sim.policy import make_policy
+    from map_sim.rollout import ClosedLoop, RunConfig, run_episode
+    from map_sim.scenarios import get_scenario
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    config = config or RunConfig()
+    spec = get_scenario(scenario)
+    grid = config.observation.grid
+    writer = ShardWriter(
+        out_dir,
+        {
+            "scenario": spec.id,
+            "policy": "expert",
+            "first_seed": seed,
+            "episodes": episodes,
+            "grid": {"size": grid.size, "resolution": grid.resolution},
+            "channels": list(config.observation.channels),
+            "map_layers": list(MAP_LAYERS),
+            "future": {"steps": PLAN_STEPS, "dt": PLAN_DT},
+            "max_obstacles": MAX_OBSTACLES,
+            "split": "validation if episode_seed % 10 == 9",
+        },
+    )
+    recorder = RecordingPolicy(make_policy("expert"))
+    loop = ClosedLoop(spec, config)
+    try:
+        for s in range(seed, seed + episodes):
+            log = run_episode(spec, recorder, s, loop=loop)
+            samples = samples_from_episode(log, recorder.observations)
+            writer.add(samples, s)
+            if on_episode:
+                on_episode(s, len(samples["command"]))
+    finally:
+        writer.flush()
+        loop.close()
+    return writer.meta
+
+
+@dataclass
+class SampleSet:
+    """All shards of a collected directory, memory-mapped; ``index`` selects the samples."""
+
+    root: Path
+    arrays: dict[str, list[np.ndarray]]
+    offsets: np.ndarray
+    index: np.ndarray
+    meta: dict
+
+    @classmethod
+    def open(cls, root: Path, split: str | None = None) -> SampleSet:
+        """Open ``root`` ("train", "val" or None for all samples)."""
+        root = Path(root)
+        meta_path = root / "meta.json"
+        if not meta_path.exists():
+            raise FileNotFoundError(f"{meta_path}: not a collected dataset (run map-sim collect)")
+        try:
+            meta = json.loads(meta_path.read_text())
+            shards = meta["shards"]
+        except (json.JSONDecodeError, KeyError) as exc:
+            raise ValueError(f"{meta_path}: malformed ({exc})") from None
+        arrays: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
+        for shard in shards:
+            for k in FIELDS:
+                path = root / shard["name"] / f"{k}.npy"
+                if not path.exists():
+                    raise FileNotFoundError(f"{path}: missing field {k!r}")
+                arrays[k].append(np.load(path, mmap_mode="r"))
+        sizes = [len(a) for a in arrays["command"]]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        seeds = np.concatenate([np.asarray(a) for a in arrays["episode_seed"]]) if sizes else np.zeros(0, np.int64)
+        if split is None:
+            index = np.arange(len(seeds))
+        elif split in ("train", "val"):
+            val = seeds % 10 == 9
+            index = np.flatnonzero(val if split == "val" else ~val)
+        else:
+            raise ValueError(f"split must be 'train', 'val' or None, got {split!r}")
+        return cls(root, arrays, offsets, index, meta)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def batch(self, positions: np.ndarray) -> dict[str, np.ndarray]:
+        """Samples at ``positions`` (into this split) with rasters unpacked to uint8 0/1."""
+        rows = self.index[np.asarray(positions)]
+        shard = np.searchsorted(self.offsets, rows, side="right") - 1
+        out = {}
+        for k in FIELDS:
+            parts = [self.arrays[k][s][rows[shard == s] - self.offsets[s]] for s in np.unique(shard)]
+            order = np.argsort(np.concatenate([np.flatnonzero(shard == s) for s in np.unique(shard)]))
+            out[k] = np.concatenate(parts)[order]
+        width = int(self.meta["grid"]["size"])
+        out["bev"] = np.unpackbits(out.pop("bev_bits"), axis=-1, count=width)
+        out["masks"] = np.unpackbits(out.pop("mask_bits"), axis=-1, count=width)
+        return out
