@@ -142,6 +142,52 @@ def collect(
 
 
 @app.command()
+def train(
+    data: Path = typer.Option(..., help="Directory written by map-sim collect."),
+    config: str = typer.Option("small", help="Model config: small | paper."),
+    out: Path = typer.Option(..., help="Checkpoint to write (safetensors), rewritten every epoch."),
+    fusion: str = typer.Option("adaptive", help="adaptive (MAP) | no_pom | no_ep | univ2x."),
+    epochs: int = typer.Option(12, min=1),
+    batch_size: int = typer.Option(32, min=1),
+    lr: float = typer.Option(1e-3, min=1e-7),
+    seed: int = typer.Option(0, min=0),
+    threads: int = typer.Option(2, min=1, help="torch CPU threads."),
+    resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
+    trainer: str = typer.Option("map", help="Registered trainer (map_sim.trainers entry point)."),
+) -> None:
+    """Train a planner on collected samples, printing validation L2 and map IoU per epoch."""
+    from map_sim.registry import UnknownNameError, load_entry_point
+
+    try:
+        run_training = load_entry_point("map_sim.trainers", trainer)
+    except UnknownNameError as exc:
+        fail(f"--trainer: {exc}")
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.fields[loss]}"))
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task("training", total=None, loss="")
+
+        def on_step(epoch: int, step: int, loss: float) -> None:
+            progress.update(task, description=f"epoch {epoch + 1}/{epochs}", advance=1, loss=f"loss {loss:.3f}")
+
+        def on_epoch(epoch: int, record: dict) -> None:
+            progress.console.print(
+                f"epoch {epoch}: train loss {record['train_loss']:.3f}  val L2 avg {record['l2_avg_m']:.3f} m "
+                f"(@3 s {record['l2_at_s']['3.0']:.2f} m)  map mIoU {record['map_miou']:.3f}  "
+                f"[{record['elapsed_s'] / 60:.1f} min]",
+                highlight=False,
+            )
+
+        try:
+            run_training(
+                data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
+                threads=threads, resume=resume, on_step=on_step, on_epoch=on_epoch,
+            )
+        except (FileNotFoundError, ValueError) as exc:
+            fail(str(exc))
+    console.print(f"checkpoint: {out}", highlight=False)
+
+
+@app.command()
 def scenarios() -> None:
     """List registered scenarios."""
     from map_sim.scenarios import get_scenario, scenario_ids

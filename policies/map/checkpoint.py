@@ -1,0 +1,70 @@
+"""MAP checkpoints: weights as safetensors with the config in its metadata.
+
+Loading never executes code from the file: safetensors holds tensors and strings only, and
+the optional training state beside it (``CKPT.state.pt``, for resuming) is read with
+``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
+
+from policies.map.config import MapConfig
+from policies.map.model import MapNet
+
+FORMAT = "map-sim/map-v1"
+
+
+def state_path(path: Path) -> Path:
+    return Path(str(path) + ".state.pt")
+
+
+def save_checkpoint(path: Path, model: MapNet, info: dict | None = None) -> None:
+    """Write weights and config (atomically: a crash never leaves half a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"format": FORMAT, "config": json.dumps(model.cfg.to_dict()), "info": json.dumps(info or {})}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp), metadata=meta)
+    tmp.replace(path)
+
+
+def read_metadata(path: Path) -> tuple[MapConfig, dict]:
+    """Config and info stored in a checkpoint; one-line errors name the file."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except (SafetensorError, OSError) as exc:
+        raise ValueError(f"{path}: not a safetensors checkpoint ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    return MapConfig.from_dict(json.loads(meta["config"])), json.loads(meta.get("info", "{}"))
+
+
+def load_checkpoint(path: Path) -> tuple[MapNet, dict]:
+    """The model (in eval mode) and the info dict stored with it."""
+    cfg, info = read_metadata(path)
+    model = MapNet(cfg)
+    missing, unexpected = model.load_state_dict(load_file(str(path)), strict=False)
+    if missing or unexpected:
+        raise ValueError(f"{path}: weights do not match the config (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    return model.eval(), info
+
+
+def save_training_state(path: Path, state: dict) -> None:
+    tmp = state_path(path).with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(state_path(path))
+
+
+def load_training_state(path: Path) -> dict | None:
+    p = state_path(path)
+    return torch.load(p, weights_only=True) if p.exists() else None

@@ -1,0 +1,88 @@
+"""MAP network and loss configuration (frozen dataclasses; no torch here)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the training objective (``losses.py``).
+
+    map: Dice + focal mapping loss (every decoder layer); ade: masked ADE of the fused
+    trajectory; collision: differentiable box-overlap area; adaptive_l2 / adaptive_col /
+    adaptive_off: the paper's α, β, γ of the adaptive loss.
+    """
+
+    map: float = 1.0
+    dice: float = 1.0
+    focal: float = 1.0
+    ade: float = 1.0
+    collision: float = 0.1
+    adaptive_l2: float = 0.1
+    adaptive_col: float = 1.0
+    adaptive_off: float = 1.0
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Architecture. ``stride``: BEV encoder output stride (tokens = (bev_size/stride)²);
+    ``mask_stride``: resolution of predicted masks; ``fusion`` selects MAP ("adaptive"), its
+    ablations (no_pom: α ≡ 1, no_ep: α ≡ 0) or the UniV2X-style head."""
+
+    name: str = "small"
+    bev_channels: int = 5
+    bev_size: int = 200
+    stride: int = 8
+    mask_stride: int = 4
+    dim: int = 64
+    heads: int = 4
+    map_layers: int = 2
+    ep_layers: int = 1
+    map_classes: int = 4
+    future_steps: int = 10
+    ego_dims: int = 5
+    commands: int = 3
+    fusion: str = "adaptive"
+    loss: LossWeights = dataclasses.field(default_factory=LossWeights)
+
+    def __post_init__(self) -> None:
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.bev_size % self.stride or self.bev_size % self.mask_stride or self.stride % self.mask_stride:
+            raise ValueError(
+                f"bev_size ({self.bev_size}) must be divisible by stride ({self.stride}) and mask_stride "
+                f"({self.mask_stride}), and stride by mask_stride"
+            )
+        if self.dim % self.heads or self.dim % 2:
+            raise ValueError(f"dim ({self.dim}) must be even and divisible by heads ({self.heads})")
+
+    @property
+    def tokens(self) -> int:
+        return (self.bev_size // self.stride) ** 2
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> MapConfig:
+        data = dict(data)
+        data["loss"] = LossWeights(**data.get("loss", {}))
+        return cls(**data)
+
+
+CONFIGS = {
+    # Trainable on 2 CPU cores: 25 × 25 = 625 BEV tokens of 64-d.
+    "small": MapConfig(),
+    # As UniV2X's planner: 200 × 200 BEV input, 256-d, 8 heads, 3 decoder layers.
+    "paper": MapConfig(name="paper", stride=4, mask_stride=2, dim=256, heads=8, map_layers=3, ep_layers=3),
+}
+
+
+def get_config(name: str, fusion: str = "adaptive") -> MapConfig:
+    if name not in CONFIGS:
+        raise ValueError(f"unknown MAP config {name!r}; valid: {', '.join(CONFIGS)}")
+    return dataclasses.replace(CONFIGS[name], fusion=fusion)

@@ -1,0 +1,215 @@
+"""The MAP network (paper §3.1–3.4), with its ablations and a UniV2X-style baseline head.
+
+Shapes: B batch, C BEV channels, S = bev_size, N = (S / stride)² BEV tokens of D channels,
+Q = map classes, T = 10 future steps. Coordinates are the ego frame (x forward, y left, m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from policies.map.config import MapConfig
+
+# Fixed input scales of the ego status (speed m/s, accel_lon, accel_lat m/s², yaw rate rad/s,
+# heading rad) so the MLP sees values of order 1.
+EGO_SCALE = (10.0, 3.0, 3.0, 0.5, math.pi)
+
+
+def sine_positions(side: int, dim: int) -> torch.Tensor:
+    """2-D sinusoidal positional encoding (side², dim) for a side × side token grid."""
+    quarter = dim // 4
+    freq = torch.exp(torch.arange(quarter) * (-math.log(10000.0) / max(quarter, 1)))
+    coords = torch.arange(side, dtype=torch.float32)
+    yy, xx = torch.meshgrid(coords, coords, indexing="ij")
+    parts = []
+    for c in (yy.reshape(-1, 1), xx.reshape(-1, 1)):
+        parts += [torch.sin(c * freq), torch.cos(c * freq)]
+    pe = torch.cat(parts, dim=1)
+    return F.pad(pe, (0, dim - pe.shape[1]))
+
+
+def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
+        nn.GroupNorm(min(8, c_out // 4), c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class BevEncoder(nn.Module):
+    """CNN standing in for BEVFormer: BEV raster (B, C, S, S) -> tokens F_BEV (B, N, D) with
+    positional encoding added, and pixel features (B, D, S/mask_stride, S/mask_stride).
+
+    A patchify stem goes straight to the mask resolution (the rasters are sparse binary
+    layers, so nothing is lost that a strided stack would keep), then stride-2 stages reach
+    the token resolution; the pixel features fuse both levels.
+    """
+
+    def __init__(self, cfg: MapConfig) -> None:
+        super().__init__()
+        width = cfg.dim // 2
+        self.stem = nn.Sequential(
+            nn.Conv2d(cfg.bev_channels, width, cfg.mask_stride, stride=cfg.mask_stride),
+            nn.GroupNorm(min(8, width // 4), width),
+            nn.ReLU(inplace=True),
+            _conv(width, width),
+        )
+        downs, c_in = [], width
+        for _ in range(int(math.log2(cfg.stride // cfg.mask_stride))):
+            downs += [_conv(c_in, cfg.dim, stride=2), _conv(cfg.dim, cfg.dim)]
+            c_in = cfg.dim
+        self.down = nn.Sequential(*downs)
+        self.skip = nn.Conv2d(width, cfg.dim, 1)
+        self.pixel = nn.Sequential(nn.ReLU(inplace=True), nn.Conv2d(cfg.dim, cfg.dim, 1))
+        self.register_buffer("pos", sine_positions(cfg.bev_size // cfg.stride, cfg.dim), persistent=False)
+
+    def forward(self, bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        fine = self.stem(bev)  # (B, D/2, S/ms, S/ms)
+        top = self.down(fine)  # (B, D, S/stride, S/stride)
+        up = F.interpolate(top, size=fine.shape[-2:], mode="bilinear", align_corners=False)
+        pixel = self.pixel(up + self.skip(fine))  # (B, D, S/ms, S/ms)
+        tokens = top.flatten(2).transpose(1, 2)  # (B, N, D)
+        return tokens, tokens + self.pos, pixel
+
+
+class CrossBlock(nn.Module):
+    """Pre-norm cross-attention + FFN: queries (B, M, D) attend to memory (B, N, D)."""
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        self.norm_q, self.norm_ff = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.ff = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(inplace=True), nn.Linear(2 * dim, dim))
+
+    def forward(self, q: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        q = q + self.attn(self.norm_q(q), memory, memory, need_weights=False)[0]
+        return q + self.ff(self.norm_ff(q))
+
+
+class StatusEncoder(nn.Module):
+    """Linear components (B, 5) through an MLP and the command (B,) through an embedding,
+    encoded separately and concatenated: (B, out_dim)."""
+
+    def __init__(self, cfg: MapConfig, out_dim: int) -> None:
+        super().__init__()
+        half = out_dim // 2
+        self.linear = nn.Sequential(nn.Linear(cfg.ego_dims, half), nn.ReLU(inplace=True), nn.Linear(half, half))
+        self.command = nn.Embedding(cfg.commands, out_dim - half)
+        self.register_buffer("scale", torch.tensor(EGO_SCALE), persistent=False)
+
+    def forward(self, ego_status: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
+        return torch.cat([self.linear(ego_status / self.scale), self.command(command)], dim=-1)
+
+
+class MapDecoder(nn.Module):
+    """Plan-enhancing Online Mapping (Panoptic-SegFormer-style mask decoder).
+
+    One learned query per map class attends (self-attention, then cross-attention over the
+    BEV tokens) through ``map_layers`` layers; each layer predicts a mask per query (dot
+    product with the pixel features) and a presence logit. The mapping memory M_map is the
+    BEV tokens enriched with the last layer's mask probabilities: (B, N, D).
+    """
+
+    def __init__(self, cfg: MapConfig) -> None:
+        super().__init__()
+        self.queries = nn.Embedding(cfg.map_classes, cfg.dim)
+        self.layers = nn.ModuleList(
+            nn.TransformerDecoderLayer(cfg.dim, cfg.heads, 2 * cfg.dim, dropout=0.0, batch_first=True, norm_first=True)
+            for _ in range(cfg.map_layers)
+        )
+        self.norm = nn.LayerNorm(cfg.dim)
+        self.mask_embed = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim))
+        self.presence = nn.Linear(cfg.dim, 1)
+        self.memory = nn.Linear(cfg.dim + cfg.map_classes, cfg.dim)
+        self.pool = cfg.stride // cfg.mask_stride
+
+    def forward(self, tokens_pos: torch.Tensor, tokens: torch.Tensor, pixel: torch.Tensor):
+        q = self.queries.weight.unsqueeze(0).expand(tokens.shape[0], -1, -1)
+        masks, presence = [], []
+        for layer in self.layers:
+            q = layer(q, tokens_pos)
+            h = self.norm(q)
+            masks.append(torch.einsum("bqd,bdhw->bqhw", self.mask_embed(h), pixel))  # (B, Q, h, w)
+            presence.append(self.presence(h).squeeze(-1))  # (B, Q)
+        probs = F.avg_pool2d(torch.sigmoid(masks[-1]), self.pool).flatten(2).transpose(1, 2)  # (B, N, Q)
+        memory = self.memory(torch.cat([tokens, probs], dim=-1))
+        return memory, masks, presence, h
+
+
+@dataclass
+class MapOutput:
+    """Network outputs. traj (B, T, 2) waypoints m; sigma (B, T, 2) m; rho (B, T);
+    alpha (B,) fusion weight (NaN for the UniV2X head); mask_logits / presence_logits one
+    entry per decoder layer: (B, Q, h, w) and (B, Q)."""
+
+    traj: torch.Tensor
+    sigma: torch.Tensor
+    rho: torch.Tensor
+    alpha: torch.Tensor
+    mask_logits: list[torch.Tensor]
+    presence_logits: list[torch.Tensor]
+
+
+def bivariate_gaussian_activation(raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """UniV2X planning-head activation on (..., 5): mu as is, sigma = exp, rho = tanh."""
+    return raw[..., :2], torch.exp(raw[..., 2:4]), torch.tanh(raw[..., 4])
+
+
+class MapNet(nn.Module):
+    """BEV + ego status + command -> trajectory, map masks, fusion weight."""
+
+    def __init__(self, cfg: MapConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.bev = BevEncoder(cfg)
+        self.pom = MapDecoder(cfg)
+        self.ego = StatusEncoder(cfg, cfg.dim)
+        self.pom_attn = CrossBlock(cfg.dim, cfg.heads)
+        self.ep_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads) for _ in range(cfg.ep_layers))
+        # Weight adapter: its own status encoding -> 64-d -> one logit -> sigmoid = alpha.
+        self.adapter_status = StatusEncoder(cfg, 64)
+        self.adapter = nn.Sequential(nn.Linear(64, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
+        if cfg.fusion == "univ2x":
+            # UniV2X: upstream queries (map queries + ego) concatenated and MLP-fused, then BEV.
+            self.univ2x_fuse = nn.Sequential(
+                nn.Linear((cfg.map_classes + 1) * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim)
+            )
+            self.univ2x_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads) for _ in range(cfg.ep_layers))
+        self.decoder = nn.Sequential(
+            nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * 5)
+        )
+
+    def forward(self, bev: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> MapOutput:
+        """bev (B, C, S, S) float in [0, 1]; ego_status (B, 5); command (B,) long."""
+        cfg = self.cfg
+        tokens, tokens_pos, pixel = self.bev(bev)
+        memory, masks, presence, map_queries = self.pom(tokens_pos, tokens, pixel)
+        e_ego = self.ego(ego_status, command).unsqueeze(1)  # (B, 1, D)
+        b = bev.shape[0]
+        if cfg.fusion == "univ2x":
+            q = self.univ2x_fuse(torch.cat([map_queries.flatten(1), e_ego.squeeze(1)], dim=-1)).unsqueeze(1)
+            for block in self.univ2x_attn:
+                q = block(q, tokens_pos)
+            fused, alpha = q, torch.full((b,), float("nan"), device=bev.device)
+        else:
+            q_map = self.pom_attn(e_ego, memory + self.bev.pos)  # Q_map: ego over M_map
+            q_plan = e_ego
+            for block in self.ep_attn:  # Q_plan: ego over F_BEV, blind to the mapping outputs
+                q_plan = block(q_plan, tokens_pos)
+            if cfg.fusion == "no_pom":
+                alpha = torch.ones(b, device=bev.device)
+            elif cfg.fusion == "no_ep":
+                alpha = torch.zeros(b, device=bev.device)
+            else:
+                alpha = torch.sigmoid(self.adapter(self.adapter_status(ego_status, command))).squeeze(-1)
+            a = alpha.view(b, 1, 1)
+            fused = a * q_plan + (1 - a) * q_map
+        raw = self.decoder(fused.squeeze(1)).view(b, cfg.future_steps, 5)
+        mu, sigma, rho = bivariate_gaussian_activation(raw)
+        return MapOutput(torch.cumsum(mu, dim=1), sigma, rho, alpha, masks, presence)
+

@@ -1,0 +1,95 @@
+"""MapPolicy: the MAP network behind the Policy protocol (observation -> plan)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from map_sim.types import Observation, Plan
+from policies.map.checkpoint import load_checkpoint
+from policies.map.model import MapNet, MapOutput
+
+CHECKPOINTS = {
+    "adaptive": "map-small-intersection.safetensors",
+    "no_pom": "map-no-pom-small-intersection.safetensors",
+    "no_ep": "map-no-ep-small-intersection.safetensors",
+    "univ2x": "univ2x-head-small-intersection.safetensors",
+}
+
+
+def shipped_checkpoint(fusion: str = "adaptive") -> Path:
+    """Path of the checkpoint shipped in the package for ``fusion``."""
+    return Path(str(resources.files("policies.map") / "checkpoints" / CHECKPOINTS[fusion]))
+
+
+class MapPolicy:
+    """MAP planner. Non-privileged: it sees the BEV raster, CAN bus and command only.
+
+    Each plan's ``info`` carries the fusion weight ``alpha`` and the predicted map masks
+    ``map_masks`` ((4, h, w) probabilities at the mask resolution) for recorders and studies.
+    """
+
+    needs_privileged = False
+
+    def __init__(self, checkpoint: str | Path | None = None, fusion: str = "adaptive", name: str = "map", threads: int = 2) -> None:
+        self.name = name
+        self.checkpoint = Path(checkpoint) if checkpoint else shipped_checkpoint(fusion)
+        torch.set_num_threads(threads)
+        self.model, self.info = load_checkpoint(self.checkpoint)
+        if self.model.cfg.fusion != fusion:
+            raise ValueError(f"{self.checkpoint}: trained with fusion {self.model.cfg.fusion!r}, not {fusion!r}")
+
+    @classmethod
+    def from_model(cls, model: MapNet, name: str = "map") -> MapPolicy:
+        """Wrap an in-memory model (tests, training-time evaluation)."""
+        policy = cls.__new__(cls)
+        policy.name, policy.checkpoint, policy.info = name, None, {}
+        policy.model = model.eval()
+        return policy
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, observation: Observation) -> Plan:
+        return self.act_batch([observation])[0]
+
+    @torch.no_grad()
+    def act_batch(self, observations: list[Observation]) -> list[Plan]:
+        """Plans for several observations in one forward pass."""
+        cfg = self.model.cfg
+        bev = np.stack([o.bev for o in observations])
+        if bev.shape[1:] != (cfg.bev_channels, cfg.bev_size, cfg.bev_size):
+            raise ValueError(
+                f"{self.name}: BEV shape {bev.shape[1:]}, model expects "
+                f"{(cfg.bev_channels, cfg.bev_size, cfg.bev_size)}"
+            )
+        out: MapOutput = self.model(
+            torch.from_numpy(bev > 0).float(),
+            torch.from_numpy(np.stack([o.can_bus.vector() for o in observations])),
+            torch.tensor([o.command for o in observations], dtype=torch.long),
+        )
+        masks = torch.sigmoid(out.mask_logits[-1]).numpy()
+        return [
+            Plan(
+                out.traj[k].numpy().astype(np.float64),
+                info={"alpha": float(out.alpha[k]), "map_masks": masks[k]},
+            )
+            for k in range(len(observations))
+        ]
+
+
+def make(fusion: str, name: str):
+    def factory(**kwargs) -> MapPolicy:
+        return MapPolicy(fusion=fusion, name=name, **kwargs)
+
+    factory.__doc__ = f"The shipped small {name} checkpoint."
+    return factory
+
+
+map_policy = make("adaptive", "map")
+map_no_pom = make("no_pom", "map-no-pom")
+map_no_ep = make("no_ep", "map-no-ep")
+univ2x_head = make("univ2x", "univ2x-head")

@@ -1,0 +1,176 @@
+"""Training MAP on collected expert samples (``map-sim train``).
+
+Seeded, resumable from the checkpoint it writes after every epoch, validation L2 and map IoU
+reported per epoch. Reached from the CLI through the ``map_sim.trainers`` entry point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from map_sim.dataset import SampleSet
+from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
+from policies.map.config import get_config
+from policies.map.losses import map_targets, total_loss
+from policies.map.model import MapNet
+
+TENSOR_FIELDS = ("ego_status", "future_xy", "future_yaw", "obstacles")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 12
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    threads: int = 2
+    grad_clip: float = 1.0
+
+
+def learning_rate(peak: float, step: int, total: int, warmup: float = 0.05) -> float:
+    """Linear warm-up over the first 5 % of steps, then cosine decay to zero."""
+    w = max(1, int(warmup * total))
+    if step < w:
+        return peak * (step + 1) / w
+    return 0.5 * peak * (1 + math.cos(math.pi * min(1.0, (step - w) / max(1, total - w))))
+
+
+def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """numpy batch from SampleSet.batch -> tensors the model and losses take."""
+    out = {k: torch.from_numpy(np.ascontiguousarray(batch[k])).float() for k in TENSOR_FIELDS}
+    out["bev"] = torch.from_numpy(batch["bev"]).float()
+    out["masks"] = torch.from_numpy(batch["masks"])
+    out["command"] = torch.from_numpy(batch["command"]).long()
+    out["future_valid"] = torch.from_numpy(batch["future_valid"]).bool()
+    out["obstacles_valid"] = torch.from_numpy(batch["obstacles_valid"]).bool()
+    return out
+
+
+@torch.no_grad()
+def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
+    """Open-loop validation: L2 (m) per future step and averaged, ADE, map IoU per class."""
+    model.eval()
+    sq_err = np.zeros(model.cfg.future_steps)
+    counts = np.zeros(model.cfg.future_steps)
+    inter = np.zeros(model.cfg.map_classes)
+    union = np.zeros(model.cfg.map_classes)
+    for start in range(0, len(data), batch_size):
+        b = to_torch(data.batch(np.arange(start, min(start + batch_size, len(data)))))
+        out = model(b["bev"], b["ego_status"], b["command"])
+        err = torch.linalg.norm(out.traj - b["future_xy"], dim=-1)  # (B, T)
+        valid = b["future_valid"]
+        sq_err += (err * valid).sum(0).numpy()
+        counts += valid.sum(0).numpy()
+        soft, _ = map_targets(b["masks"], out.mask_logits[-1].shape[-1])
+        pred, gt = torch.sigmoid(out.mask_logits[-1]) > 0.5, soft > 0.5
+        inter += (pred & gt).sum((0, 2, 3)).numpy()
+        union += (pred | gt).sum((0, 2, 3)).numpy()
+    l2 = sq_err / np.maximum(counts, 1)
+    iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+    return {
+        "samples": len(data),
+        "l2_per_step_m": l2.round(4).tolist(),
+        "l2_avg_m": float(l2.mean()),
+        "l2_at_s": {f"{(k + 1) * 0.5:.1f}": float(l2[k]) for k in (1, 3, 5, 7, 9)},
+        "map_iou": [None if math.isnan(x) else float(x) for x in iou],
+        "map_miou": float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan"),
+    }
+
+
+def train(
+    data_dir: Path,
+    config_name: str,
+    out: Path,
+    fusion: str = "adaptive",
+    cfg: TrainConfig = TrainConfig(),
+    resume: bool = False,
+    on_step: Callable[[int, int, float], None] | None = None,
+    on_epoch: Callable[[int, dict], None] | None = None,
+) -> dict:
+    """Train from scratch (or resume from ``out``) and return the final validation metrics."""
+    torch.set_num_threads(cfg.threads)
+    train_set, val_set = SampleSet.open(data_dir, "train"), SampleSet.open(data_dir, "val")
+    if len(train_set) == 0 or len(val_set) == 0:
+        raise ValueError(f"{data_dir}: need training and validation episodes (seed % 10 == 9 is validation)")
+    model_cfg = get_config(config_name, fusion)
+    meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
+    if meta_grid["size"] != model_cfg.bev_size or len(meta_channels) != model_cfg.bev_channels:
+        raise ValueError(
+            f"{data_dir}/meta.json: grid {meta_grid['size']} px with {len(meta_channels)} channels, "
+            f"config {config_name!r} expects {model_cfg.bev_size} px with {model_cfg.bev_channels}"
+        )
+    resolution = float(meta_grid["resolution"])
+
+    torch.manual_seed(cfg.seed)
+    model = MapNet(model_cfg)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
+    total_steps = cfg.epochs * steps_per_epoch
+    start_epoch, history, elapsed = 0, [], 0.0
+    if resume and Path(out).exists():
+        state = load_training_state(out)
+        if state is None:
+            raise FileNotFoundError(f"{out}.state.pt: no training state to resume from")
+        model, _ = load_checkpoint(out)
+        if model.cfg != model_cfg:
+            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion")
+        optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        optimizer.load_state_dict(state["optimizer"])
+        start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])
+
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.perf_counter()
+        model.train()
+        order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train_set))
+        running = 0.0
+        for step in range(steps_per_epoch):
+            b = to_torch(train_set.batch(np.sort(order[step * cfg.batch_size : (step + 1) * cfg.batch_size])))
+            out_ = model(b["bev"], b["ego_status"], b["command"])
+            terms = total_loss(out_, b, model_cfg.loss, resolution)
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(cfg.lr, epoch * steps_per_epoch + step, total_steps)
+            optimizer.zero_grad(set_to_none=True)
+            terms["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            optimizer.step()
+            loss = float(terms["loss"].detach())
+            running += loss
+            if on_step:
+                on_step(epoch, step, loss)
+        val = evaluate(model, val_set)
+        elapsed += time.perf_counter() - t0
+        record = {"epoch": epoch + 1, "train_loss": running / steps_per_epoch, "elapsed_s": elapsed, **val}
+        history.append(record)
+        info = {
+            "data": str(data_dir),
+            "train_samples": len(train_set),
+            "val_samples": len(val_set),
+            "train_config": dataclasses.asdict(cfg),
+            "history": history,
+        }
+        save_checkpoint(out, model, info)
+        save_training_state(
+            out,
+            {
+                "optimizer": optimizer.state_dict(),
+                "epoch": epoch + 1,
+                "history": history,
+                "elapsed_s": elapsed,
+            },
+        )
+        if on_epoch:
+            on_epoch(epoch + 1, record)
+    return history[-1] if history else {}
+
+
+def train_command(data_dir: Path, config_name: str, out: Path, *, fusion: str, resume: bool, on_step=None, on_epoch=None, **hyper) -> dict:
+    """The ``map_sim.trainers`` entry point: plain keyword hyper-parameters (TrainConfig fields)."""
+    return train(data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch)

@@ -1,0 +1,109 @@
+"""map-sim collect -> SampleSet -> training -> checkpoint, on a two-episode dataset."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from map_sim.dataset import FIELDS, SampleSet, collect
+from policies.map.checkpoint import load_checkpoint, read_metadata, save_checkpoint
+from policies.map.config import get_config
+from policies.map.model import MapNet
+from policies.map.train import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data") / "ds"
+    collect("intersection", 2, 8, root)  # seed 8 trains, seed 9 validates
+    return root
+
+
+def test_layout_split_and_fields(dataset):
+    meta = json.loads((dataset / "meta.json").read_text())
+    assert meta["scenario"] == "intersection-v1" and meta["seeds"] == [8, 9] and meta["fields"] == list(FIELDS)
+    train_set, val_set, everything = (SampleSet.open(dataset, s) for s in ("train", "val", None))
+    assert len(train_set) + len(val_set) == len(everything) > 0
+    b = val_set.batch(np.arange(min(4, len(val_set))))
+    assert set(b["episode_seed"]) == {9}
+    assert b["bev"].shape[1:] == (5, 200, 200) and set(np.unique(b["bev"])) <= {0, 1}
+    assert b["masks"].shape[1:] == (4, 200, 200) and b["masks"][:, 0, 100, 100].all()  # ego on road
+    assert b["future_xy"].shape[1:] == (10, 2) and b["obstacles"].shape[1:3] == (10, 16)
+
+
+def test_future_is_the_driven_path_in_the_ego_frame(dataset):
+    b = SampleSet.open(dataset).batch(np.arange(3))
+    fut, valid = b["future_xy"], b["future_valid"]
+    assert valid[0].all()
+    # Moving forward: x grows along the horizon, and the first waypoint is speed × 0.5 s away.
+    assert (np.diff(fut[0, :, 0]) >= -1e-6).all()
+    assert np.linalg.norm(fut[0, 0]) == pytest.approx(b["ego_status"][0, 0] * 0.5, rel=0.15)
+
+
+def test_collection_is_deterministic_by_seed(dataset, tmp_path):
+    collect("intersection", 1, 8, tmp_path / "again")
+    a, b = SampleSet.open(dataset, "train"), SampleSet.open(tmp_path / "again")
+    idx = np.arange(len(b))
+    x, y = a.batch(idx), b.batch(idx)
+    assert all(np.array_equal(x[k], y[k]) for k in ("bev", "masks", "future_xy", "obstacles"))
+
+
+def test_collect_refuses_an_existing_dataset(dataset):
+    with pytest.raises(FileExistsError, match="meta.json exists"):
+        collect("intersection", 1, 0, dataset)
+
+
+def test_open_errors_name_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="meta.json: not a collected dataset"):
+        SampleSet.open(tmp_path)
+    (tmp_path / "meta.json").write_text("{")
+    with pytest.raises(ValueError, match="meta.json: malformed"):
+        SampleSet.open(tmp_path)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = MapNet(get_config("small", "no_ep"))
+    path = tmp_path / "m.safetensors"
+    save_checkpoint(path, model, {"note": "x"})
+    loaded, info = load_checkpoint(path)
+    assert info == {"note": "x"} and loaded.cfg == model.cfg
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), loaded.state_dict().values()))
+    (tmp_path / "bad.safetensors").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="bad.safetensors: not a safetensors checkpoint"):
+        read_metadata(tmp_path / "bad.safetensors")
+
+
+def test_training_is_seeded_and_resumes_exactly(dataset, tmp_path):
+    cfg = TrainConfig(epochs=2, batch_size=16, seed=3, threads=1)
+    straight = train(dataset, "small", tmp_path / "a.safetensors", cfg=cfg)
+    once = TrainConfig(epochs=2, batch_size=16, seed=3, threads=1)
+    with pytest.raises(_Stop):  # interrupted after its first epoch's checkpoint
+        train(dataset, "small", tmp_path / "b.safetensors", cfg=once, on_epoch=lambda e, r: _stop_after_first(e))
+    resumed = train(dataset, "small", tmp_path / "b.safetensors", cfg=once, resume=True)
+    assert resumed["l2_avg_m"] == pytest.approx(straight["l2_avg_m"], rel=1e-6)
+    a, _ = load_checkpoint(tmp_path / "a.safetensors")
+    b, info = load_checkpoint(tmp_path / "b.safetensors")
+    assert all(torch.allclose(x, y, atol=1e-6) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert [h["epoch"] for h in info["history"]] == [1, 2] and "map_miou" in info["history"][-1]
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after_first(epoch):
+    if epoch == 1:
+        raise _Stop
+
+
+def test_grid_mismatch_is_a_one_line_error(dataset, tmp_path, monkeypatch):
+    import dataclasses
+
+    from policies.map import train as train_mod
+
+    original = train_mod.get_config
+    monkeypatch.setattr(train_mod, "get_config", lambda n, f: dataclasses.replace(original(n, f), bev_channels=7))
+    with pytest.raises(ValueError, match="meta.json: grid 200 px with 5 channels, config 'small' expects 200 px with 7"):
+        train(dataset, "small", tmp_path / "c.safetensors", cfg=TrainConfig(epochs=1, threads=1))

@@ -1,0 +1,119 @@
+"""MAP losses: exact rotated-box overlap, masks and the training objective."""
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from policies.map.config import LossWeights, get_config
+from policies.map.losses import (
+    ade_loss,
+    box_corners,
+    collision_loss,
+    convex_intersection_area,
+    points_in_boxes,
+    total_loss,
+    undrivable,
+)
+from policies.map.model import MapNet
+
+f = st.floats(-4, 4, allow_nan=False)
+size = st.floats(0.5, 6, allow_nan=False)
+yaw = st.floats(-math.pi, math.pi, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(f, f, yaw, size, size, f, f, yaw, size, size)
+def test_intersection_area_matches_shapely(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2):
+    t = lambda *v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    a = box_corners(t(x1, y1), t(h1)[0], t(l1)[0], t(w1)[0])
+    b = box_corners(t(x2, y2), t(h2)[0], t(l2)[0], t(w2)[0])
+    want = shapely.Polygon(a.numpy()).intersection(shapely.Polygon(b.numpy())).area
+    assert float(convex_intersection_area(a, b)) == pytest.approx(want, abs=1e-4)
+
+
+def test_disjoint_boxes_give_zero_and_identical_boxes_their_area():
+    a = box_corners(torch.zeros(2), torch.tensor(0.2), torch.tensor(4.0), torch.tensor(2.0))
+    far = box_corners(torch.tensor([10.0, 0.0]), torch.tensor(1.0), torch.tensor(4.0), torch.tensor(2.0))
+    assert float(convex_intersection_area(a, far)) == 0.0
+    assert float(convex_intersection_area(a, a)) == pytest.approx(8.0, abs=1e-4)
+
+
+def test_area_gradient_pushes_boxes_apart():
+    xy = torch.tensor([1.0, 0.5], requires_grad=True)
+    a = box_corners(torch.zeros(2), torch.tensor(0.0), torch.tensor(4.0), torch.tensor(2.0))
+    b = box_corners(xy, torch.tensor(0.0), torch.tensor(4.0), torch.tensor(2.0))
+    convex_intersection_area(a, b).backward()
+    assert xy.grad[0] < 0 and xy.grad[1] < 0  # overlap shrinks as b moves away (+x, +y)
+
+
+def _batch(b=2, t=10, k=3):
+    g = torch.Generator().manual_seed(0)
+    return {
+        "future_xy": torch.cumsum(torch.rand(b, t, 2, generator=g), 1),
+        "future_yaw": torch.zeros(b, t),
+        "future_valid": torch.ones(b, t, dtype=torch.bool),
+        "obstacles": torch.tensor([30.0, 30.0, 0.0, 5.0, 2.0]).expand(b, t, k, 5).clone(),
+        "obstacles_valid": torch.ones(b, t, k, dtype=torch.bool),
+        "masks": torch.ones(b, 4, 200, 200, dtype=torch.uint8),
+        "bev": (torch.rand(b, 5, 200, 200, generator=g) > 0.9).float(),
+        "ego_status": torch.randn(b, 5, generator=g),
+        "command": torch.tensor([0, 2])[:b],
+    }
+
+
+def test_collision_loss_counts_masked_overlap_only():
+    batch = _batch(b=1, t=2, k=1)
+    traj = torch.zeros(1, 2, 2)
+    batch["obstacles"][0, :, 0, :2] = torch.tensor([1.0, 0.0])  # overlaps the ego box by 4 × 2
+    loss = collision_loss(traj, batch["future_yaw"], batch["future_valid"], batch["obstacles"], batch["obstacles_valid"])
+    assert float(loss) == pytest.approx(2 * 4.0 * 2.0, abs=1e-4)
+    batch["future_valid"][0, 1] = False
+    batch["obstacles_valid"][0, 0, 0] = False
+    loss = collision_loss(traj, batch["future_yaw"], batch["future_valid"], batch["obstacles"], batch["obstacles_valid"])
+    assert float(loss) == 0.0
+
+
+def test_ade_uses_the_validity_mask():
+    gt = torch.zeros(1, 4, 2)
+    pred = torch.tensor([[[3.0, 4.0], [0, 0], [0, 0], [100.0, 0]]])
+    valid = torch.tensor([[True, True, True, False]])
+    assert float(ade_loss(pred, gt, valid)) == pytest.approx(5.0 / 3)
+
+
+def test_indicator_helpers():
+    obstacles = torch.tensor([[[[10.0, 0.0, 0.0, 4.0, 2.0]]]])
+    inside = points_in_boxes(torch.tensor([[[10.5, 0.5]]]), obstacles, torch.ones(1, 1, 1, dtype=torch.bool))
+    outside = points_in_boxes(torch.tensor([[[13.0, 0.0]]]), obstacles, torch.ones(1, 1, 1, dtype=torch.bool))
+    assert inside.item() and not outside.item()
+    drivable = torch.zeros(1, 200, 200)
+    drivable[0, :100] = 1  # everything ahead of the ego is road
+    assert undrivable(torch.tensor([[[10.0, 0.0], [-10.0, 0.0], [80.0, 0.0]]]), drivable, 0.512).tolist() == [[False, True, True]]
+
+
+def test_overfitting_a_tiny_batch_drives_the_loss_down():
+    torch.manual_seed(0)
+    model = MapNet(get_config("small"))
+    batch = _batch()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(40):
+        terms = total_loss(model(batch["bev"], batch["ego_status"], batch["command"]), batch, LossWeights(), 0.512)
+        opt.zero_grad()
+        terms["loss"].backward()
+        opt.step()
+        losses.append(float(terms["ade"].detach()))
+    assert losses[-1] < 0.3 * losses[0]
+
+
+def test_total_loss_has_every_term():
+    torch.manual_seed(0)
+    batch = _batch()
+    terms = total_loss(MapNet(get_config("small"))(batch["bev"], batch["ego_status"], batch["command"]), batch, LossWeights(), 0.512)
+    assert {"map", "ade", "collision", "adaptive", "adaptive_l2", "adaptive_col", "adaptive_off", "loss"} <= set(terms)
+    assert all(torch.isfinite(v) for v in terms.values())
+    assert not terms["adaptive_col"].requires_grad and not terms["adaptive_off"].requires_grad

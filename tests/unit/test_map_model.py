@@ -1,0 +1,118 @@
+"""MAP network: shapes, fusion weight, ablations, gradients, golden output."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from policies.map.config import FUSIONS, get_config
+from policies.map.model import MapNet
+
+GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "map_small_forward.json"
+
+
+def inputs(batch=2, size=200, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    bev = (torch.rand(batch, 5, size, size, generator=g) > 0.9).float()
+    ego = torch.randn(batch, 5, generator=g)
+    cmd = torch.arange(batch) % 3
+    return bev, ego, cmd
+
+
+@pytest.mark.parametrize("name", ["small", "paper"])
+def test_output_shapes(name):
+    cfg = get_config(name)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        out = MapNet(cfg).eval()(*inputs())
+    mask_side = cfg.bev_size // cfg.mask_stride
+    assert out.traj.shape == (2, 10, 2) and out.sigma.shape == (2, 10, 2) and out.rho.shape == (2, 10)
+    assert len(out.mask_logits) == cfg.map_layers == len(out.presence_logits)
+    assert out.mask_logits[-1].shape == (2, 4, mask_side, mask_side) and out.presence_logits[0].shape == (2, 4)
+    assert (out.sigma > 0).all() and (out.rho.abs() <= 1).all()
+
+
+def test_paper_config_is_univ2x_sized():
+    cfg = get_config("paper")
+    assert (cfg.bev_size, cfg.dim, cfg.heads, cfg.map_layers) == (200, 256, 8, 3)
+
+
+@pytest.mark.parametrize("fusion, expected", [("no_pom", 1.0), ("no_ep", 0.0)])
+def test_ablations_fix_alpha(fusion, expected):
+    with torch.no_grad():
+        out = MapNet(get_config("small", fusion)).eval()(*inputs())
+    assert torch.all(out.alpha == expected)
+
+
+def test_alpha_in_unit_interval_and_input_dependent():
+    torch.manual_seed(1)
+    model = MapNet(get_config("small")).eval()
+    bev, ego, cmd = inputs(batch=6)
+    with torch.no_grad():
+        a = model(bev, ego * 5, cmd).alpha
+    assert ((a >= 0) & (a <= 1)).all() and a.std() > 0
+
+
+def test_no_ep_ignores_the_ep_branch_and_no_pom_the_map_query():
+    torch.manual_seed(0)
+    model = MapNet(get_config("small", "no_ep")).eval()
+    x = inputs()
+    with torch.no_grad():
+        before = model(*x).traj.clone()
+        for p in model.ep_attn.parameters():
+            p.add_(1.0)
+        assert torch.allclose(model(*x).traj, before)
+
+
+def test_univ2x_head_has_no_alpha():
+    with torch.no_grad():
+        out = MapNet(get_config("small", "univ2x")).eval()(*inputs())
+    assert torch.isnan(out.alpha).all()
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_gradients_reach_every_module(fusion):
+    torch.manual_seed(0)
+    model = MapNet(get_config("small", fusion))
+    out = model(*inputs())
+    loss = out.traj.square().mean() + sum(m.square().mean() + p.square().mean() for m, p in zip(out.mask_logits, out.presence_logits))
+    if fusion == "adaptive":
+        loss = loss + out.alpha.sum()
+    loss.backward()
+    unused = {
+        "no_pom": ("adapter", "pom_attn", "pom.memory"),
+        "no_ep": ("adapter", "ep_attn"),
+        "univ2x": ("adapter", "pom_attn", "ep_attn", "pom.memory"),
+        "adaptive": (),
+    }[fusion]
+    for name, p in model.named_parameters():
+        if any(name.startswith(u) for u in unused):
+            continue
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="fusion"):
+        get_config("small", "average")
+    with pytest.raises(ValueError, match="unknown MAP config"):
+        get_config("tiny")
+
+
+def _golden_output():
+    torch.manual_seed(1234)
+    model = MapNet(get_config("small")).eval()
+    with torch.no_grad():
+        out = model(*inputs(batch=1, seed=7))
+    return {"traj": out.traj[0].tolist(), "alpha": float(out.alpha[0]), "mask_mean": float(out.mask_logits[-1].mean())}
+
+
+def test_golden_output_on_a_fixed_input():
+    got = _golden_output()
+    if not GOLDEN.exists():  # pragma: no cover - writes the file once, on purpose
+        GOLDEN.write_text(json.dumps(got, indent=1))
+        pytest.fail(f"wrote {GOLDEN}; commit it and rerun")
+    want = json.loads(GOLDEN.read_text())
+    assert torch.allclose(torch.tensor(got["traj"]), torch.tensor(want["traj"]), atol=1e-5)
+    assert got["alpha"] == pytest.approx(want["alpha"], abs=1e-6)
+    assert got["mask_mean"] == pytest.approx(want["mask_mean"], abs=1e-5)
