@@ -1,0 +1,85 @@
+"""MAP inference latency (small and paper configs, batch 1 and 32) and training throughput.
+
+Latency is the wall time of one forward pass (torch, CPU threads as given), p50 and p95 over
+repeated calls on random BEV rasters; throughput is training samples per second (forward,
+all losses, backward, optimiser step) at batch 32.
+
+    python benchmarks/bench_map.py [--threads 2] [--repeats 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from policies.map.config import LossWeights, get_config
+from policies.map.losses import total_loss
+from policies.map.model import MapNet
+
+
+def random_batch(batch: int, size: int = 200) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    t = torch.arange(1, 11).float() * 0.5
+    return {
+        "bev": (torch.rand(batch, 5, size, size, generator=g) > 0.9).float(),
+        "ego_status": torch.randn(batch, 5, generator=g),
+        "command": torch.randint(0, 3, (batch,), generator=g),
+        "future_xy": torch.stack([5 * t, 0 * t], -1).expand(batch, 10, 2).clone(),
+        "future_yaw": torch.zeros(batch, 10),
+        "future_valid": torch.ones(batch, 10, dtype=torch.bool),
+        "obstacles": torch.tensor([20.0, 3.0, 0.0, 5.0, 2.0]).expand(batch, 10, 16, 5).clone(),
+        "obstacles_valid": torch.ones(batch, 10, 16, dtype=torch.bool),
+        "masks": (torch.rand(batch, 4, size, size, generator=g) > 0.5).to(torch.uint8),
+    }
+
+
+def latency(model: MapNet, batch: int, repeats: int) -> tuple[float, float]:
+    b = random_batch(batch)
+    with torch.no_grad():
+        model(b["bev"], b["ego_status"], b["command"])  # warm-up
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            model(b["bev"], b["ego_status"], b["command"])
+            times.append(time.perf_counter() - t)
+    return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 95) * 1e3)
+
+
+def training_rate(model: MapNet, batch: int, steps: int) -> float:
+    b = random_batch(batch)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    model.train()
+    t = time.perf_counter()
+    for _ in range(steps):
+        loss = total_loss(model(b["bev"], b["ego_status"], b["command"]), b, LossWeights(), 0.512)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return batch * steps / (time.perf_counter() - t)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} CPU threads")
+    for name in ("small", "paper"):
+        torch.manual_seed(0)
+        model = MapNet(get_config(name)).eval()
+        params = sum(p.numel() for p in model.parameters())
+        for batch in (1, 32):
+            reps = args.repeats if (name, batch) != ("paper", 32) else max(3, args.repeats // 10)
+            p50, p95 = latency(model, batch, reps)
+            print(f"{name:5s} ({params / 1e6:.2f} M params) batch {batch:2d}: p50 {p50:8.1f} ms  p95 {p95:8.1f} ms  "
+                  f"({p50 / batch:.1f} ms/frame)")
+    torch.manual_seed(0)
+    print(f"small training: {training_rate(MapNet(get_config('small')), 32, 10):.1f} samples/s at batch 32")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,208 @@
+"""Simulator episodes written as V2X-Seq-SPD replays (``map-sim export-spd``).
+
+Each episode becomes one sequence of 10 Hz vehicle-side frames with calibs, LiDAR-frame
+labels with track ids, cooperative rows and labels, and one HD map per road map. Realism the
+reader must cope with: world coordinates with a UTM-like offset, a LiDAR rotated 90° against
+the NovAtel (so the heading must come from the composite pose), microsecond timestamps with
+jitter, and the occasional dropped frame.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import shapely
+
+from map_sim.dair.format import point_text, yaw_of
+from map_sim.geometry import wrap_angle
+from map_sim.types import EpisodeLog, RoadMap
+
+WORLD_OFFSET = np.array([450000.0, 4400000.0])
+LIDAR_HEIGHT = 1.6
+BOX_HEIGHT = 1.6
+TIMESTAMP_JITTER_S = 0.004
+DROP_PROBABILITY = 0.02
+# LiDAR -> NovAtel: the LiDAR's x axis is the NovAtel's y axis, 1.2 m above and 0.3 m ahead.
+LIDAR_TO_NOVATEL = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.3], [0.0, 0.0, 1.0, 1.2], [0, 0, 0, 1.0]])
+
+
+def pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0, x], [s, c, 0, y], [0, 0, 1, z], [0, 0, 0, 1.0]])
+
+
+def _calib(t: np.ndarray) -> dict:
+    return {"rotation": t[:3, :3].tolist(), "translation": [[float(v)] for v in t[:3, 3]]}
+
+
+def _write(path: Path, data: object) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+
+
+def map_json(road_map: RoadMap) -> dict:
+    """LANE / JUNCTION / CROSSWALK / STOPLINE in world coordinates (offset applied).
+
+    Lane boundaries are the centreline offset by half the width along its normals; the parts
+    of the drivable area no lane covers (joints between lanes) are JUNCTION polygons, so the
+    union the scorer builds equals the simulator's drivable area.
+    """
+    lanes, starts = {}, {}
+    for lane in road_map.lanes:
+        starts.setdefault(lane.id.split("->")[0], []).append(lane.id)
+    for lane in road_map.lanes:
+        c = lane.centreline
+        d = np.gradient(c, axis=0)
+        normal = np.stack([-d[:, 1], d[:, 0]], -1) / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        left, right = c + normal * lane.width / 2, c - normal * lane.width / 2
+        end_node = lane.id.split("->")[1].split(":")[0]
+        lanes[lane.id] = {
+            "lane_type": "CITY_DRIVING",
+            "turn_direction": "NONE",
+            "is_intersection": False,
+            "speed_limit": lane.speed_limit,
+            "predecessors": [o.id for o in road_map.lanes if o.id.split("->")[1].split(":")[0] == lane.id.split("->")[0]],
+            "successors": starts.get(end_node, []),
+            "centerline": [point_text(*(p + WORLD_OFFSET)) for p in c],
+            "left_boundary": [point_text(*(p + WORLD_OFFSET)) for p in left],
+            "right_boundary": [point_text(*(p + WORLD_OFFSET)) for p in right],
+        }
+    covered = shapely.union_all([lane.polygon for lane in road_map.lanes])
+    rest = road_map.drivable.difference(covered)
+    junctions = {}
+    for k, piece in enumerate(getattr(rest, "geoms", [rest])):
+        if isinstance(piece, shapely.Polygon) and piece.area > 0.05:
+            pts = np.asarray(piece.buffer(0.05).exterior.coords)[:-1]
+            junctions[f"J{k}"] = {"polygon": [point_text(*(p + WORLD_OFFSET)) for p in pts]}
+    return {"LANE": lanes, "JUNCTION": junctions, "CROSSWALK": {}, "STOPLINE": {}}
+
+
+class SpdWriter:
+    """Writes episodes into an SPD root, numbering frames and sequences consecutively."""
+
+    def __init__(self, root: Path, seed: int = 0) -> None:
+        self.root = Path(root)
+        if (self.root / "cooperative" / "data_info.json").exists():
+            raise FileExistsError(f"{self.root / 'cooperative/data_info.json'} exists: export into a new --out directory")
+        self.vehicle_rows: list[dict] = []
+        self.coop_rows: list[dict] = []
+        self.next_frame = 0
+        self.maps: set[str] = set()
+        self.rng = np.random.default_rng([seed, 0x5D])
+
+    def add_episode(self, log: EpisodeLog) -> str:
+        """Write one episode as the next sequence; returns its sequence id."""
+        side = self.root / "vehicle-side"
+        seq = f"{len({r['sequence_id'] for r in self.vehicle_rows}):04d}"
+        map_name = "sim_" + log.context.road_map.map_id.replace(":", "_")
+        if map_name not in self.maps:
+            _write(self.root / "maps" / f"{map_name}.json", map_json(log.context.road_map))
+            self.maps.add(map_name)
+        ids = np.arange(self.next_frame, self.next_frame + len(log.frames))
+        self.next_frame += len(log.frames)
+        keep = self.rng.random(len(ids)) >= DROP_PROBABILITY
+        keep[0] = True
+        jitter = np.clip(self.rng.normal(0.0, TIMESTAMP_JITTER_S, len(ids)), -0.02, 0.02)
+        stamps = np.round((1.6e9 + log.times + jitter) * 1e6).astype(np.int64)
+        rows = []
+        for k, frame in enumerate(log.frames):
+            if not keep[k]:
+                continue  # a dropped frame: its id is used up, nothing is written
+            fid = f"{ids[k]:06d}"
+            e = frame.world.ego
+            xy = np.array([e.x, e.y]) + WORLD_OFFSET
+            world_lidar = pose(xy[0], xy[1], LIDAR_HEIGHT, e.heading)
+            _write(side / "calib" / "novatel_to_world" / f"{fid}.json", _calib(world_lidar @ np.linalg.inv(LIDAR_TO_NOVATEL)))
+            _write(side / "calib" / "lidar_to_novatel" / f"{fid}.json", {"transform": _calib(LIDAR_TO_NOVATEL)})
+            labels = self._labels(frame.world.agents, world_lidar)
+            _write(side / "label" / "lidar" / f"{fid}.json", labels)
+            _write(
+                self.root / "cooperative" / "label" / f"{fid}.json",
+                [{**b, "from_side": "veh", "veh_frame_id": fid, "inf_frame_id": "", "veh_track_id": b["track_id"]} for b in labels],
+            )
+            rows.append(
+                {
+                    "image_path": f"image/{fid}.jpg",
+                    "pointcloud_path": f"velodyne/{fid}.pcd",
+                    "calib_camera_intrinsic_path": f"calib/camera_intrinsic/{fid}.json",
+                    "calib_lidar_to_camera_path": f"calib/lidar_to_camera/{fid}.json",
+                    "calib_lidar_to_novatel_path": f"calib/lidar_to_novatel/{fid}.json",
+                    "calib_novatel_to_world_path": f"calib/novatel_to_world/{fid}.json",
+                    "label_camera_std_path": f"label/camera/{fid}.json",
+                    "label_lidar_std_path": f"label/lidar/{fid}.json",
+                    "intersection_loc": map_name,
+                    "image_timestamp": str(stamps[k]),
+                    "pointcloud_timestamp": str(stamps[k]),
+                    "frame_id": fid,
+                    "sequence_id": seq,
+                }
+            )
+        for r in rows:
+            r.update(start_frame_id=rows[0]["frame_id"], end_frame_id=rows[-1]["frame_id"], num_frames=len(rows))
+            self.coop_rows.append(
+                {
+                    "vehicle_frame": r["frame_id"],
+                    "infrastructure_frame": "",
+                    "vehicle_sequence": seq,
+                    "infrastructure_sequence": "",
+                    "system_error_offset": "",
+                }
+            )
+        self.vehicle_rows += rows
+        return seq
+
+    @staticmethod
+    def _labels(agents, world_lidar: np.ndarray) -> list[dict]:
+        inv = np.linalg.inv(world_lidar)
+        out = []
+        for k in np.flatnonzero(agents.valid):
+            p = inv @ np.array([*(agents.xy[k] + WORLD_OFFSET), BOX_HEIGHT / 2, 1.0])
+            yaw = float(wrap_angle(agents.heading[k] - yaw_of(world_lidar)))
+            out.append(
+                {
+                    "token": f"{int(agents.ids[k]):06d}",
+                    "type": "Car",
+                    "track_id": f"{int(agents.ids[k]):06d}",
+                    "truncated_state": 0,
+                    "occluded_state": 0,
+                    "alpha": 0.0,
+                    "2d_box": {"xmin": 0.0, "ymin": 0.0, "xmax": 0.0, "ymax": 0.0},
+                    "3d_dimensions": {"h": BOX_HEIGHT, "w": float(agents.width[k]), "l": float(agents.length[k])},
+                    "3d_location": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
+                    "rotation": yaw,
+                }
+            )
+        return out
+
+    def close(self) -> None:
+        _write(self.root / "vehicle-side" / "data_info.json", self.vehicle_rows)
+        _write(self.root / "cooperative" / "data_info.json", self.coop_rows)
+        _write(self.root / "infrastructure-side" / "data_info.json", [])
+
+
+def export_spd(
+    scenario: str, episodes: int, seed: int, out: Path, on_episode: Callable[[int], None] | None = None
+) -> dict:
+    """Run the expert for ``episodes`` seeds and write them to ``out`` as SPD replays."""
+    from map_sim.policy import make_policy
+    from map_sim.rollout import ClosedLoop, run_episode
+    from map_sim.scenarios import get_scenario
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    spec = get_scenario(scenario)
+    writer = SpdWriter(out, seed)
+    loop, expert = ClosedLoop(spec), make_policy("expert")
+    sequences = []
+    try:
+        for s in range(seed, seed + episodes):
+            sequences.append(writer.add_episode(run_episode(spec, expert, s, loop=loop)))
+            if on_episode:
+                on_episode(s)
+    finally:
+        writer.close()
+        loop.close()
+    return {"scenario": spec.id, "sequences": sequences, "frames": len(writer.vehicle_rows)}

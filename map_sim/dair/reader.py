@@ -1,0 +1,224 @@
+"""Reading a V2X-Seq-SPD root into 2 Hz planning samples.
+
+Everything malformed raises SpdFormatError (``FILE: FIELD: problem``); with ``skip_bad`` the
+frame (or sequence) concerned is left out and recorded in ``SpdReplays.skipped`` instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from map_sim.metrics.open_loop import VEHICLE_TYPES
+from map_sim.dair.format import (
+    SpdFormatError,
+    load_json,
+    parse_points,
+    read_transform,
+    resolve,
+    yaw_of,
+)
+
+SAMPLE_BIN = 5  # 10 Hz frames -> 2 Hz samples: the first existing frame of each 5 ids
+VEHICLE_TYPES_SET = frozenset(VEHICLE_TYPES)
+
+
+@dataclass(frozen=True)
+class Box:
+    """A labelled object in the LiDAR frame of its frame: centre (x, y) m, yaw rad, size m."""
+
+    type: str
+    track_id: str
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One vehicle-side frame: id, sequence, timestamp (s), LiDAR pose in world (4 × 4), the
+    cooperative labels in its LiDAR frame and its map name."""
+
+    frame_id: str
+    sequence: str
+    timestamp: float
+    world_lidar: np.ndarray
+    boxes: tuple[Box, ...]
+    map_name: str
+
+    @property
+    def yaw(self) -> float:
+        return yaw_of(self.world_lidar)
+
+
+@dataclass(frozen=True)
+class HdMap:
+    """Map polygons in world coordinates: lanes (left boundary + reversed right), junctions,
+    crosswalks; lane boundaries as polylines."""
+
+    name: str
+    lane_polygons: tuple[np.ndarray, ...]
+    junctions: tuple[np.ndarray, ...]
+    crosswalks: tuple[np.ndarray, ...]
+    boundaries: tuple[np.ndarray, ...]
+
+    @property
+    def drivable_polygons(self) -> tuple[np.ndarray, ...]:
+        return self.lane_polygons + self.junctions + self.crosswalks
+
+
+@dataclass
+class SpdReplays:
+    """Per sequence, its 10 Hz frames (sorted by id) and the indices of its 2 Hz samples."""
+
+    root: Path
+    frames: dict[str, list[Frame]]
+    samples: dict[str, list[int]]
+    maps: dict[str, HdMap]
+    skipped: list[str] = field(default_factory=list)
+
+    def sample_frames(self) -> list[tuple[str, int]]:
+        """(sequence, index into its frames) of every sample, in sequence then time order."""
+        return [(seq, i) for seq in sorted(self.samples) for i in self.samples[seq]]
+
+
+def _box(row: object, path: Path, k: int) -> Box:
+    f = f"[{k}]"
+    if not isinstance(row, dict):
+        raise SpdFormatError(path, f, "expected a label object")
+    try:
+        dims, loc = row["3d_dimensions"], row["3d_location"]
+        return Box(
+            str(row["type"]),
+            str(row.get("track_id", "")),
+            float(loc["x"]),
+            float(loc["y"]),
+            float(row["rotation"]),
+            float(dims["l"]),
+            float(dims["w"]),
+        )
+    except KeyError as exc:
+        raise SpdFormatError(path, f"{f}.{exc.args[0]}", "missing") from None
+    except (TypeError, ValueError) as exc:
+        raise SpdFormatError(path, f, f"not numeric ({exc})") from None
+
+
+def read_map(path: Path) -> HdMap:
+    data = load_json(path)
+    if not isinstance(data, dict):
+        raise SpdFormatError(path, "(root)", "expected an object with LANE, JUNCTION, CROSSWALK")
+    lanes, bounds = [], []
+    for lane_id, lane in (data.get("LANE") or {}).items():
+        left = parse_points(lane.get("left_boundary"), path, f"LANE.{lane_id}.left_boundary")
+        right = parse_points(lane.get("right_boundary"), path, f"LANE.{lane_id}.right_boundary")
+        lanes.append(np.concatenate([left, right[::-1]]))
+        bounds += [left, right]
+    polys = {}
+    for key in ("JUNCTION", "CROSSWALK"):
+        polys[key] = tuple(
+            parse_points(item.get("polygon"), path, f"{key}.{item_id}.polygon")
+            for item_id, item in (data.get(key) or {}).items()
+        )
+    return HdMap(path.stem, tuple(lanes), polys["JUNCTION"], polys["CROSSWALK"], tuple(bounds))
+
+
+def read_spd(root: Path, sequences: list[str] | None = None, skip_bad: bool = False) -> SpdReplays:
+    """Read the vehicle-side and cooperative tables, poses, labels and maps under ``root``."""
+    root = Path(root)
+    coop_path = root / "cooperative" / "data_info.json"
+    veh_path = root / "vehicle-side" / "data_info.json"
+    coop, veh = load_json(coop_path), load_json(veh_path)
+    if not isinstance(coop, list):
+        raise SpdFormatError(coop_path, "(root)", "expected a list of frame pairs")
+    if not isinstance(veh, list):
+        raise SpdFormatError(veh_path, "(root)", "expected a list of frames")
+    by_id = {}
+    for k, row in enumerate(veh):
+        if not isinstance(row, dict) or "frame_id" not in row:
+            raise SpdFormatError(veh_path, f"[{k}].frame_id", "missing")
+        by_id[str(row["frame_id"])] = row
+    wanted = set(sequences) if sequences else None
+    skipped: list[str] = []
+    frames: dict[str, list[Frame]] = {}
+    side = root / "vehicle-side"
+    for k, pair in enumerate(coop):
+        try:
+            if not isinstance(pair, dict) or "vehicle_frame" not in pair:
+                raise SpdFormatError(coop_path, f"[{k}].vehicle_frame", "missing")
+            fid = str(pair["vehicle_frame"])
+            seq = str(pair.get("vehicle_sequence", by_id.get(fid, {}).get("sequence_id", "")))
+            if wanted is not None and seq not in wanted:
+                continue
+            if fid not in by_id:
+                raise SpdFormatError(veh_path, f"frame_id {fid}", "listed in cooperative/data_info.json but absent")
+            row = by_id[fid]
+            try:
+                stamp = int(row["pointcloud_timestamp"]) * 1e-6
+            except (KeyError, TypeError, ValueError):
+                raise SpdFormatError(veh_path, f"frame {fid}.pointcloud_timestamp", f"not an integer: {row.get('pointcloud_timestamp')!r}") from None
+            t_nw = read_transform(resolve(side, row.get("calib_novatel_to_world_path"), veh_path, f"frame {fid}.calib_novatel_to_world_path"), nested=False)
+            t_ln = read_transform(resolve(side, row.get("calib_lidar_to_novatel_path"), veh_path, f"frame {fid}.calib_lidar_to_novatel_path"), nested=True)
+            label_path = resolve(root / "cooperative", f"label/{fid}.json", coop_path, f"[{k}].vehicle_frame")
+            labels = load_json(label_path)
+            if not isinstance(labels, list):
+                raise SpdFormatError(label_path, "(root)", "expected a list of labels")
+            boxes = tuple(_box(b, label_path, j) for j, b in enumerate(labels))
+            frames.setdefault(seq, []).append(
+                Frame(fid, seq, stamp, t_nw @ t_ln, boxes, str(row.get("intersection_loc") or ""))
+            )
+        except SpdFormatError as exc:
+            if not skip_bad:
+                raise
+            skipped.append(str(exc))
+    if wanted:
+        for missing in sorted(wanted - set(frames)):
+            msg = f"{coop_path}: vehicle_sequence: sequence {missing} not present"
+            if not skip_bad:
+                raise SpdFormatError(coop_path, "vehicle_sequence", f"sequence {missing} not present")
+            skipped.append(msg)
+
+    samples: dict[str, list[int]] = {}
+    maps: dict[str, HdMap] = {}
+    for seq in sorted(frames):
+        seq_frames = sorted(frames[seq], key=lambda f: int(f.frame_id))
+        try:
+            stamps = np.array([f.timestamp for f in seq_frames])
+            bad = np.flatnonzero(np.diff(stamps) <= 0)
+            if len(bad):
+                f = seq_frames[bad[0] + 1]
+                raise SpdFormatError(veh_path, f"frame {f.frame_id}.pointcloud_timestamp", f"not after frame {seq_frames[bad[0]].frame_id}'s (sequence {seq})")
+            for name in {f.map_name for f in seq_frames if f.map_name} - set(maps):
+                maps[name] = read_map(resolve(root / "maps", f"{name}.json", veh_path, "intersection_loc"))
+        except SpdFormatError as exc:
+            if not skip_bad:
+                raise
+            skipped.append(f"{exc} (sequence {seq} skipped)")
+            continue
+        ids = np.array([int(f.frame_id) for f in seq_frames])
+        bins = (ids - ids[0]) // SAMPLE_BIN
+        first = np.flatnonzero(np.concatenate([[True], bins[1:] != bins[:-1]]))
+        frames[seq] = seq_frames
+        samples[seq] = first.tolist()
+    frames = {s: f for s, f in frames.items() if s in samples}
+    return SpdReplays(root, frames, samples, maps, skipped)
+
+
+def read_split(path: Path) -> list[str]:
+    """Sequence ids from a split file: a JSON list, or an object with a "val" (or
+    "sequences") list, as UniV2X's cooperative-split-data-spd.json."""
+    data = load_json(Path(path))
+    if isinstance(data, dict):
+        data = data.get("val", data.get("sequences"))
+    if not isinstance(data, list) or not all(isinstance(s, (str, int)) for s in data):
+        raise SpdFormatError(path, "val", "expected a list of sequence ids")
+    return [f"{int(s):04d}" if str(s).isdigit() else str(s) for s in data]
+
+
+def transform_points(t: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Apply a 4 × 4 transform to planar points (..., 2) (z = 0)."""
+    return xy @ t[:2, :2].T + t[:2, 3]
+

@@ -1,0 +1,169 @@
+"""Open-loop planning metrics with UniV2X parity (``shared/spec/openloop-dair-v2x.md``).
+
+All functions are vectorised over samples. Shapes: N samples, T = 10 future steps,
+grids G = 200 × 200 indexed [row = y, col = x]. Coordinates are the vehicle LiDAR frame of
+each sample (x forward, y left, m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+OCC_SIZE = 200
+OCC_RES = 0.5  # m per cell of the occupancy grid over x, y in [-50, 50]
+DRIVABLE_RES = 0.512  # m per cell of the drivable raster (102.4 m patch at 200 px)
+REPORT_STEPS = (4, 6, 8)  # 0-based indices of 2.5 s, 3.5 s, 4.5 s
+REPORT_NAMES = ("2.5s", "3.5s", "4.5s")
+FOOTPRINT_ROWS = np.arange(98, 102)  # 4.084 m × 1.85 m, 0.5 m forward, axis-aligned
+FOOTPRINT_COLS = np.arange(97, 105)
+VEHICLE_TYPES = ("Car", "Truck", "Van", "Bus", "Cyclist", "Motorcyclist", "Tricyclist", "Barrowlist")
+
+# MEIS @ CVPR 2025 Track 2 (as stated in the MAP paper): reference and range per measure.
+SCORE_REF = {"l2": 3.5, "col": 2.0, "off": 2.5}
+SCORE_RANGE = {"l2": 1.0, "col": 1.5, "off": 2.5}
+SCORE_WEIGHT = {"l2": 0.5, "col": 0.25, "off": 0.25}
+
+
+def challenge_score(l2_m: float, collision_pct: float, offroad_pct: float) -> float:
+    """Leaderboard score from the Avg L2 (m), collision rate (%) and off-road rate (%)."""
+    values = {"l2": l2_m, "col": collision_pct, "off": offroad_pct}
+    return float(sum(SCORE_WEIGHT[k] * (SCORE_REF[k] - v) / SCORE_RANGE[k] for k, v in values.items()))
+
+
+def l2_per_step(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """UniAD convention: (T,) mean over all N samples of the masked error at each step, m.
+
+    pred, gt (N, T, 2); mask (N, T). A masked step contributes 0 but still counts in N.
+    """
+    return np.sqrt((((pred - gt) ** 2).sum(-1)) * mask).mean(0)
+
+
+def l2_average_up_to(per_step: np.ndarray) -> np.ndarray:
+    """ST-P3/VAD convention: the mean of the per-step L2 up to and including each step."""
+    return np.cumsum(per_step) / np.arange(1, len(per_step) + 1)
+
+
+def footprint_cells(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (..., 4) and cols (..., 8) of the ego footprint at waypoints (..., 2), clipped."""
+    dy = np.floor(2 * points[..., 1]).astype(np.int64)
+    dx = np.floor(2 * points[..., 0]).astype(np.int64)
+    rows = np.clip(FOOTPRINT_ROWS + dy[..., None], 0, OCC_SIZE - 1)
+    cols = np.clip(FOOTPRINT_COLS + dx[..., None], 0, OCC_SIZE - 1)
+    return rows, cols
+
+
+def footprint_hits(grid: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, T) whether the footprint at points (N, T, 2) touches a True cell of grid
+    (N, T, G, G) or (N, G, G) (the same grid for every step)."""
+    rows, cols = footprint_cells(points)  # (N, T, 4), (N, T, 8)
+    n, t = points.shape[:2]
+    ni = np.arange(n)[:, None, None, None]
+    if grid.ndim == 3:
+        cells = grid[ni, rows[..., :, None], cols[..., None, :]]
+    else:
+        ti = np.arange(t)[None, :, None, None]
+        cells = grid[ni, ti, rows[..., :, None], cols[..., None, :]]
+    return cells.any((-1, -2))
+
+
+def point_hits(grid: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, T) the point variant: the single cell (trunc((y+49.75)/0.5), trunc((x+49.75)/0.5))."""
+    row = np.clip(np.trunc((points[..., 1] + 49.75) / OCC_RES).astype(np.int64), 0, OCC_SIZE - 1)
+    col = np.clip(np.trunc((points[..., 0] + 49.75) / OCC_RES).astype(np.int64), 0, OCC_SIZE - 1)
+    n, t = points.shape[:2]
+    if grid.ndim == 3:
+        return grid[np.arange(n)[:, None], row, col]
+    return grid[np.arange(n)[:, None], np.arange(t)[None], row, col]
+
+
+def rasterize_polygons_index(polygons: list[np.ndarray], origin: float, res: float, size: int) -> np.ndarray:
+    """(size, size) bool [row = y, col = x]: polygons (each (P, 2) x, y in m) filled on a grid
+    whose cell (r, c) is centred at index coordinates; a vertex p maps to round((p + origin)/res).
+
+    Integer cells inside or on the boundary of each (convex or not) polygon are set, as an
+    even-odd test of each cell centre against the index-space polygon.
+    """
+    out = np.zeros((size, size), dtype=bool)
+    for poly in polygons:
+        idx = np.round((np.asarray(poly, float) + origin) / res)  # (P, 2) as (col=x, row=y)
+        lo = np.clip(np.floor(idx.min(0)).astype(int), 0, size - 1)
+        hi = np.clip(np.ceil(idx.max(0)).astype(int), 0, size - 1)
+        if (idx.max(0) < 0).any() or (idx.min(0) > size - 1).any():
+            continue
+        cc, rr = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+        out[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1] |= _inside_polygon(idx, cc, rr)
+    return out
+
+
+def _inside_polygon(poly: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon with the boundary counted inside (vectorised over x, y)."""
+    inside = np.zeros(x.shape, dtype=bool)
+    on_edge = np.zeros(x.shape, dtype=bool)
+    n = len(poly)
+    for i in range(n):
+        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
+        crosses = ((y1 > y) != (y2 > y)) & (x < (x2 - x1) * (y - y1) / ((y2 - y1) or 1e-12) + x1)
+        inside ^= crosses
+        cross = (x2 - x1) * (y - y1) - (y2 - y1) * (x - x1)
+        within = (np.minimum(x1, x2) <= x) & (x <= np.maximum(x1, x2)) & (np.minimum(y1, y2) <= y) & (y <= np.maximum(y1, y2))
+        on_edge |= (np.abs(cross) < 1e-9) & within
+    return inside | on_edge
+
+
+@dataclass(frozen=True)
+class OpenLoopTargets:
+    """Ground truth for N samples, computed once and scored against any number of prediction
+    sets: gt (N, T, 2), mask (N, T), occupancy (N, T, G, G) bool, drivable (N, G, G) bool."""
+
+    gt: np.ndarray
+    mask: np.ndarray
+    occupancy: np.ndarray
+    drivable: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.gt)
+
+
+def score_open_loop(pred: np.ndarray, targets: OpenLoopTargets) -> dict:
+    """Every open-loop measure for predictions (N, T, 2): per-step arrays, the three reported
+    steps and Avg (L2 m, rates %), both L2 conventions, box and point collision, off-road,
+    and the challenge score from the box-collision Avg."""
+    pred = np.asarray(pred, float)
+    if pred.shape != targets.gt.shape:
+        raise ValueError(f"predictions shape {pred.shape}, expected {targets.gt.shape}")
+    n = len(targets)
+    l2 = l2_per_step(pred, targets.gt, targets.mask)
+    gt_col = footprint_hits(targets.occupancy, targets.gt)
+    col_box = (footprint_hits(targets.occupancy, pred) & ~gt_col).sum(0) / n * 100
+    gt_col_pt = point_hits(targets.occupancy, targets.gt)
+    col_point = (point_hits(targets.occupancy, pred) & ~gt_col_pt).sum(0) / n * 100
+    undrivable = ~targets.drivable
+    gt_off = footprint_hits(undrivable, targets.gt)
+    off = (footprint_hits(undrivable, pred) & ~gt_off).sum(0) / n * 100
+    report = {
+        "l2": _report(l2),
+        "l2_avg_up_to": _report(l2_average_up_to(l2)),
+        "collision_rate": _report(col_box),
+        "collision_rate_point": _report(col_point),
+        "offroad_rate": _report(off),
+    }
+    return {
+        "frames": n,
+        **report,
+        "per_step": {
+            "l2": l2.tolist(),
+            "l2_avg_up_to": l2_average_up_to(l2).tolist(),
+            "collision_rate": col_box.tolist(),
+            "collision_rate_point": col_point.tolist(),
+            "offroad_rate": off.tolist(),
+        },
+        "score": challenge_score(report["l2"]["avg"], report["collision_rate"]["avg"], report["offroad_rate"]["avg"]),
+    }
+
+
+def _report(per_step: np.ndarray) -> dict:
+    values = {name: float(per_step[k]) for name, k in zip(REPORT_NAMES, REPORT_STEPS)}
+    values["avg"] = float(np.mean([per_step[k] for k in REPORT_STEPS]))
+    return values
