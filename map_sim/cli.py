@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Optional
@@ -185,6 +186,100 @@ def train(
         except (FileNotFoundError, ValueError) as exc:
             fail(str(exc))
     console.print(f"checkpoint: {out}", highlight=False)
+
+
+@app.command("export-spd")
+def export_spd(
+    scenario: str = typer.Option("intersection", help="Scenario id or bare name."),
+    episodes: int = typer.Option(5, min=1, help="Expert episodes to export, one sequence each."),
+    seed: int = typer.Option(0, min=0, help="First episode seed."),
+    out: Path = typer.Option(..., help="New SPD root directory."),
+) -> None:
+    """Write expert simulator episodes as DAIR-V2X-Seq-SPD replays."""
+    from map_sim.dair.export import export_spd as run_export
+    from map_sim.registry import UnknownNameError
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task(f"exporting {scenario}", total=episodes)
+        try:
+            info = run_export(scenario, episodes, seed, out, on_episode=lambda s: progress.advance(task))
+        except UnknownNameError as exc:
+            fail(f"--scenario: {exc}")
+        except FileExistsError as exc:
+            fail(f"--out: {exc}")
+    console.print(f"{info['frames']} frames in {len(info['sequences'])} sequences of {info['scenario']} -> {out}", highlight=False)
+
+
+@app.command("score-openloop")
+def score_openloop(
+    spd: Path = typer.Option(..., help="SPD root (vehicle-side/, cooperative/, maps/)."),
+    split: Optional[Path] = typer.Option(None, help="Split file (JSON list, or an object with a 'val' list)."),
+    sequences: Optional[list[str]] = typer.Option(None, help="Sequence ids to score (repeatable); default all."),
+    predictions: Optional[Path] = typer.Option(None, help="JSON or NPZ: token -> 10 × 2 waypoints (LiDAR frame)."),
+    policy: Optional[str] = typer.Option(None, help="Registered policy to run on the replays instead."),
+    ego_dt: str = typer.Option("actual", help="Ego status from the actual or the fixed 0.5 s interval."),
+    out: Path = typer.Option(Path("runs/openloop"), help="Output directory for summary.json."),
+    skip_bad: bool = typer.Option(False, help="Score what parses; list what was skipped and why."),
+    allow_pickle: bool = typer.Option(False, help="Allow a UniV2X results.pkl (executes code from the file)."),
+) -> None:
+    """Open-loop L2 / collision / off-road and the challenge score, UniV2X parity."""
+    from map_sim.dair.format import SpdFormatError
+    from map_sim.dair.reader import read_spd, read_split
+    from map_sim.dair.score import align_predictions, load_predictions, policy_predictions, write_predictions
+    from map_sim.dair.targets import planning_targets
+    from map_sim.metrics.open_loop import score_open_loop
+    from map_sim.metrics.registry import METRIC_VERSION
+    from map_sim.policy import policy_names
+    from map_sim.results import package_versions
+
+    if (predictions is None) == (policy is None):
+        fail("give exactly one of --predictions FILE and --policy NAME")
+    if policy is not None and policy not in policy_names():
+        fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
+    if ego_dt not in ("actual", "fixed"):
+        fail(f"--ego-dt must be actual or fixed, got {ego_dt!r}")
+    try:
+        wanted = list(sequences or []) + (read_split(split) if split else [])
+        replays = read_spd(spd, wanted or None, skip_bad=skip_bad)
+        infos, targets = planning_targets(replays, ego_dt)
+        if not infos:
+            fail(f"{spd}: no samples to score")
+        if predictions is not None:
+            pred = align_predictions(load_predictions(predictions, allow_pickle), infos, predictions)
+            extra = {}
+        else:
+            with Progress(TextColumn(f"running {policy}"), BarColumn(), MofNCompleteColumn(), console=console) as progress:
+                task = progress.add_task("", total=len(infos))
+                pred, extra = policy_predictions(replays, infos, policy, on_sample=lambda: progress.advance(task))
+    except SpdFormatError as exc:
+        fail(str(exc))
+    result = score_open_loop(pred, targets)
+    out.mkdir(parents=True, exist_ok=True)
+    if policy is not None:
+        write_predictions(out / "predictions.json", infos, pred)
+    summary = {
+        "spd": str(spd),
+        "sequences": sorted(replays.samples),
+        "source": {"policy": policy} if policy else {"predictions": str(predictions)},
+        "ego_dt": ego_dt,
+        **result,
+        **extra,
+        "skipped": replays.skipped,
+        "metric_version": METRIC_VERSION,
+        "versions": package_versions(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    table = Table(title=f"open loop: {result['frames']} samples from {len(summary['sequences'])} sequences")
+    for col in ("measure", "2.5s", "3.5s", "4.5s", "avg"):
+        table.add_column(col, justify="right")
+    for name, unit in (("l2", "m"), ("l2_avg_up_to", "m"), ("collision_rate", "%"), ("collision_rate_point", "%"), ("offroad_rate", "%")):
+        table.add_row(f"{name} ({unit})", *(f"{result[name][k]:.3f}" for k in ("2.5s", "3.5s", "4.5s", "avg")))
+    console.print(table)
+    console.print(f"challenge score: {result['score']:.3f}", highlight=False)
+    for line in replays.skipped:
+        err.print(f"skipped: {line}", highlight=False)
+    console.print(f"summary: {out / 'summary.json'}", highlight=False)
 
 
 @app.command()

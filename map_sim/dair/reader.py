@@ -23,6 +23,7 @@ from map_sim.dair.format import (
 
 SAMPLE_BIN = 5  # 10 Hz frames -> 2 Hz samples: the first existing frame of each 5 ids
 VEHICLE_TYPES_SET = frozenset(VEHICLE_TYPES)
+DEFAULT_SPEED_LIMIT = 13.9  # m/s (50 km/h, urban) where a map lane gives none
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,9 @@ class HdMap:
     crosswalks; lane boundaries as polylines."""
 
     name: str
+    lane_ids: tuple[str, ...]
+    centrelines: tuple[np.ndarray, ...]
+    speed_limits: tuple[float, ...]
     lane_polygons: tuple[np.ndarray, ...]
     junctions: tuple[np.ndarray, ...]
     crosswalks: tuple[np.ndarray, ...]
@@ -111,10 +115,15 @@ def read_map(path: Path) -> HdMap:
     data = load_json(path)
     if not isinstance(data, dict):
         raise SpdFormatError(path, "(root)", "expected an object with LANE, JUNCTION, CROSSWALK")
-    lanes, bounds = [], []
+    ids, centres, limits, lanes, bounds = [], [], [], [], []
     for lane_id, lane in (data.get("LANE") or {}).items():
+        if not isinstance(lane, dict):
+            raise SpdFormatError(path, f"LANE.{lane_id}", "expected an object")
         left = parse_points(lane.get("left_boundary"), path, f"LANE.{lane_id}.left_boundary")
         right = parse_points(lane.get("right_boundary"), path, f"LANE.{lane_id}.right_boundary")
+        ids.append(str(lane_id))
+        centres.append(parse_points(lane.get("centerline"), path, f"LANE.{lane_id}.centerline"))
+        limits.append(float(lane.get("speed_limit", DEFAULT_SPEED_LIMIT)))
         lanes.append(np.concatenate([left, right[::-1]]))
         bounds += [left, right]
     polys = {}
@@ -123,7 +132,9 @@ def read_map(path: Path) -> HdMap:
             parse_points(item.get("polygon"), path, f"{key}.{item_id}.polygon")
             for item_id, item in (data.get(key) or {}).items()
         )
-    return HdMap(path.stem, tuple(lanes), polys["JUNCTION"], polys["CROSSWALK"], tuple(bounds))
+    return HdMap(
+        path.stem, tuple(ids), tuple(centres), tuple(limits), tuple(lanes), polys["JUNCTION"], polys["CROSSWALK"], tuple(bounds)
+    )
 
 
 def read_spd(root: Path, sequences: list[str] | None = None, skip_bad: bool = False) -> SpdReplays:

@@ -82,7 +82,7 @@ class ExpertPolicy:
         key = (ctx.scenario_id, ctx.seed)
         if self._route_for != key:
             limits = {lane.id: lane.speed_limit for lane in ctx.road_map.lanes}
-            limit = min(limits.get(i, np.inf) for i in ctx.route.lane_ids)
+            limit = min((limits.get(i, np.inf) for i in ctx.route.lane_ids), default=np.inf)
             limit = limit if np.isfinite(limit) else 10.0
             cfg = self.config
             self._cap = speed_cap(ctx.route, limit, cfg.lateral_accel_max, cfg.brake_comfort)

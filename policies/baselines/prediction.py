@@ -27,8 +27,9 @@ class LaneGraph:
 
     @classmethod
     def from_map(cls, road_map: RoadMap) -> LaneGraph:
-        ends = [lane.id.split("->")[1].split(":")[0] for lane in road_map.lanes]
-        starts = [lane.id.split("->")[0] for lane in road_map.lanes]
+        # Ids "from->to:k" (highway-env maps) carry the topology; other maps get none.
+        ends = [lane.id.split("->")[1].split(":")[0] if "->" in lane.id else None for lane in road_map.lanes]
+        starts = [lane.id.split("->")[0] if "->" in lane.id else "" for lane in road_map.lanes]
         succ = []
         for k, lane in enumerate(road_map.lanes):
             tail = lane.centreline[-1]

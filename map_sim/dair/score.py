@@ -1,0 +1,106 @@
+"""Open-loop scoring of SPD replays: predictions from a file or from a registered policy."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+
+from map_sim.dair.format import SpdFormatError, load_json
+from map_sim.dair.reader import SpdReplays
+from map_sim.dair.replay import REPLAY_OBSERVATION, replay_sequence
+from map_sim.dair.targets import SampleInfo
+from map_sim.observe.builder import ObservationBuilder
+from map_sim.policy import fallback_plan, make_policy, plan_problem
+from map_sim.types import PLAN_STEPS
+
+
+def _as_waypoints(value: object, path: Path, token: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SpdFormatError(path, token, "prediction is not numeric") from None
+    if arr.size != PLAN_STEPS * 2:
+        raise SpdFormatError(path, token, f"prediction shape {arr.shape}, expected (10, 2) or (1, 10, 2)")
+    arr = arr.reshape(PLAN_STEPS, 2)
+    if not np.isfinite(arr).all():
+        raise SpdFormatError(path, token, "prediction contains NaN or inf")
+    return arr
+
+
+def load_predictions(path: Path, allow_pickle: bool = False) -> dict[str, np.ndarray]:
+    """token -> (10, 2) waypoints from JSON or NPZ, or a UniV2X-style pickle when allowed.
+
+    Values may be bare arrays or objects with a ``planning_traj`` entry.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        data = load_json(path)
+    elif suffix == ".npz":
+        if not path.exists():
+            raise SpdFormatError(path, "(file)", "missing")
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: npz[k] for k in npz.files}
+    elif suffix in (".pkl", ".pickle"):
+        if not allow_pickle:
+            raise SpdFormatError(path, "(file)", "reading a pickle executes code from it; pass --allow-pickle to trust it")
+        with path.open("rb") as fh:
+            data = pickle.load(fh)  # noqa: S301 - explicit opt-in above
+    else:
+        raise SpdFormatError(path, "(file)", f"unknown predictions format {suffix!r}; use .json, .npz or .pkl")
+    if isinstance(data, list):  # UniV2X results: [{"token": ..., "planning_traj": ...}, ...]
+        data = {str(row.get("token")): row for row in data if isinstance(row, dict)}
+    if not isinstance(data, dict):
+        raise SpdFormatError(path, "(root)", "expected a mapping token -> 10 × 2 waypoints")
+    out = {}
+    for token, value in data.items():
+        if isinstance(value, dict):
+            value = value.get("planning_traj")
+        out[str(token)] = _as_waypoints(value, path, str(token))
+    return out
+
+
+def align_predictions(preds: dict[str, np.ndarray], infos: list[SampleInfo], path: Path) -> np.ndarray:
+    """(N, 10, 2) in sample order; every sample needs a prediction."""
+    missing = [i.token for i in infos if i.token not in preds]
+    if missing:
+        raise SpdFormatError(path, "(tokens)", f"{len(missing)} of {len(infos)} samples have no prediction (e.g. {missing[0]})")
+    return np.stack([preds[i.token] for i in infos])
+
+
+def policy_predictions(replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None) -> tuple[np.ndarray, dict]:
+    """Run a registered policy on every sample (ground-truth-perception observations, the
+    sample's own 2 Hz ego status); invalid plans are replaced by the braking fallback and counted."""
+    policy = make_policy(policy_name)
+    index = {i.token: k for k, i in enumerate(infos)}
+    pred = np.zeros((len(infos), PLAN_STEPS, 2))
+    invalid, latencies = 0, []
+    for seq in sorted(replays.samples):
+        context, worlds = replay_sequence(replays, seq)
+        builder = ObservationBuilder(REPLAY_OBSERVATION)
+        builder.reset(context)
+        policy.reset(0)
+        for i in replays.samples[seq]:
+            k = index[replays.frames[seq][i].frame_id]
+            obs = builder.build(worlds[: i + 1], privileged=policy.needs_privileged)
+            obs = dataclasses.replace(obs, can_bus=infos[k].can_bus)
+            t = time.perf_counter()
+            plan = policy.act(obs)
+            latencies.append((time.perf_counter() - t) * 1e3)
+            if plan_problem(plan):
+                invalid += 1
+                plan = fallback_plan(infos[k].can_bus.speed)
+            pred[k] = plan.waypoints
+            if on_sample:
+                on_sample()
+    return pred, {"plan_invalid": invalid, "plan_latency_ms_p50": float(np.median(latencies)) if latencies else 0.0}
+
+
+def write_predictions(path: Path, infos: list[SampleInfo], pred: np.ndarray) -> None:
+    """The JSON predictions format (token -> 10 × 2), e.g. to score a policy's output again."""
+    Path(path).write_text(json.dumps({i.token: p.round(4).tolist() for i, p in zip(infos, pred)}))
