@@ -1,0 +1,178 @@
+"""export-spd -> reader -> targets -> scorer, and every bad-input case of the reader."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from map_sim.dair.export import DROP_PROBABILITY, WORLD_OFFSET, export_spd
+from map_sim.dair.format import SpdFormatError
+from map_sim.dair.reader import read_spd, read_split
+from map_sim.dair.score import load_predictions
+from map_sim.dair.targets import planning_targets
+from map_sim.geometry import to_local
+from map_sim.metrics.open_loop import score_open_loop
+from map_sim.policy import make_policy
+from map_sim.rollout import run_episode
+from map_sim.scenarios import get_scenario
+
+
+@pytest.fixture(scope="module")
+def spd(tmp_path_factory):
+    root = tmp_path_factory.mktemp("spd") / "root"
+    export_spd("intersection", 1, 1, root)
+    return root
+
+
+@pytest.fixture(scope="module")
+def scored(spd):
+    replays = read_spd(spd)
+    infos, targets = planning_targets(replays)
+    return replays, infos, targets
+
+
+def test_layout(spd):
+    for rel in ("vehicle-side/data_info.json", "cooperative/data_info.json", "infrastructure-side/data_info.json"):
+        assert (spd / rel).exists()
+    rows = json.loads((spd / "vehicle-side/data_info.json").read_text())
+    assert all(len(r["frame_id"]) == 6 and r["sequence_id"] == "0000" for r in rows)
+    stamps = [int(r["pointcloud_timestamp"]) for r in rows]
+    assert np.all(np.diff(stamps) > 0) and np.std(np.diff(stamps)) > 1000  # µs, with jitter
+    hd = json.loads(next((spd / "maps").glob("*.json")).read_text())
+    assert set(hd) == {"LANE", "JUNCTION", "CROSSWALK", "STOPLINE"}
+    assert next(iter(hd["LANE"].values()))["centerline"][0].startswith("(45")
+
+
+def test_round_trip_ground_truth_equals_the_simulated_future(scored):
+    """Waypoints read back equal the logged ego positions 0.5 s … 5 s ahead, in the ego frame."""
+    replays, infos, targets = scored
+    log = run_episode(get_scenario("intersection"), make_policy("expert"), 1)
+    frames = replays.frames["0000"]
+    ids = [int(f.frame_id) for f in frames]
+    step_of = {fid: k for k, fid in enumerate(ids)}  # frame id = log step (ids start at 0)
+    checked = 0
+    for n, i in enumerate(replays.samples["0000"][:-10]):
+        k = ids[i]
+        fut_ids = [ids[j] for j in replays.samples["0000"][n + 1 : n + 11]]
+        want = to_local(log.ego[fut_ids, :2], log.ego[k, :2], log.ego[k, 2])
+        assert targets.gt[n] == pytest.approx(want, abs=1e-3)
+        checked += 1
+    assert checked > 5 and len(step_of) == len(frames)
+
+
+def test_two_hz_sampling_keeps_the_first_frame_of_each_bin(scored):
+    replays, _, _ = scored
+    ids = np.array([int(f.frame_id) for f in replays.frames["0000"]])
+    picked = ids[replays.samples["0000"]]
+    assert len(set(picked // 5)) == len(picked) and all(p == ids[ids // 5 == p // 5].min() for p in picked)
+    # The exporter drops ~2 % of frames, so some bins start late.
+    assert len(ids) < ids[-1] + 1 or DROP_PROBABILITY == 0
+
+
+def test_heading_comes_from_the_composite_lidar_pose(scored):
+    replays, infos, _ = scored
+    log = run_episode(get_scenario("intersection"), make_policy("expert"), 1)
+    f = replays.frames["0000"][0]
+    assert f.yaw == pytest.approx(log.ego[0, 2], abs=1e-6)  # not the NovAtel's, rotated by 90°
+    assert f.world_lidar[:2, 3] == pytest.approx(log.ego[0, :2] + WORLD_OFFSET, abs=1e-6)
+
+
+def test_gt_scores_perfectly_and_ego_dt_variants_differ(spd, scored):
+    replays, infos, targets = scored
+    res = score_open_loop(targets.gt, targets)
+    assert res["l2"]["avg"] == 0.0 and res["collision_rate"]["avg"] == 0.0 and res["offroad_rate"]["avg"] == 0.0
+    _, fixed = planning_targets(replays, "fixed")
+    fixed_infos, _ = planning_targets(replays, "fixed")
+    speeds = np.array([i.can_bus.speed for i in infos])
+    speeds_fixed = np.array([i.can_bus.speed for i in fixed_infos])
+    assert not np.allclose(speeds, speeds_fixed) and np.allclose(speeds, speeds_fixed, rtol=0.2, atol=0.5)
+
+
+def test_drivable_is_the_union_of_lanes_and_junctions(scored):
+    _, _, targets = scored
+    assert targets.drivable[:, 100, 100].all()  # the ego stands on the road at every sample
+    assert 0.05 < targets.drivable.mean() < 0.6
+
+
+def test_split_and_sequence_selection(spd, tmp_path):
+    (tmp_path / "split.json").write_text(json.dumps({"val": ["0000"]}))
+    assert read_split(tmp_path / "split.json") == ["0000"]
+    with pytest.raises(SpdFormatError, match="sequence 0042 not present"):
+        read_spd(spd, ["0042"])
+
+
+def _copy(spd, tmp_path):
+    root = tmp_path / "bad"
+    shutil.copytree(spd, root)
+    return root
+
+
+def _first_row(root):
+    return json.loads((root / "vehicle-side/data_info.json").read_text())
+
+
+def _write_rows(root, rows):
+    (root / "vehicle-side/data_info.json").write_text(json.dumps(rows))
+
+
+@pytest.mark.parametrize(
+    "breakage, message",
+    [
+        ("missing_calib", "novatel_to_world/000000.json: (file): missing"),
+        ("bad_json", "cooperative/data_info.json: (file): bad JSON"),
+        ("bad_shape", "lidar_to_novatel/000000.json: transform.rotation: shape (2, 3), expected (3, 3)"),
+        ("bad_point", "LANE."),
+        ("time_backwards", "pointcloud_timestamp: not after frame"),
+        ("escape", "calib_novatel_to_world_path: path '../../etc/passwd' leaves the dataset root"),
+    ],
+)
+def test_bad_input_names_file_and_field(spd, tmp_path, breakage, message):
+    root = _copy(spd, tmp_path)
+    rows = _first_row(root)
+    if breakage == "missing_calib":
+        (root / "vehicle-side/calib/novatel_to_world/000000.json").unlink()
+    elif breakage == "bad_json":
+        (root / "cooperative/data_info.json").write_text("[{")
+    elif breakage == "bad_shape":
+        (root / "vehicle-side/calib/lidar_to_novatel/000000.json").write_text(
+            json.dumps({"transform": {"rotation": [[1, 0, 0], [0, 1, 0]], "translation": [[0], [0], [0]]}})
+        )
+    elif breakage == "bad_point":
+        path = next((root / "maps").glob("*.json"))
+        hd = json.loads(path.read_text())
+        lane = next(iter(hd["LANE"].values()))
+        lane["left_boundary"][0] = "__import__('os')"
+        path.write_text(json.dumps(hd))
+    elif breakage == "time_backwards":
+        rows[3]["pointcloud_timestamp"] = rows[1]["pointcloud_timestamp"]
+        _write_rows(root, rows)
+    elif breakage == "escape":
+        rows[0]["calib_novatel_to_world_path"] = "../../etc/passwd"
+        _write_rows(root, rows)
+    with pytest.raises(SpdFormatError) as info:
+        read_spd(root)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_skip_bad_scores_the_rest_and_says_why(spd, tmp_path):
+    root = _copy(spd, tmp_path)
+    (root / "vehicle-side/calib/novatel_to_world/000003.json").unlink()
+    replays = read_spd(root, skip_bad=True)
+    assert len(replays.skipped) == 1 and "000003.json: (file): missing" in replays.skipped[0]
+    assert "000003" not in [f.frame_id for f in replays.frames["0000"]]
+
+
+def test_prediction_files(scored, tmp_path):
+    _, infos, targets = scored
+    tokens = [i.token for i in infos]
+    np.savez(tmp_path / "p.npz", **{t: targets.gt[k] for k, t in enumerate(tokens)})
+    assert np.allclose(load_predictions(tmp_path / "p.npz")[tokens[0]], targets.gt[0])
+    (tmp_path / "p.json").write_text(json.dumps({t: {"planning_traj": [targets.gt[k].tolist()]} for k, t in enumerate(tokens)}))
+    assert np.allclose(load_predictions(tmp_path / "p.json")[tokens[1]], targets.gt[1])
+    (tmp_path / "p.pkl").write_bytes(b"")
+    with pytest.raises(SpdFormatError, match="--allow-pickle"):
+        load_predictions(tmp_path / "p.pkl")
+    (tmp_path / "bad.json").write_text(json.dumps({tokens[0]: [[0, 0]] * 3}))
+    with pytest.raises(SpdFormatError, match=f"bad.json: {tokens[0]}: prediction shape"):
+        load_predictions(tmp_path / "bad.json")
