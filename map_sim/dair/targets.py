@@ -8,7 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from map_sim.dair.reader import VEHICLE_TYPES_SET, SpdReplays, transform_points
-from map_sim.metrics.open_loop import DRIVABLE_RES, OCC_RES, OCC_SIZE, OpenLoopTargets, rasterize_polygons_index
+from map_sim.metrics.open_loop import (
+    DRIVABLE_RES,
+    OCC_RES,
+    OCC_SIZE,
+    OpenLoopTargets,
+    rasterize_polygons_index,
+    rasterize_quads_index,
+)
 from map_sim.observe.can_bus import can_bus_from_poses
 from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, PLAN_DT, PLAN_STEPS, CanBus
 
@@ -63,12 +70,10 @@ def planning_targets(replays: SpdReplays, ego_dt: str = "actual") -> tuple[list[
                 fut = frames[idx[n + k]]
                 rel = inv @ fut.world_lidar  # future LiDAR pose in LiDAR(s)
                 gt[k - 1], mask[k - 1] = rel[:2, 3], 1.0
-                polys = [
-                    transform_points(rel, box_polygon(b.x, b.y, b.yaw, b.length, b.width))
-                    for b in fut.boxes
-                    if b.type in VEHICLE_TYPES_SET
-                ]
-                occ[k - 1] = rasterize_polygons_index(polys, OCC_SIZE * OCC_RES / 2, OCC_RES, OCC_SIZE)
+                quads = np.array(
+                    [box_polygon(b.x, b.y, b.yaw, b.length, b.width) for b in fut.boxes if b.type in VEHICLE_TYPES_SET]
+                ).reshape(-1, 4, 2)
+                occ[k - 1] = rasterize_quads_index(transform_points(rel, quads), OCC_SIZE * OCC_RES / 2, OCC_RES, OCC_SIZE)
             past = [frames[j] for j in idx[max(0, n - 2) : n + 1]]
             poses = np.array([(p.world_lidar[0, 3], p.world_lidar[1, 3], p.yaw) for p in past])
             times = np.array([p.timestamp for p in past])

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 OCC_SIZE = 200
 OCC_RES = 0.5  # m per cell of the occupancy grid over x, y in [-50, 50]
@@ -54,18 +55,26 @@ def footprint_cells(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows, cols
 
 
-def footprint_hits(grid: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N, T) whether the footprint at points (N, T, 2) touches a True cell of grid
-    (N, T, G, G) or (N, G, G) (the same grid for every step)."""
+def footprint_values(grid: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, T, 4, 8) cells of grid (N, T, G, G), or (N, G, G) shared by every step, under the
+    footprint at points (N, T, 2)."""
     rows, cols = footprint_cells(points)  # (N, T, 4), (N, T, 8)
     n, t = points.shape[:2]
     ni = np.arange(n)[:, None, None, None]
     if grid.ndim == 3:
-        cells = grid[ni, rows[..., :, None], cols[..., None, :]]
-    else:
-        ti = np.arange(t)[None, :, None, None]
-        cells = grid[ni, ti, rows[..., :, None], cols[..., None, :]]
-    return cells.any((-1, -2))
+        return grid[ni, rows[..., :, None], cols[..., None, :]]
+    return grid[ni, np.arange(t)[None, :, None, None], rows[..., :, None], cols[..., None, :]]
+
+
+def footprint_hits(grid: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, T) whether the footprint at points touches a True cell of grid."""
+    return footprint_values(grid, points).any((-1, -2))
+
+
+def footprint_leaves(drivable: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, T) whether the footprint touches a cell outside ``drivable`` (N, G, G): the
+    footprint test against (1 - drivable), without negating whole grids."""
+    return ~footprint_values(drivable, points).all((-1, -2))
 
 
 def point_hits(grid: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -82,34 +91,48 @@ def rasterize_polygons_index(polygons: list[np.ndarray], origin: float, res: flo
     """(size, size) bool [row = y, col = x]: polygons (each (P, 2) x, y in m) filled on a grid
     whose cell (r, c) is centred at index coordinates; a vertex p maps to round((p + origin)/res).
 
-    Integer cells inside or on the boundary of each (convex or not) polygon are set, as an
-    even-odd test of each cell centre against the index-space polygon.
+    Integer cells inside or on the boundary of any polygon are set (shapely's prepared
+    ``intersects_xy`` over the polygons' bounding window).
     """
     out = np.zeros((size, size), dtype=bool)
-    for poly in polygons:
-        idx = np.round((np.asarray(poly, float) + origin) / res)  # (P, 2) as (col=x, row=y)
-        lo = np.clip(np.floor(idx.min(0)).astype(int), 0, size - 1)
-        hi = np.clip(np.ceil(idx.max(0)).astype(int), 0, size - 1)
-        if (idx.max(0) < 0).any() or (idx.min(0) > size - 1).any():
-            continue
-        cc, rr = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
-        out[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1] |= _inside_polygon(idx, cc, rr)
+    shapes = [shapely.make_valid(shapely.Polygon(np.round((np.asarray(p, float) + origin) / res))) for p in polygons if len(p) >= 3]
+    if not shapes:
+        return out
+    union = shapely.union_all(shapes)
+    if union.is_empty:
+        return out
+    minx, miny, maxx, maxy = union.bounds
+    c0, c1 = max(0, int(np.floor(minx))), min(size - 1, int(np.ceil(maxx)))
+    r0, r1 = max(0, int(np.floor(miny))), min(size - 1, int(np.ceil(maxy)))
+    if c0 > c1 or r0 > r1:
+        return out
+    shapely.prepare(union)
+    cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
+    out[r0 : r1 + 1, c0 : c1 + 1] = shapely.intersects_xy(union, cc, rr)
     return out
 
 
-def _inside_polygon(poly: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Even-odd point-in-polygon with the boundary counted inside (vectorised over x, y)."""
-    inside = np.zeros(x.shape, dtype=bool)
-    on_edge = np.zeros(x.shape, dtype=bool)
-    n = len(poly)
-    for i in range(n):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
-        crosses = ((y1 > y) != (y2 > y)) & (x < (x2 - x1) * (y - y1) / ((y2 - y1) or 1e-12) + x1)
-        inside ^= crosses
-        cross = (x2 - x1) * (y - y1) - (y2 - y1) * (x - x1)
-        within = (np.minimum(x1, x2) <= x) & (x <= np.maximum(x1, x2)) & (np.minimum(y1, y2) <= y) & (y <= np.maximum(y1, y2))
-        on_edge |= (np.abs(cross) < 1e-9) & within
-    return inside | on_edge
+def rasterize_quads_index(quads: np.ndarray, origin: float, res: float, size: int) -> np.ndarray:
+    """As ``rasterize_polygons_index`` for convex quadrilaterals (M, 4, 2), all in one
+    vectorised pass over a fixed window per quad (the occupancy hot path)."""
+    out = np.zeros((size, size), dtype=bool)
+    if len(quads) == 0:
+        return out
+    idx = np.round((np.asarray(quads, float) + origin) / res)  # (M, 4, 2) as (x=col, y=row)
+    lo = np.floor(idx.min(1)).astype(int)  # (M, 2)
+    span = int(np.ceil((idx.max(1) - idx.min(1)).max())) + 1
+    offs = np.arange(span)
+    cols = lo[:, 0, None, None] + offs[None, None, :]  # (M, 1, K)
+    rows = lo[:, 1, None, None] + offs[None, :, None]  # (M, K, 1)
+    edges = np.roll(idx, -1, axis=1) - idx
+    cross = [edges[:, e, 0, None, None] * (rows - idx[:, e, 1, None, None])
+             - edges[:, e, 1, None, None] * (cols - idx[:, e, 0, None, None]) for e in range(4)]
+    cross = np.stack(np.broadcast_arrays(*cross))  # (4, M, K, K)
+    inside = (cross >= -1e-9).all(0) | (cross <= 1e-9).all(0)  # either orientation
+    rows, cols = np.broadcast_arrays(rows, cols)
+    inside &= (rows >= 0) & (rows < size) & (cols >= 0) & (cols < size)
+    out[rows[inside], cols[inside]] = True
+    return out
 
 
 @dataclass(frozen=True)
@@ -139,9 +162,8 @@ def score_open_loop(pred: np.ndarray, targets: OpenLoopTargets) -> dict:
     col_box = (footprint_hits(targets.occupancy, pred) & ~gt_col).sum(0) / n * 100
     gt_col_pt = point_hits(targets.occupancy, targets.gt)
     col_point = (point_hits(targets.occupancy, pred) & ~gt_col_pt).sum(0) / n * 100
-    undrivable = ~targets.drivable
-    gt_off = footprint_hits(undrivable, targets.gt)
-    off = (footprint_hits(undrivable, pred) & ~gt_off).sum(0) / n * 100
+    gt_off = footprint_leaves(targets.drivable, targets.gt)
+    off = (footprint_leaves(targets.drivable, pred) & ~gt_off).sum(0) / n * 100
     report = {
         "l2": _report(l2),
         "l2_avg_up_to": _report(l2_average_up_to(l2)),

@@ -12,6 +12,7 @@ from map_sim.metrics.open_loop import (
     l2_per_step,
     point_hits,
     rasterize_polygons_index,
+    rasterize_quads_index,
     score_open_loop,
 )
 from map_sim.dair.targets import box_polygon, command_from
@@ -104,6 +105,13 @@ def test_polygon_fill_rounds_vertices_to_cells():
     assert (rows.min(), rows.max(), cols.min(), cols.max()) == (98, 102, 96, 104)
     far = rasterize_polygons_index([box + 500.0], 50.0, 0.5, 200)
     assert not far.any()
+
+
+def test_vectorised_quad_fill_equals_the_polygon_fill():
+    rng = np.random.default_rng(0)
+    quads = np.stack([box_polygon(*rng.uniform(-40, 40, 2), rng.uniform(-3, 3), rng.uniform(1, 8), rng.uniform(1, 3)) for _ in range(30)])
+    assert np.array_equal(rasterize_quads_index(quads, 50.0, 0.5, 200), rasterize_polygons_index(list(quads), 50.0, 0.5, 200))
+    assert not rasterize_quads_index(np.zeros((0, 4, 2)), 50.0, 0.5, 200).any()
 
 
 @pytest.mark.parametrize("y, expected", [(-2.0, 0), (2.0, 1), (1.9, 2)])
