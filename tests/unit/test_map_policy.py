@@ -1,0 +1,56 @@
+"""MapPolicy: the Policy protocol around the network, batched path, exposed alpha and masks."""
+
+import numpy as np
+import pytest
+import torch
+
+from map_sim.policy import fallback_plan
+from map_sim.rollout import ClosedLoop
+from map_sim.scenarios import get_scenario
+from policies.map.config import get_config
+from policies.map.model import MapNet
+from policies.map.policy import MapPolicy, shipped_checkpoint
+
+
+@pytest.fixture(scope="module")
+def observations():
+    loop = ClosedLoop(get_scenario("intersection"))
+    loop.reset(2)
+    obs = [loop.observe(False)]
+    for _ in range(2):
+        loop.advance(fallback_plan(5.0))
+        obs.append(loop.observe(False))
+    loop.close()
+    return obs
+
+
+def test_batched_and_single_calls_agree(observations):
+    torch.manual_seed(0)
+    policy = MapPolicy.from_model(MapNet(get_config("small")))
+    batch = policy.act_batch(observations)
+    for obs, plan in zip(observations, batch):
+        single = policy.act(obs)
+        assert single.waypoints.shape == (10, 2)
+        assert np.allclose(single.waypoints, plan.waypoints, atol=1e-4)
+        assert 0.0 <= plan.info["alpha"] <= 1.0 and plan.info["map_masks"].shape == (4, 50, 50)
+
+
+def test_wrong_bev_shape_is_rejected(observations):
+    policy = MapPolicy.from_model(MapNet(get_config("small")))
+    obs = observations[0]
+    small = type(obs)(obs.time, obs.bev[:, :100, :100], obs.channels, obs.can_bus)
+    with pytest.raises(ValueError, match=r"BEV shape \(5, 100, 100\)"):
+        policy.act(small)
+
+
+def test_shipped_checkpoint_loads_and_plans(observations):
+    policy = MapPolicy()
+    assert policy.model.cfg.fusion == "adaptive" and not policy.needs_privileged
+    assert policy.info["history"][-1]["epoch"] >= 1
+    plan = policy.act(observations[-1])
+    assert np.isfinite(plan.waypoints).all()
+
+
+def test_fusion_mismatch_is_an_error():
+    with pytest.raises(ValueError, match="trained with fusion 'adaptive', not 'no_ep'"):
+        MapPolicy(checkpoint=shipped_checkpoint("adaptive"), fusion="no_ep")
