@@ -144,7 +144,7 @@ def collect(
 
 @app.command()
 def train(
-    data: Path = typer.Option(..., help="Directory written by map-sim collect."),
+    data: list[Path] = typer.Option(..., help="Directory written by map-sim collect (repeat to combine)."),
     config: str = typer.Option("small", help="Model config: small | paper."),
     out: Path = typer.Option(..., help="Checkpoint to write (safetensors), rewritten every epoch."),
     fusion: str = typer.Option("adaptive", help="adaptive (MAP) | no_pom | no_ep | univ2x."),

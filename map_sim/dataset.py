@@ -220,24 +220,30 @@ class SampleSet:
     meta: dict
 
     @classmethod
-    def open(cls, root: Path, split: str | None = None) -> SampleSet:
-        """Open ``root`` ("train", "val" or None for all samples)."""
-        root = Path(root)
-        meta_path = root / "meta.json"
-        if not meta_path.exists():
-            raise FileNotFoundError(f"{meta_path}: not a collected dataset (run map-sim collect)")
-        try:
-            meta = json.loads(meta_path.read_text())
-            shards = meta["shards"]
-        except (json.JSONDecodeError, KeyError) as exc:
-            raise ValueError(f"{meta_path}: malformed ({exc})") from None
+    def open(cls, roots: Path | str | list, split: str | None = None) -> SampleSet:
+        """Open one collected directory or several (concatenated, same grid and channels):
+        split "train", "val" or None for all samples."""
+        roots = [Path(r) for r in roots] if isinstance(roots, (list, tuple)) else [Path(roots)]
         arrays: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
-        for shard in shards:
-            for k in FIELDS:
-                path = root / shard["name"] / f"{k}.npy"
-                if not path.exists():
-                    raise FileNotFoundError(f"{path}: missing field {k!r}")
-                arrays[k].append(np.load(path, mmap_mode="r"))
+        meta = None
+        for root in roots:
+            meta_path = root / "meta.json"
+            if not meta_path.exists():
+                raise FileNotFoundError(f"{meta_path}: not a collected dataset (run map-sim collect)")
+            try:
+                this = json.loads(meta_path.read_text())
+                shards = this["shards"]
+            except (json.JSONDecodeError, KeyError) as exc:
+                raise ValueError(f"{meta_path}: malformed ({exc})") from None
+            if meta is not None and (this["grid"], this["channels"]) != (meta["grid"], meta["channels"]):
+                raise ValueError(f"{meta_path}: grid or channels differ from {roots[0] / 'meta.json'}")
+            meta = meta or this
+            for shard in shards:
+                for k in FIELDS:
+                    path = root / shard["name"] / f"{k}.npy"
+                    if not path.exists():
+                        raise FileNotFoundError(f"{path}: missing field {k!r}")
+                    arrays[k].append(np.load(path, mmap_mode="r"))
         sizes = [len(a) for a in arrays["command"]]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         seeds = np.concatenate([np.asarray(a) for a in arrays["episode_seed"]]) if sizes else np.zeros(0, np.int64)
@@ -248,7 +254,7 @@ class SampleSet:
             index = np.flatnonzero(val if split == "val" else ~val)
         else:
             raise ValueError(f"split must be 'train', 'val' or None, got {split!r}")
-        return cls(root, arrays, offsets, index, meta)
+        return cls(roots[0], arrays, offsets, index, meta)
 
     def __len__(self) -> int:
         return len(self.index)

@@ -35,6 +35,10 @@ class TrainConfig:
     grad_clip: float = 1.0
 
 
+def _names(data: Path | list[Path]) -> str:
+    return ", ".join(str(d) for d in data) if isinstance(data, (list, tuple)) else str(data)
+
+
 def learning_rate(peak: float, step: int, total: int, warmup: float = 0.05) -> float:
     """Linear warm-up over the first 5 % of steps, then cosine decay to zero."""
     w = max(1, int(warmup * total))
@@ -86,7 +90,7 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
 
 
 def train(
-    data_dir: Path,
+    data_dir: Path | list[Path],
     config_name: str,
     out: Path,
     fusion: str = "adaptive",
@@ -99,12 +103,12 @@ def train(
     torch.set_num_threads(cfg.threads)
     train_set, val_set = SampleSet.open(data_dir, "train"), SampleSet.open(data_dir, "val")
     if len(train_set) == 0 or len(val_set) == 0:
-        raise ValueError(f"{data_dir}: need training and validation episodes (seed % 10 == 9 is validation)")
+        raise ValueError(f"{_names(data_dir)}: need training and validation episodes (seed % 10 == 9 is validation)")
     model_cfg = get_config(config_name, fusion)
     meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
     if meta_grid["size"] != model_cfg.bev_size or len(meta_channels) != model_cfg.bev_channels:
         raise ValueError(
-            f"{data_dir}/meta.json: grid {meta_grid['size']} px with {len(meta_channels)} channels, "
+            f"{_names(data_dir)}/meta.json: grid {meta_grid['size']} px with {len(meta_channels)} channels, "
             f"config {config_name!r} expects {model_cfg.bev_size} px with {model_cfg.bev_channels}"
         )
     resolution = float(meta_grid["resolution"])
@@ -150,7 +154,7 @@ def train(
         record = {"epoch": epoch + 1, "train_loss": running / steps_per_epoch, "elapsed_s": elapsed, **val}
         history.append(record)
         info = {
-            "data": str(data_dir),
+            "data": _names(data_dir),
             "train_samples": len(train_set),
             "val_samples": len(val_set),
             "train_config": dataclasses.asdict(cfg),
