@@ -1,0 +1,53 @@
+"""map-sim export-spd and score-openloop end to end (subprocess)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "map_sim.cli", *args], capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def spd(tmp_path_factory):
+    root = tmp_path_factory.mktemp("spd") / "root"
+    r = run("export-spd", "--scenario", "intersection", "--episodes", "1", "--seed", "3", "--out", str(root))
+    assert r.returncode == 0, r.stderr
+    return root
+
+
+def test_policy_then_its_predictions_file_score_the_same(spd, tmp_path):
+    a = run("score-openloop", "--spd", str(spd), "--policy", "constant-velocity", "--out", str(tmp_path / "a"))
+    assert a.returncode == 0, a.stderr
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert s["frames"] > 10 and set(s["l2"]) == {"2.5s", "3.5s", "4.5s", "avg"} and len(s["per_step"]["l2"]) == 10
+    assert s["metric_version"] == "1" and "challenge score" in a.stdout
+    b = run("score-openloop", "--spd", str(spd), "--predictions", str(tmp_path / "a" / "predictions.json"), "--out", str(tmp_path / "b"))
+    assert b.returncode == 0, b.stderr
+    t = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert t["l2"] == pytest.approx(s["l2"], abs=1e-3) and t["score"] == pytest.approx(s["score"], abs=1e-3)
+
+
+@pytest.mark.parametrize("policy", ["expert", "map"])
+def test_expert_and_map_run_on_replays(spd, tmp_path, policy):
+    r = run("score-openloop", "--spd", str(spd), "--policy", policy, "--ego-dt", "fixed", "--out", str(tmp_path / policy))
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / policy / "summary.json").read_text())
+    assert s["ego_dt"] == "fixed" and s["plan_invalid"] == 0 and s["l2"]["avg"] < 10
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ((), "give exactly one of --predictions FILE and --policy NAME"),
+        (("--policy", "mapp"), "--policy: unknown policy 'mapp'"),
+        (("--policy", "expert", "--ego-dt", "nominal"), "--ego-dt must be actual or fixed"),
+        (("--policy", "expert", "--sequences", "0099"), "sequence 0099 not present"),
+    ],
+)
+def test_bad_flags(spd, tmp_path, args, message):
+    r = run("score-openloop", "--spd", str(spd), *args, "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and message in " ".join(r.stderr.split())
