@@ -41,18 +41,25 @@ def run_bench(
     out_dir: Path,
     config: RunConfig | None = None,
     on_episode: Callable[[dict], None] | None = None,
+    record_dir: Path | None = None,
 ) -> dict:
     """Run ``episodes`` episodes (seeds ``seed`` … ``seed + episodes - 1``) and write
     ``out_dir/episodes.jsonl`` line by line and ``out_dir/summary.json`` at the end.
 
     Episodes already in ``episodes.jsonl`` for the same scenario and policy are kept, not rerun.
-    ``on_episode`` is called with each record (new or resumed) for progress display.
+    ``on_episode`` is called with each record (new or resumed) for progress display. With
+    ``record_dir`` every newly run episode is also written there as a rerun ``.rrd``
+    (its path in the record's ``recording``); without it nothing is traced or recorded.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     config = config or RunConfig()
     spec = get_scenario(scenario)
     planner = make_policy(policy)
+    if record_dir is not None:
+        from map_sim.record.rerun import TracingPolicy, record_episode
+
+        planner = TracingPolicy(planner)
     writer = EpisodeWriter(out_dir, spec.id, planner.name)
     seeds = list(range(seed, seed + episodes))
     loop = ClosedLoop(spec, config)
@@ -62,7 +69,12 @@ def run_bench(
             if resumed:
                 record = resumed[0]
             else:
-                record = episode_record(run_episode(spec, planner, s, loop=loop))
+                log = run_episode(spec, planner, s, loop=loop)
+                record = episode_record(log)
+                if record_dir is not None:
+                    rrd = Path(record_dir) / f"{spec.id}-{planner.name}-seed{s}.rrd"
+                    record_episode(rrd, log, planner.trace, record["metrics"], config_dict(config))
+                    record["recording"] = str(rrd)
                 writer.append(record)
             if on_episode:
                 on_episode(record)

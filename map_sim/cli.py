@@ -55,6 +55,7 @@ def bench(
     sim_hz: int = typer.Option(10, min=1, help="Simulator rate (Hz)."),
     plan_hz: float = typer.Option(2.0, min=0.01, help="Planner rate (Hz); sim_hz must be a whole multiple."),
     time_limit: Optional[float] = typer.Option(None, min=0.1, help="Episode time limit (s); default: the scenario's."),
+    record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per episode into this directory."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, run_bench
@@ -81,20 +82,25 @@ def bench(
     if calibrate:
         runs += [(p, root / "calibration" / p) for p in CALIBRATION_POLICIES if p != policy]
 
-    summaries = {}
+    summaries: dict[str, dict] = {}
+    recordings: list[str | None] = []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=False) as progress:
         for name, directory in runs:
             task = progress.add_task(f"{name:>18} on {spec.id}", total=episodes)
             try:
                 summaries[name] = run_bench(
-                    spec.id, name, episodes, seed, directory, config, on_episode=lambda r: progress.advance(task)
+                    spec.id, name, episodes, seed, directory, config,
+                    on_episode=lambda r: (progress.advance(task), recordings.append(r.get("recording"))),
+                    record_dir=record,
                 )
             except EpisodeFileError as exc:
                 fail(f"--out: {exc}")
     console.print(result_table(spec.id, episodes, seed, summaries))
     for name, directory in runs:
         console.print(f"{name}: {directory / 'summary.json'}", highlight=False)
+    for path in filter(None, recordings):
+        console.print(f"recording: {path}", highlight=False)
 
 
 def result_table(scenario: str, episodes: int, seed: int, summaries: dict[str, dict]) -> Table:
@@ -280,6 +286,39 @@ def score_openloop(
     for line in replays.skipped:
         err.print(f"skipped: {line}", highlight=False)
     console.print(f"summary: {out / 'summary.json'}", highlight=False)
+
+
+@app.command()
+def play(
+    file: Path = typer.Argument(..., help="A .rrd recording."),
+    summary: bool = typer.Option(False, "--summary", help="Print what the file holds; no viewer."),
+) -> None:
+    """Open a recording in the rerun viewer, or summarise it."""
+    if not file.exists():
+        fail(f"{file}: no such recording")
+    if summary:
+        from map_sim.record.rerun import summarize
+
+        try:
+            info = summarize(file)
+        except Exception as exc:  # rerun raises its own types for non-rrd input
+            fail(f"{file}: not a rerun recording ({exc})")
+        table = Table("entity", "rows", title=f"{file}: {info['frames']} frames, sim_time {info['time_range_s']}")
+        for entity, rows in info["entities"].items():
+            table.add_row(entity, str(rows))
+        console.print(table)
+        return
+    import os
+    import shutil
+    import subprocess
+
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        fail("the rerun viewer is not on PATH; install rerun-sdk (pip) or open the file at app.rerun.io")
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform == "darwin"):
+        fail(f"no display to open a viewer here; copy {file} to a machine with one and run: rerun {file}  "
+             f"(or: map-sim play --summary {file})")
+    raise typer.Exit(subprocess.call([viewer, str(file)]))
 
 
 @app.command()

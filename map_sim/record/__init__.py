@@ -1,0 +1,1 @@
+"""Recorders: sinks that turn finished episodes into files for playback."""
