@@ -228,6 +228,7 @@ def score_openloop(
     out: Path = typer.Option(Path("runs/openloop"), help="Output directory for summary.json."),
     skip_bad: bool = typer.Option(False, help="Score what parses; list what was skipped and why."),
     allow_pickle: bool = typer.Option(False, help="Allow a UniV2X results.pkl (executes code from the file)."),
+    record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per sequence into this directory."),
 ) -> None:
     """Open-loop L2 / collision / off-road and the challenge score, UniV2X parity."""
     from map_sim.dair.format import SpdFormatError
@@ -286,6 +287,21 @@ def score_openloop(
     for line in replays.skipped:
         err.print(f"skipped: {line}", highlight=False)
     console.print(f"summary: {out / 'summary.json'}", highlight=False)
+    if record is not None:
+        from map_sim.dair.replay import replay_sequence
+        from map_sim.record.rerun import record_replay
+
+        start = 0
+        for seq in sorted(replays.samples):
+            n = len(replays.samples[seq])
+            context, worlds = replay_sequence(replays, seq)
+            rows = slice(start, start + n)
+            path = record_replay(
+                record / f"spd-{seq}.rrd", context, worlds, replays.samples[seq], pred[rows], targets.gt[rows],
+                targets.mask[rows], {"spd": str(spd), "sequence": seq, **summary["source"], "score": result["score"]},
+            )
+            start += n
+            console.print(f"recording: {path}", highlight=False)
 
 
 @app.command()
