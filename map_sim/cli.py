@@ -352,12 +352,14 @@ def scenarios() -> None:
 @app.command()
 def policies() -> None:
     """List registered policies."""
-    from map_sim.policy import make_policy, policy_names
+    from map_sim.policy import GROUP, policy_names
+    from map_sim.registry import load_entry_point
 
     table = Table("name", "privileged", "class")
     for name in policy_names():
-        p = make_policy(name)
-        table.add_row(name, "yes" if p.needs_privileged else "no", f"{type(p).__module__}.{type(p).__qualname__}")
+        cls = load_entry_point(GROUP, name)  # the class only: listing loads no checkpoint
+        privileged = getattr(cls, "needs_privileged", None)
+        table.add_row(name, {True: "yes", False: "no"}.get(privileged, "?"), f"{cls.__module__}.{cls.__qualname__}")
     console.print(table)
 
 

@@ -16,6 +16,7 @@ from map_sim.metrics.open_loop import (
     rasterize_polygons_index,
     rasterize_quads_index,
 )
+from map_sim.geometry import box_corners
 from map_sim.observe.can_bus import can_bus_from_poses
 from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, PLAN_DT, PLAN_STEPS, CanBus
 
@@ -29,12 +30,6 @@ def command_from(waypoints: np.ndarray, mask: np.ndarray) -> int:
         return COMMAND_FORWARD
     y = waypoints[valid[-1], 1]
     return COMMAND_RIGHT if y <= -2 else COMMAND_LEFT if y >= 2 else COMMAND_FORWARD
-
-
-def box_polygon(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [length / 2, width / 2]
-    return local @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
 @dataclass(frozen=True)
@@ -70,9 +65,10 @@ def planning_targets(replays: SpdReplays, ego_dt: str = "actual") -> tuple[list[
                 fut = frames[idx[n + k]]
                 rel = inv @ fut.world_lidar  # future LiDAR pose in LiDAR(s)
                 gt[k - 1], mask[k - 1] = rel[:2, 3], 1.0
-                quads = np.array(
-                    [box_polygon(b.x, b.y, b.yaw, b.length, b.width) for b in fut.boxes if b.type in VEHICLE_TYPES_SET]
-                ).reshape(-1, 4, 2)
+                cars = np.array(
+                    [(b.x, b.y, b.yaw, b.length, b.width) for b in fut.boxes if b.type in VEHICLE_TYPES_SET]
+                ).reshape(-1, 5)
+                quads = box_corners(cars[:, :2], cars[:, 2], cars[:, 3], cars[:, 4])
                 occ[k - 1] = rasterize_quads_index(transform_points(rel, quads), OCC_SIZE * OCC_RES / 2, OCC_RES, OCC_SIZE)
             past = [frames[j] for j in idx[max(0, n - 2) : n + 1]]
             poses = np.array([(p.world_lidar[0, 3], p.world_lidar[1, 3], p.yaw) for p in past])

@@ -32,21 +32,23 @@ class MapPolicy:
     ``map_masks`` ((4, h, w) probabilities at the mask resolution) for recorders and studies.
     """
 
+    name = "map"
+    fusion = "adaptive"
     needs_privileged = False
 
-    def __init__(self, checkpoint: str | Path | None = None, fusion: str = "adaptive", name: str = "map", threads: int = 2) -> None:
-        self.name = name
-        self.checkpoint = Path(checkpoint) if checkpoint else shipped_checkpoint(fusion)
+    def __init__(self, checkpoint: str | Path | None = None, threads: int = 2) -> None:
+        self.checkpoint = Path(checkpoint) if checkpoint else shipped_checkpoint(self.fusion)
         torch.set_num_threads(threads)
         self.model, self.info = load_checkpoint(self.checkpoint)
-        if self.model.cfg.fusion != fusion:
-            raise ValueError(f"{self.checkpoint}: trained with fusion {self.model.cfg.fusion!r}, not {fusion!r}")
+        if self.model.cfg.fusion != self.fusion:
+            raise ValueError(f"{self.checkpoint}: trained with fusion {self.model.cfg.fusion!r}, not {self.fusion!r}")
 
     @classmethod
     def from_model(cls, model: MapNet, name: str = "map") -> MapPolicy:
         """Wrap an in-memory model (tests, training-time evaluation)."""
         policy = cls.__new__(cls)
         policy.name, policy.checkpoint, policy.info = name, None, {}
+        policy.fusion = model.cfg.fusion
         policy.model = model.eval()
         return policy
 
@@ -81,15 +83,19 @@ class MapPolicy:
         ]
 
 
-def make(fusion: str, name: str):
-    def factory(**kwargs) -> MapPolicy:
-        return MapPolicy(fusion=fusion, name=name, **kwargs)
+class MapNoPomPolicy(MapPolicy):
+    """Ablation: without Plan-enhancing Online Mapping (alpha = 1)."""
 
-    factory.__doc__ = f"The shipped small {name} checkpoint."
-    return factory
+    name, fusion = "map-no-pom", "no_pom"
 
 
-map_policy = make("adaptive", "map")
-map_no_pom = make("no_pom", "map-no-pom")
-map_no_ep = make("no_ep", "map-no-ep")
-univ2x_head = make("univ2x", "univ2x-head")
+class MapNoEpPolicy(MapPolicy):
+    """Ablation: without Ego-status-guided Planning (alpha = 0)."""
+
+    name, fusion = "map-no-ep", "no_ep"
+
+
+class Univ2xHeadPolicy(MapPolicy):
+    """Baseline head: map queries and ego embedding concatenated, MLP-fused, then over BEV."""
+
+    name, fusion = "univ2x-head", "univ2x"

@@ -9,7 +9,7 @@ from map_sim.rollout import ClosedLoop
 from map_sim.scenarios import get_scenario
 from policies.map.config import get_config
 from policies.map.model import MapNet
-from policies.map.policy import MapPolicy, shipped_checkpoint
+from policies.map.policy import MapNoEpPolicy, MapPolicy, shipped_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -53,4 +53,4 @@ def test_shipped_checkpoint_loads_and_plans(observations):
 
 def test_fusion_mismatch_is_an_error():
     with pytest.raises(ValueError, match="trained with fusion 'adaptive', not 'no_ep'"):
-        MapPolicy(checkpoint=shipped_checkpoint("adaptive"), fusion="no_ep")
+        MapNoEpPolicy(checkpoint=shipped_checkpoint("adaptive"))

@@ -15,7 +15,12 @@ from map_sim.metrics.open_loop import (
     rasterize_quads_index,
     score_open_loop,
 )
-from map_sim.dair.targets import box_polygon, command_from
+from map_sim.dair.targets import command_from
+from map_sim.geometry import box_corners
+
+
+def box_polygon(x, y, yaw, length, width):
+    return box_corners(np.array([x, y]), yaw, length, width)
 
 
 @pytest.mark.parametrize(
