@@ -146,20 +146,27 @@ class EpisodeFacts:
         }
 
     @cached_property
+    def ttc_s(self) -> np.ndarray:
+        """(T,) time to collision per step, capped at TTC_HORIZON_S (see time_to_collision)."""
+        return time_to_collision(self.log)
+
+    @cached_property
     def min_ttc_s(self) -> float:
         """Smallest time to collision over the episode, capped at TTC_HORIZON_S."""
-        return float(min_time_to_collision(self.log))
+        return float(self.ttc_s.min()) if len(self.ttc_s) else TTC_HORIZON_S
 
 
 TTC_HORIZON_S = 3.0
 TTC_STEP_S = 0.1
 
 
-def min_time_to_collision(log: EpisodeLog) -> float:
-    """Min over moving-ego steps of the first time (0.1 s steps, ≤ 3 s) at which the ego box,
-    projected at constant velocity, overlaps an agent box projected likewise. Agents already
-    in contact and agents behind the ego are excluded. Returns TTC_HORIZON_S if none."""
+def time_to_collision(log: EpisodeLog) -> np.ndarray:
+    """(T,) per step: the first time (0.1 s steps, <= 3 s) at which the ego box, projected at
+    constant velocity, overlaps an agent box projected likewise; TTC_HORIZON_S where none.
+    Steps with the ego stopped, agents already in contact and agents behind the ego are
+    excluded."""
     e, a = log.ego, log.agents
+    out = np.full(len(e), TTC_HORIZON_S)
     moving = e[:, 3] >= STOPPED_SPEED
     reach = TTC_HORIZON_S * (e[:, 3:4] + a.speed) + 10.0  # (T, A) m: farther agents cannot meet
     near = np.linalg.norm(a.xy - e[:, None, :2], axis=-1) <= reach
@@ -168,7 +175,7 @@ def min_time_to_collision(log: EpisodeLog) -> float:
     candidate &= ~agent_is_behind(e[:, None, :2], e[:, None, 2], a.xy)
     t_idx, k_idx = np.nonzero(candidate)
     if len(t_idx) == 0:
-        return TTC_HORIZON_S
+        return out
     taus = np.arange(1, int(round(TTC_HORIZON_S / TTC_STEP_S)) + 1) * TTC_STEP_S  # (H,)
     ev = e[t_idx, 3:4] * np.stack([np.cos(e[t_idx, 2]), np.sin(e[t_idx, 2])], -1)  # (P, 2)
     ego_xy = e[t_idx, None, :2] + taus[None, :, None] * ev[:, None]  # (P, H, 2)
@@ -179,7 +186,6 @@ def min_time_to_collision(log: EpisodeLog) -> float:
         ag_xy, a.heading[t_idx, k_idx, None], a.length[t_idx, k_idx, None], a.width[t_idx, k_idx, None]
     )
     hit = boxes_overlap(ego_box, ag_box)  # (P, H)
-    if not hit.any():
-        return TTC_HORIZON_S
-    first = np.where(hit.any(1), taus[np.argmax(hit, axis=1)], np.inf)
-    return float(min(first.min(), TTC_HORIZON_S))
+    first = np.where(hit.any(1), taus[np.argmax(hit, axis=1)], TTC_HORIZON_S)
+    np.minimum.at(out, t_idx, first)
+    return out

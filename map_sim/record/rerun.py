@@ -110,6 +110,7 @@ def record_episode(
         rec.log("world/ego/position", rr.Points2D(ego[t : t + 1, :2], colors=EGO_COLOUR))
         rec.log("world/ego/path", rr.LineStrips2D([ego[: t + 1, :2]], colors=EGO_COLOUR))
         rec.log("status/speed", rr.Scalars(float(ego[t, 3])))
+        rec.log("metrics/ttc_s", rr.Scalars(float(facts.ttc_s[t])))
         if len(kin["accel_lon"]):
             for name in ("accel_lon", "accel_lat", "yaw_rate"):
                 rec.log(f"status/{name}", rr.Scalars(float(kin[name][t])))

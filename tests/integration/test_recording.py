@@ -27,7 +27,7 @@ def test_entities_and_frame_count(expert_recording):
     assert info["frames"] == len(log.frames) and info["time_range_s"] == pytest.approx([0.0, log.times[-1]])
     for entity in ("/world/ego/position", "/world/ego/box", "/world/ego/path", "/world/agents", "/world/plan",
                    "/world/map/lanes", "/world/route", "/status/speed", "/planner/latency_ms", "/episode",
-                   "/map/gt/drivable", "/bev/road_surface"):
+                   "/map/gt/drivable", "/bev/road_surface", "/metrics/ttc_s"):
         assert entity in info["entities"], entity
     assert info["entities"]["/world/plan"] == len(log.plan_calls)
 
@@ -39,6 +39,8 @@ def test_logged_ego_position_equals_the_episode_log(expert_recording):
     assert np.allclose(np.array([v[0] for v in values]), log.ego[:, :2], atol=1e-4)
     _, speeds = read_column(path, "/status/speed", "scalars")
     assert np.allclose(np.ravel(speeds), log.ego[:, 3], atol=1e-5)
+    _, ttc = read_column(path, "/metrics/ttc_s", "scalars")
+    assert np.ravel(ttc).min() == pytest.approx(EpisodeFacts(log).min_ttc_s)
 
 
 def test_collision_is_an_event_at_its_step(tmp_path):

@@ -97,6 +97,7 @@ def test_min_ttc_constant_velocity_projection():
     agents = [[(0, 1, 19.5, 0.0, 0.0, 0.0)]] * 2
     f = facts(make_log(ego, agents))
     assert cl.min_ttc(f) == pytest.approx(1.4)
+    assert f.ttc_s == pytest.approx([1.5, 1.4])  # per step, as the recorder logs it
     assert cl.ttc_ok(f) == 1.0
 
 
