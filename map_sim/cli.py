@@ -31,6 +31,12 @@ TABLE_METRICS = (
 )
 
 
+def progress_bar(*extra) -> Progress:
+    """The one progress-bar style of every long command."""
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), *extra)
+    return Progress(*columns, console=console)
+
+
 def fail(message: str, code: int = 2) -> None:
     err.print(f"[bold red]error:[/] {message}", highlight=False)
     raise typer.Exit(code)
@@ -84,8 +90,7 @@ def bench(
 
     summaries: dict[str, dict] = {}
     recordings: list[str | None] = []
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=False) as progress:
+    with progress_bar() as progress:
         for name, directory in runs:
             task = progress.add_task(f"{name:>18} on {spec.id}", total=episodes)
             try:
@@ -130,8 +135,7 @@ def collect(
     from map_sim.registry import UnknownNameError
 
     total = 0
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console) as progress:
+    with progress_bar() as progress:
         task = progress.add_task(f"collecting {scenario}", total=episodes)
 
         def advance(_seed: int, n: int) -> None:
@@ -170,7 +174,7 @@ def train(
     except UnknownNameError as exc:
         fail(f"--trainer: {exc}")
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.fields[loss]}"))
-    with Progress(*columns, console=console) as progress:
+    with progress_bar() as progress:
         task = progress.add_task("training", total=None, loss="")
 
         def on_step(epoch: int, step: int, loss: float) -> None:
@@ -205,8 +209,7 @@ def export_spd(
     from map_sim.dair.export import export_spd as run_export
     from map_sim.registry import UnknownNameError
 
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console) as progress:
+    with progress_bar() as progress:
         task = progress.add_task(f"exporting {scenario}", total=episodes)
         try:
             info = run_export(scenario, episodes, seed, out, on_episode=lambda s: progress.advance(task))
@@ -256,8 +259,8 @@ def score_openloop(
             pred = align_predictions(load_predictions(predictions, allow_pickle), infos, predictions)
             extra = {}
         else:
-            with Progress(TextColumn(f"running {policy}"), BarColumn(), MofNCompleteColumn(), console=console) as progress:
-                task = progress.add_task("", total=len(infos))
+            with progress_bar() as progress:
+                task = progress.add_task(f"running {policy}", total=len(infos))
                 pred, extra = policy_predictions(replays, infos, policy, on_sample=lambda: progress.advance(task))
     except SpdFormatError as exc:
         fail(str(exc))
