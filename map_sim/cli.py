@@ -224,6 +224,7 @@ def export_spd(
 def score_openloop(
     spd: Path = typer.Option(..., help="SPD root (vehicle-side/, cooperative/, maps/)."),
     split: Optional[Path] = typer.Option(None, help="Split file (JSON list, or an object with a 'val' list)."),
+    official_val: bool = typer.Option(False, help="Score the official SPD val sequences (UniV2X split)."),
     sequences: Optional[list[str]] = typer.Option(None, help="Sequence ids to score (repeatable); default all."),
     predictions: Optional[Path] = typer.Option(None, help="JSON or NPZ: token -> 10 × 2 waypoints (LiDAR frame)."),
     policy: Optional[str] = typer.Option(None, help="Registered policy to run on the replays instead."),
@@ -234,7 +235,7 @@ def score_openloop(
     record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per sequence into this directory."),
 ) -> None:
     """Open-loop L2 / collision / off-road and the challenge score, UniV2X parity."""
-    from map_sim.dair.format import SpdFormatError
+    from map_sim.dair.format import VAL_SEQUENCES, SpdFormatError
     from map_sim.dair.reader import read_spd, read_split
     from map_sim.dair.score import align_predictions, load_predictions, policy_predictions, write_predictions
     from map_sim.dair.targets import planning_targets
@@ -250,7 +251,7 @@ def score_openloop(
     if ego_dt not in ("actual", "fixed"):
         fail(f"--ego-dt must be actual or fixed, got {ego_dt!r}")
     try:
-        wanted = list(sequences or []) + (read_split(split) if split else [])
+        wanted = list(sequences or []) + (read_split(split) if split else []) + (list(VAL_SEQUENCES) if official_val else [])
         replays = read_spd(spd, wanted or None, skip_bad=skip_bad)
         infos, targets = planning_targets(replays, ego_dt)
         if not infos:

@@ -308,11 +308,3 @@ class EpisodeLog:
     @property
     def plan_calls(self) -> list[PlanCall]:
         return [f.plan_call for f in self.frames if f.plan_call is not None]
-
-
-@dataclass(frozen=True)
-class MetricResult:
-    """One metric's value for one episode."""
-
-    name: str
-    value: float

@@ -85,10 +85,6 @@ class SpdReplays:
     maps: dict[str, HdMap]
     skipped: list[str] = field(default_factory=list)
 
-    def sample_frames(self) -> list[tuple[str, int]]:
-        """(sequence, index into its frames) of every sample, in sequence then time order."""
-        return [(seq, i) for seq in sorted(self.samples) for i in self.samples[seq]]
-
 
 def _box(row: object, path: Path, k: int) -> Box:
     f = f"[{k}]"

@@ -43,7 +43,7 @@ class SampleInfo:
 
 
 def planning_targets(replays: SpdReplays, ego_dt: str = "actual") -> tuple[list[SampleInfo], OpenLoopTargets]:
-    """Samples and their targets, in ``replays.sample_frames()`` order.
+    """Samples and their targets, in sequence order, then time order within a sequence.
 
     ego_dt: "actual" differences poses over the true interval between samples, "fixed" over
     the nominal 0.5 s (the MAP paper reports both).

@@ -46,6 +46,7 @@ def test_expert_and_map_run_on_replays(spd, tmp_path, policy):
         (("--policy", "mapp"), "--policy: unknown policy 'mapp'"),
         (("--policy", "expert", "--ego-dt", "nominal"), "--ego-dt must be actual or fixed"),
         (("--policy", "expert", "--sequences", "0099"), "sequence 0099 not present"),
+        (("--policy", "expert", "--official-val"), "sequence 0003 not present"),
     ],
 )
 def test_bad_flags(spd, tmp_path, args, message):
