@@ -169,7 +169,11 @@ def read_spd(root: Path, sequences: list[str] | None = None, skip_bad: bool = Fa
                 raise SpdFormatError(veh_path, f"frame {fid}.pointcloud_timestamp", f"not an integer: {row.get('pointcloud_timestamp')!r}") from None
             t_nw = read_transform(resolve(side, row.get("calib_novatel_to_world_path"), veh_path, f"frame {fid}.calib_novatel_to_world_path"), nested=False)
             t_ln = read_transform(resolve(side, row.get("calib_lidar_to_novatel_path"), veh_path, f"frame {fid}.calib_lidar_to_novatel_path"), nested=True)
+            # Cooperative (fused) labels are the planning ground truth; a frame without one
+            # falls back to its vehicle-side LiDAR labels.
             label_path = resolve(root / "cooperative", f"label/{fid}.json", coop_path, f"[{k}].vehicle_frame")
+            if not label_path.exists() and row.get("label_lidar_std_path"):
+                label_path = resolve(side, row["label_lidar_std_path"], veh_path, f"frame {fid}.label_lidar_std_path")
             labels = load_json(label_path)
             if not isinstance(labels, list):
                 raise SpdFormatError(label_path, "(root)", "expected a list of labels")

@@ -163,6 +163,17 @@ def test_skip_bad_scores_the_rest_and_says_why(spd, tmp_path):
     assert "000003" not in [f.frame_id for f in replays.frames["0000"]]
 
 
+def test_vehicle_side_labels_stand_in_for_a_missing_cooperative_label(spd, tmp_path):
+    root = _copy(spd, tmp_path)
+    (root / "cooperative/label/000004.json").unlink()
+    (root / "vehicle-side/label/lidar/000004.json").write_text(json.dumps([]))  # vehicle side saw nothing
+    frame = next(f for f in read_spd(root).frames["0000"] if f.frame_id == "000004")
+    assert frame.boxes == ()
+    (root / "vehicle-side/label/lidar/000004.json").unlink()
+    with pytest.raises(SpdFormatError, match="label/lidar/000004.json: \\(file\\): missing"):
+        read_spd(root)
+
+
 def test_prediction_files(scored, tmp_path):
     _, infos, targets = scored
     tokens = [i.token for i in infos]
