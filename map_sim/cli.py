@@ -129,6 +129,7 @@ def collect(
     episodes: int = typer.Option(100, min=1, help="Number of expert episodes."),
     seed: int = typer.Option(0, min=0, help="First episode seed."),
     out: Path = typer.Option(..., help="New directory for the dataset."),
+    driver: str = typer.Option("expert", help="Who drives: expert, or a policy the expert then labels (DAgger)."),
 ) -> None:
     """Record expert rollouts as training samples (see map_sim/dataset.py for the format)."""
     from map_sim.dataset import collect as run_collect
@@ -144,7 +145,7 @@ def collect(
             progress.advance(task)
 
         try:
-            meta = run_collect(scenario, episodes, seed, out, on_episode=advance)
+            meta = run_collect(scenario, episodes, seed, out, on_episode=advance, driver=driver)
         except UnknownNameError as exc:
             fail(f"--scenario: {exc}")
         except FileExistsError as exc:

@@ -63,32 +63,47 @@ def is_validation(seed: int) -> bool:
 
 
 class RecordingPolicy:
-    """Wraps a privileged policy and keeps every observation it is given (for collection)."""
+    """Wraps the privileged expert and keeps every observation it is given (for collection).
 
-    def __init__(self, inner) -> None:
-        self.inner = inner
-        self.name = inner.name
+    With a ``driver``, the driver's plan is executed and the expert only labels: its plan for
+    each observation is kept in ``labels`` (DAgger-style data from the states the driver
+    visits). Without one the expert drives and ``labels`` stays empty.
+    """
+
+    def __init__(self, expert, driver=None) -> None:
+        self.expert, self.driver = expert, driver
+        self.name = driver.name if driver is not None else expert.name
         self.needs_privileged = True
         self.observations: list[Observation] = []
+        self.labels: list[np.ndarray] = []
 
     def reset(self, seed: int) -> None:
-        self.observations = []
-        self.inner.reset(seed)
+        self.observations, self.labels = [], []
+        self.expert.reset(seed)
+        if self.driver is not None:
+            self.driver.reset(seed)
 
     def act(self, observation: Observation) -> Plan:
         self.observations.append(observation)
-        return self.inner.act(observation)
+        plan = self.expert.act(observation)
+        if self.driver is None:
+            return plan
+        self.labels.append(np.asarray(plan.waypoints, np.float32))
+        return self.driver.act(observation)
 
 
-def samples_from_episode(log: EpisodeLog, observations: list[Observation]) -> dict[str, np.ndarray]:
+def samples_from_episode(
+    log: EpisodeLog, observations: list[Observation], labels: list[np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
     """Training samples of one episode: each observation paired with the future the expert
-    actually drove (from the log), in the observation's ego frame."""
+    actually drove (from the log), in the observation's ego frame; or, given ``labels``, with
+    the expert's plan for that observation (all steps valid, headings along the plan)."""
     stride = int(round(PLAN_DT / log.dt))
     times = log.times
     ego = log.ego
     agents = log.agents
     out: dict[str, list] = {k: [] for k in FIELDS}
-    for obs in observations:
+    for n, obs in enumerate(observations):
         k0 = int(np.argmin(np.abs(times - obs.time)))
         origin, heading = ego[k0, :2], ego[k0, 2]
         idx = k0 + stride * np.arange(1, PLAN_STEPS + 1)
@@ -96,6 +111,11 @@ def samples_from_episode(log: EpisodeLog, observations: list[Observation]) -> di
         idx_c = np.minimum(idx, len(times) - 1)
         fut = to_local(ego[idx_c, :2], origin, heading)  # (F, 2)
         fut_yaw = wrap_angle(ego[idx_c, 2] - heading)
+        if labels is not None:
+            fut = labels[n].astype(float)
+            d = np.diff(np.concatenate([np.zeros((1, 2)), fut]), axis=0)
+            fut_yaw = np.where(np.linalg.norm(d, axis=1) > 1e-3, np.arctan2(d[:, 1], d[:, 0]), 0.0)
+            valid = np.ones(PLAN_STEPS, dtype=bool)
         # Agents at each future step, nearest the future ego position first.
         a_xy = to_local(agents.xy[idx_c], origin, heading)  # (F, A, 2)
         dist = np.where(agents.valid[idx_c], np.linalg.norm(a_xy - fut[:, None], axis=-1), np.inf)
@@ -168,8 +188,14 @@ def collect(
     out_dir: Path,
     config=None,
     on_episode: Callable[[int, int], None] | None = None,
+    driver: str = "expert",
 ) -> dict:
-    """Record ``episodes`` expert episodes (seeds seed … seed+N-1) into ``out_dir``."""
+    """Record ``episodes`` episodes (seeds seed … seed+N-1) into ``out_dir``.
+
+    ``driver`` "expert": the expert drives and its executed future is the target. Any other
+    registered policy: that policy drives and the expert's plan at each visited state is the
+    target (DAgger-style).
+    """
     from map_sim.policy import make_policy
     from map_sim.rollout import ClosedLoop, RunConfig, run_episode
     from map_sim.scenarios import get_scenario
@@ -184,6 +210,8 @@ def collect(
         {
             "scenario": spec.id,
             "policy": "expert",
+            "driver": driver,
+            "labels": "executed expert future" if driver == "expert" else "expert plan at the driver's states",
             "first_seed": seed,
             "episodes": episodes,
             "grid": {"size": grid.size, "resolution": grid.resolution},
@@ -194,12 +222,12 @@ def collect(
             "split": "validation if episode_seed % 10 == 9",
         },
     )
-    recorder = RecordingPolicy(make_policy("expert"))
+    recorder = RecordingPolicy(make_policy("expert"), None if driver == "expert" else make_policy(driver))
     loop = ClosedLoop(spec, config)
     try:
         for s in range(seed, seed + episodes):
             log = run_episode(spec, recorder, s, loop=loop)
-            samples = samples_from_episode(log, recorder.observations)
+            samples = samples_from_episode(log, recorder.observations, recorder.labels if recorder.driver else None)
             writer.add(samples, s)
             if on_episode:
                 on_episode(s, len(samples["command"]))

@@ -107,3 +107,12 @@ def test_grid_mismatch_is_a_one_line_error(dataset, tmp_path, monkeypatch):
     monkeypatch.setattr(train_mod, "get_config", lambda n, f: dataclasses.replace(original(n, f), bev_channels=7))
     with pytest.raises(ValueError, match="meta.json: grid 200 px with 5 channels, config 'small' expects 200 px with 7"):
         train(dataset, "small", tmp_path / "c.safetensors", cfg=TrainConfig(epochs=1, threads=1))
+
+
+def test_dagger_collection_labels_the_drivers_states_with_expert_plans(tmp_path):
+    meta = collect("intersection", 1, 2, tmp_path / "dagger", driver="constant-velocity")  # seed 2 turns right
+    assert meta["driver"] == "constant-velocity" and "expert plan" in meta["labels"]
+    b = SampleSet.open(tmp_path / "dagger").batch(np.arange(len(SampleSet.open(tmp_path / "dagger"))))
+    assert b["future_valid"].all()
+    # Constant velocity drives straight on, yet the expert's labels turn right at the junction.
+    assert (b["future_xy"][:, -1, 1] < -2.0).any()
