@@ -93,11 +93,14 @@ def bench(
     with progress_bar() as progress:
         for name, directory in runs:
             task = progress.add_task(f"{name:>18} on {spec.id}", total=episodes)
+
+            def episode_done(record_line: dict, task=task) -> None:
+                progress.advance(task)
+                recordings.append(record_line.get("recording"))
+
             try:
                 summaries[name] = run_bench(
-                    spec.id, name, episodes, seed, directory, config,
-                    on_episode=lambda r: (progress.advance(task), recordings.append(r.get("recording"))),
-                    record_dir=record,
+                    spec.id, name, episodes, seed, directory, config, on_episode=episode_done, record_dir=record
                 )
             except EpisodeFileError as exc:
                 fail(f"--out: {exc}")

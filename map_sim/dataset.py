@@ -291,10 +291,12 @@ class SampleSet:
         """Samples at ``positions`` (into this split) with rasters unpacked to uint8 0/1."""
         rows = self.index[np.asarray(positions)]
         shard = np.searchsorted(self.offsets, rows, side="right") - 1
+        # Which shard each row lives in and where, worked out once for every field.
+        picks = [(s, np.flatnonzero(shard == s)) for s in np.unique(shard)]
+        order = np.argsort(np.concatenate([where for _, where in picks]))
         out = {}
         for k in FIELDS:
-            parts = [self.arrays[k][s][rows[shard == s] - self.offsets[s]] for s in np.unique(shard)]
-            order = np.argsort(np.concatenate([np.flatnonzero(shard == s) for s in np.unique(shard)]))
+            parts = [self.arrays[k][s][rows[where] - self.offsets[s]] for s, where in picks]
             out[k] = np.concatenate(parts)[order]
         width = int(self.meta["grid"]["size"])
         out["bev"] = np.unpackbits(out.pop("bev_bits"), axis=-1, count=width)

@@ -9,6 +9,7 @@ import numpy as np
 
 from map_sim.geometry import Grid, to_local
 from map_sim.observe.bev import (
+    BEARING_BINS,
     PerceptionConfig,
     agent_layers,
     dropout_mask,
@@ -74,7 +75,7 @@ class ObservationBuilder:
         per = cfg.perception
 
         corners = to_local(agents.corners(), ego.xy, ego.heading)[agents.valid]  # (N, 4, 2)
-        occ = occlusion_ranges(corners) if per.occlusion else np.full(1440, np.inf)
+        occ = occlusion_ranges(corners) if per.occlusion else np.full(BEARING_BINS, np.inf)
         seen = np.zeros(agents.capacity, dtype=bool)
         seen[agents.valid] = visible_agents(corners, occ, per.range_m)
         jitter = self._rng.normal(0.0, per.jitter_m, (agents.capacity, 2))
