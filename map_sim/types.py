@@ -81,13 +81,15 @@ class Agents:
 
 @dataclass(frozen=True)
 class Lane:
-    """One lane: centreline (N, 2) world m, sampled along its direction of travel."""
+    """One lane: centreline (N, 2) world m, sampled along its direction of travel, and the
+    ids of its successor lanes (the map's topology, as the backend or map file gives it)."""
 
     id: str
     centreline: np.ndarray
     width: float
     speed_limit: float
     polygon: shapely.Polygon
+    successors: tuple[str, ...] = ()  # ids of the lanes this one leads into
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ directly, plus the env's own traffic spawning where it has one.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 
@@ -40,6 +41,7 @@ AGENT_CAPACITY = 64
 ROI_MARGIN_M = 80.0  # map kept around the route: beyond BEV range, so clipping is never seen
 SAMPLE_STEP_M = 1.0
 CLOSING_M = 0.75  # gaps narrower than 2 × this between lanes are drivable
+SUCCESSOR_GAP_M = 1.0  # a lane continues into another only where their ends meet this closely
 CONNECT_MAX_M = 8.0  # lane ends this close to a successor's start are joined
 _MARKED = (LineType.STRIPED, LineType.CONTINUOUS, LineType.CONTINUOUS_LINE)
 
@@ -182,6 +184,7 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
         for s_ in starts.get(node, [])
         if np.linalg.norm(e.mean(0) - s_.mean(0)) < CONNECT_MAX_M
     ]
+    lanes = _with_successors(lanes)
     drivable = shapely.union_all([lane.polygon for lane in lanes] + connectors)
     drivable = drivable.buffer(CLOSING_M).buffer(-CLOSING_M)
     boundary = drivable.boundary
@@ -190,6 +193,27 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
         np.round(np.concatenate([lane.centreline for lane in lanes]), 2).tobytes()
     ).hexdigest()[:12]
     return RoadMap(f"{env_name}:{digest}", tuple(lanes), drivable, dividers, boundary, ())
+
+
+def _with_successors(lanes: list[Lane]) -> list[Lane]:
+    """Each lane's successors: lanes leaving its end node whose start lies within
+    SUCCESSOR_GAP_M of its (clipped) end."""
+    def nodes(lane_id: str) -> tuple[str, str]:
+        a, b = lane_id.split(":")[0].split("->")
+        return a, b
+
+    return [
+        dataclasses.replace(
+            lane,
+            successors=tuple(
+                o.id
+                for o in lanes
+                if nodes(o.id)[0] == nodes(lane.id)[1]
+                and np.linalg.norm(o.centreline[0] - lane.centreline[-1]) < SUCCESSOR_GAP_M
+            ),
+        )
+        for lane in lanes
+    ]
 
 
 class HighwayBackend:

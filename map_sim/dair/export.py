@@ -50,22 +50,23 @@ def map_json(road_map: RoadMap) -> dict:
     of the drivable area no lane covers (joints between lanes) are JUNCTION polygons, so the
     union the scorer builds equals the simulator's drivable area.
     """
-    lanes, starts = {}, {}
+    lanes = {}
+    predecessors: dict[str, list[str]] = {}
     for lane in road_map.lanes:
-        starts.setdefault(lane.id.split("->")[0], []).append(lane.id)
+        for nxt in lane.successors:
+            predecessors.setdefault(nxt, []).append(lane.id)
     for lane in road_map.lanes:
         c = lane.centreline
         d = np.gradient(c, axis=0)
         normal = np.stack([-d[:, 1], d[:, 0]], -1) / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
         left, right = c + normal * lane.width / 2, c - normal * lane.width / 2
-        end_node = lane.id.split("->")[1].split(":")[0]
         lanes[lane.id] = {
             "lane_type": "CITY_DRIVING",
             "turn_direction": "NONE",
             "is_intersection": False,
             "speed_limit": lane.speed_limit,
-            "predecessors": [o.id for o in road_map.lanes if o.id.split("->")[1].split(":")[0] == lane.id.split("->")[0]],
-            "successors": starts.get(end_node, []),
+            "predecessors": predecessors.get(lane.id, []),
+            "successors": list(lane.successors),
             "centerline": [point_text(*(p + WORLD_OFFSET)) for p in c],
             "left_boundary": [point_text(*(p + WORLD_OFFSET)) for p in left],
             "right_boundary": [point_text(*(p + WORLD_OFFSET)) for p in right],

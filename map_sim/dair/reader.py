@@ -65,6 +65,7 @@ class HdMap:
     lane_ids: tuple[str, ...]
     centrelines: tuple[np.ndarray, ...]
     speed_limits: tuple[float, ...]
+    successors: tuple[tuple[str, ...], ...]
     lane_polygons: tuple[np.ndarray, ...]
     junctions: tuple[np.ndarray, ...]
     crosswalks: tuple[np.ndarray, ...]
@@ -111,7 +112,7 @@ def read_map(path: Path) -> HdMap:
     data = load_json(path)
     if not isinstance(data, dict):
         raise SpdFormatError(path, "(root)", "expected an object with LANE, JUNCTION, CROSSWALK")
-    ids, centres, limits, lanes, bounds = [], [], [], [], []
+    ids, centres, limits, succ, lanes, bounds = [], [], [], [], [], []
     for lane_id, lane in (data.get("LANE") or {}).items():
         if not isinstance(lane, dict):
             raise SpdFormatError(path, f"LANE.{lane_id}", "expected an object")
@@ -120,6 +121,7 @@ def read_map(path: Path) -> HdMap:
         ids.append(str(lane_id))
         centres.append(parse_points(lane.get("centerline"), path, f"LANE.{lane_id}.centerline"))
         limits.append(float(lane.get("speed_limit", DEFAULT_SPEED_LIMIT)))
+        succ.append(tuple(str(x) for x in lane.get("successors") or ()))
         lanes.append(np.concatenate([left, right[::-1]]))
         bounds += [left, right]
     polys = {}
@@ -129,7 +131,8 @@ def read_map(path: Path) -> HdMap:
             for item_id, item in (data.get(key) or {}).items()
         )
     return HdMap(
-        path.stem, tuple(ids), tuple(centres), tuple(limits), tuple(lanes), polys["JUNCTION"], polys["CROSSWALK"], tuple(bounds)
+        path.stem, tuple(ids), tuple(centres), tuple(limits), tuple(succ), tuple(lanes), polys["JUNCTION"],
+        polys["CROSSWALK"], tuple(bounds)
     )
 
 

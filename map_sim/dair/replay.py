@@ -28,10 +28,12 @@ REPLAY_OBSERVATION = ObservationConfig(
 
 def road_map(hd: HdMap) -> RoadMap:
     lanes = []
-    for lane_id, centre, limit, poly, k in zip(hd.lane_ids, hd.centrelines, hd.speed_limits, hd.lane_polygons, range(len(hd.lane_ids))):
+    for k, lane_id in enumerate(hd.lane_ids):
         left, right = hd.boundaries[2 * k], hd.boundaries[2 * k + 1]
-        width = float(np.median(np.linalg.norm(left[: len(right)] - right[: len(left)], axis=1))) if len(left) and len(right) else 3.5
-        lanes.append(Lane(lane_id, centre, width, limit, shapely.make_valid(shapely.Polygon(poly))))
+        n = min(len(left), len(right))
+        width = float(np.median(np.linalg.norm(left[:n] - right[:n], axis=1))) if n else 3.5
+        polygon = shapely.make_valid(shapely.Polygon(hd.lane_polygons[k]))
+        lanes.append(Lane(lane_id, hd.centrelines[k], width, hd.speed_limits[k], polygon, hd.successors[k]))
     areas = [lane.polygon for lane in lanes] + [shapely.make_valid(shapely.Polygon(p)) for p in hd.junctions + hd.crosswalks]
     drivable = shapely.union_all(areas)
     boundary = drivable.boundary

@@ -21,26 +21,14 @@ MATCH_MIN_COS = 0.7
 
 @dataclass(frozen=True)
 class LaneGraph:
-    """Successors of each lane of a map, from lane ids ``"from->to:k"``."""
+    """Successors of each lane of a map, as lane indices (from ``Lane.successors``)."""
 
     successors: tuple[tuple[int, ...], ...]
 
     @classmethod
     def from_map(cls, road_map: RoadMap) -> LaneGraph:
-        # Ids "from->to:k" (highway-env maps) carry the topology; other maps get none.
-        ends = [lane.id.split("->")[1].split(":")[0] if "->" in lane.id else None for lane in road_map.lanes]
-        starts = [lane.id.split("->")[0] if "->" in lane.id else "" for lane in road_map.lanes]
-        succ = []
-        for k, lane in enumerate(road_map.lanes):
-            tail = lane.centreline[-1]
-            succ.append(
-                tuple(
-                    j
-                    for j, other in enumerate(road_map.lanes)
-                    if starts[j] == ends[k] and np.linalg.norm(other.centreline[0] - tail) < 1.0
-                )
-            )
-        return cls(tuple(succ))
+        index = {lane.id: k for k, lane in enumerate(road_map.lanes)}
+        return cls(tuple(tuple(index[i] for i in lane.successors if i in index) for lane in road_map.lanes))
 
 
 def match_lanes(road_map: RoadMap, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ def _square(x0, y0, x1, y1):
 
 
 def _replays(boxes):
-    hd = HdMap("m", ("l",), (np.array([[-50.0, 0.0], [50.0, 0.0]]),), (10.0,),
+    hd = HdMap("m", ("l",), (np.array([[-50.0, 0.0], [50.0, 0.0]]),), (10.0,), ((),),
                (_square(-50, -2, 0, 2),), (_square(0, -2, 10, 2),), (_square(10, -2, 12, 2),), ())
     frames = [_frame(0, 0.0, [], 0.0), _frame(5, 5.0, boxes, 0.5)]
     return SpdReplays(None, {"0000": frames}, {"0000": [0, 1]}, {"m": hd})
