@@ -16,7 +16,6 @@ from map_sim.backends import Backend, make_backend
 from map_sim.control import TrackerConfig, WorldPlan, track
 from map_sim.geometry import box_corners, boxes_overlap, project_to_polyline
 from map_sim.observe.builder import ObservationBuilder, ObservationConfig
-from map_sim.observe.map_mask import world_raster
 from map_sim.policy import Policy, fallback_plan, plan_problem
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import EpisodeLog, Frame, Observation, Plan, PlanCall, ScenarioContext, WorldState
@@ -85,7 +84,6 @@ class ClosedLoop:
             context = replace(context, time_limit_s=self.config.time_limit_s)
         self.context = context
         self.builder.reset(context)
-        self._raster = world_raster(context.road_map, self.config.observation.grid.resolution)
         self.history: list[WorldState] = [world]
         self.frames: list[Frame] = [Frame(world, None)]
         self.termination = ""
@@ -118,7 +116,7 @@ class ClosedLoop:
         ctx = self.context
         if self.config.on_collision == "end" and ego_collides(world):
             return "collision"
-        if not self._raster.sample(world.ego.xy[None])[0] & 1:  # centre off the drivable area
+        if not self.builder.raster.sample(world.ego.xy[None])[0] & 1:  # centre off the drivable area
             return "offroad"
         s, _ = project_to_polyline(world.ego.xy[None], ctx.route.centreline, ctx.route.s)
         if s[0] >= ctx.route.length - ROUTE_END_TOLERANCE_M:

@@ -62,7 +62,8 @@ class ObservationBuilder:
 
     def reset(self, context: ScenarioContext) -> None:
         self._context = context
-        self._raster = world_raster(context.road_map, self.config.grid.resolution)
+        # The episode map's packed layer raster (cached per map); the loop's off-road check reads it too.
+        self.raster = world_raster(context.road_map, self.config.grid.resolution)
         self._rng = np.random.default_rng([context.seed, 0xBE5])
 
     def build(self, history: Sequence[WorldState], privileged: bool = False) -> Observation:
@@ -87,7 +88,7 @@ class ObservationBuilder:
 
         dx, dy = self._rng.normal(0.0, per.jitter_m, 2)
         dh = self._rng.normal(0.0, per.jitter_rad)
-        seen_bits = crop_bits(self._raster, grid, ego.x + dx, ego.y + dy, ego.heading + dh)
+        seen_bits = crop_bits(self.raster, grid, ego.x + dx, ego.y + dy, ego.heading + dh)
         seen_map = unpack(seen_bits, [0, 1]).astype(bool)  # drivable, divider
         seen_map[1] |= unpack(seen_bits, [3])[0].astype(bool)  # paint includes the road edge
         keep = visible_mask(grid, occ, per.range_m)
@@ -112,5 +113,5 @@ class ObservationBuilder:
 
     def map_masks(self, world: WorldState) -> np.ndarray:
         """(4, H, W) uint8 {0, 1} clean layers MAP_LAYERS at the exact ego pose."""
-        bits = crop_bits(self._raster, self.config.grid, world.ego.x, world.ego.y, world.ego.heading)
+        bits = crop_bits(self.raster, self.config.grid, world.ego.x, world.ego.y, world.ego.heading)
         return unpack(bits, range(len(MAP_LAYERS)))
