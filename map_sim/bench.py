@@ -42,6 +42,7 @@ def run_bench(
     config: RunConfig | None = None,
     on_episode: Callable[[dict], None] | None = None,
     record_dir: Path | None = None,
+    checkpoint: Path | None = None,
 ) -> dict:
     """Run ``episodes`` episodes (seeds ``seed`` … ``seed + episodes - 1``) and write
     ``out_dir/episodes.jsonl`` line by line and ``out_dir/summary.json`` at the end.
@@ -50,12 +51,13 @@ def run_bench(
     ``on_episode`` is called with each record (new or resumed) for progress display. With
     ``record_dir`` every newly run episode is also written there as a rerun ``.rrd``
     (its path in the record's ``recording``); without it nothing is traced or recorded.
+    ``checkpoint`` replaces a learned policy's shipped weights (see ``make_policy``).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     config = config or RunConfig()
     spec = get_scenario(scenario)
-    planner = make_policy(policy)
+    planner = make_policy(policy, checkpoint)
     if record_dir is not None:
         from map_sim.record.rerun import TracingPolicy, record_episode
 
@@ -85,6 +87,7 @@ def run_bench(
     summary = {
         "scenario": spec.id,
         "policy": planner.name,
+        "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "episodes": episodes,
         "seed": seed,
         "config": config_dict(config),

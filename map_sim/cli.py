@@ -62,10 +62,11 @@ def bench(
     plan_hz: float = typer.Option(2.0, min=0.01, help="Planner rate (Hz); sim_hz must be a whole multiple."),
     time_limit: Optional[float] = typer.Option(None, min=0.1, help="Episode time limit (s); default: the scenario's."),
     record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per episode into this directory."),
+    checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --policy instead of the shipped ones."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, run_bench
-    from map_sim.policy import policy_names
+    from map_sim.policy import make_policy, policy_names
     from map_sim.registry import UnknownNameError
     from map_sim.results import EpisodeFileError
     from map_sim.rollout import RunConfig
@@ -83,7 +84,14 @@ def bench(
     policy = policy or default_policy()
     if policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
-    root = out or Path("runs") / "bench" / spec.id / policy
+    if checkpoint is not None:
+        try:  # checked before any episode runs: a bad file must not surface after the baselines
+            label = make_policy(policy, checkpoint).name
+        except (FileNotFoundError, ValueError) as exc:
+            fail(f"--checkpoint: {exc}")
+    else:
+        label = policy
+    root = out or Path("runs") / "bench" / spec.id / label
     runs = [(policy, root)]
     if calibrate:
         runs += [(p, root / "calibration" / p) for p in CALIBRATION_POLICIES if p != policy]
@@ -99,9 +107,11 @@ def bench(
                 recordings.append(record_line.get("recording"))
 
             try:
-                summaries[name] = run_bench(
-                    spec.id, name, episodes, seed, directory, config, on_episode=episode_done, record_dir=record
+                summary = run_bench(
+                    spec.id, name, episodes, seed, directory, config, on_episode=episode_done, record_dir=record,
+                    checkpoint=checkpoint if name == policy else None,
                 )
+                summaries[summary["policy"]] = summary
             except EpisodeFileError as exc:
                 fail(f"--out: {exc}")
     console.print(result_table(spec.id, episodes, seed, summaries))
@@ -133,10 +143,20 @@ def collect(
     seed: int = typer.Option(0, min=0, help="First episode seed."),
     out: Path = typer.Option(..., help="New directory for the dataset."),
     driver: str = typer.Option("expert", help="Who drives: expert, or a policy the expert then labels (DAgger)."),
+    driver_checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --driver instead of the shipped ones."),
 ) -> None:
     """Record expert rollouts as training samples (see map_sim/dataset.py for the format)."""
     from map_sim.dataset import collect as run_collect
+    from map_sim.policy import make_policy, policy_names
     from map_sim.registry import UnknownNameError
+
+    if driver not in policy_names():
+        fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
+    if driver_checkpoint is not None:
+        try:  # checked before the output directory is created
+            make_policy(driver, driver_checkpoint)
+        except (FileNotFoundError, ValueError) as exc:
+            fail(f"--driver-checkpoint: {exc}")
 
     total = 0
     with progress_bar() as progress:
@@ -148,7 +168,9 @@ def collect(
             progress.advance(task)
 
         try:
-            meta = run_collect(scenario, episodes, seed, out, on_episode=advance, driver=driver)
+            meta = run_collect(
+                scenario, episodes, seed, out, on_episode=advance, driver=driver, driver_checkpoint=driver_checkpoint
+            )
         except UnknownNameError as exc:
             fail(f"--scenario: {exc}")
         except FileExistsError as exc:
@@ -168,6 +190,7 @@ def train(
     seed: int = typer.Option(0, min=0),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
     resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
+    init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
     trainer: str = typer.Option("map", help="Registered trainer (map_sim.trainers entry point)."),
 ) -> None:
     """Train a planner on collected samples, printing validation L2 and map IoU per epoch."""
@@ -195,7 +218,7 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, resume=resume, on_step=on_step, on_epoch=on_epoch,
+                threads=threads, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
             )
         except (FileNotFoundError, ValueError) as exc:
             fail(str(exc))
@@ -210,7 +233,7 @@ def export_spd(
     out: Path = typer.Option(..., help="New SPD root directory."),
 ) -> None:
     """Write expert simulator episodes as DAIR-V2X-Seq-SPD replays."""
-    from map_sim.dair.export import export_spd as run_export
+    from map_sim.dair.export import EXPERT_PREDICTIONS, export_spd as run_export
     from map_sim.registry import UnknownNameError
 
     with progress_bar() as progress:
@@ -222,6 +245,7 @@ def export_spd(
         except FileExistsError as exc:
             fail(f"--out: {exc}")
     console.print(f"{info['frames']} frames in {len(info['sequences'])} sequences of {info['scenario']} -> {out}", highlight=False)
+    console.print(f"the expert's driven future, as predictions: {out / EXPERT_PREDICTIONS}", highlight=False)
 
 
 @app.command("score-openloop")

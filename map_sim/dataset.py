@@ -189,12 +189,13 @@ def collect(
     config=None,
     on_episode: Callable[[int, int], None] | None = None,
     driver: str = "expert",
+    driver_checkpoint: Path | None = None,
 ) -> dict:
     """Record ``episodes`` episodes (seeds seed … seed+N-1) into ``out_dir``.
 
     ``driver`` "expert": the expert drives and its executed future is the target. Any other
-    registered policy: that policy drives and the expert's plan at each visited state is the
-    target (DAgger-style).
+    registered policy (with ``driver_checkpoint``'s weights if given): that policy drives and
+    the expert's plan at each visited state is the target (DAgger-style).
     """
     from map_sim.policy import make_policy
     from map_sim.rollout import ClosedLoop, RunConfig, run_episode
@@ -211,6 +212,7 @@ def collect(
             "scenario": spec.id,
             "policy": "expert",
             "driver": driver,
+            "driver_checkpoint": str(driver_checkpoint) if driver_checkpoint is not None else None,
             "labels": "executed expert future" if driver == "expert" else "expert plan at the driver's states",
             "first_seed": seed,
             "episodes": episodes,
@@ -222,7 +224,9 @@ def collect(
             "split": "validation if episode_seed % 10 == 9",
         },
     )
-    recorder = RecordingPolicy(make_policy("expert"), None if driver == "expert" else make_policy(driver))
+    recorder = RecordingPolicy(
+        make_policy("expert"), None if driver == "expert" else make_policy(driver, driver_checkpoint)
+    )
     loop = ClosedLoop(spec, config)
     try:
         for s in range(seed, seed + episodes):

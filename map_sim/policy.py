@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -33,10 +35,20 @@ def policy_names() -> list[str]:
     return entry_point_names(GROUP)
 
 
-def make_policy(name: str, **kwargs) -> Policy:
-    """Instantiate a registered policy (imported only now); unknown names list the valid ones."""
+def make_policy(name: str, checkpoint: str | Path | None = None, **kwargs) -> Policy:
+    """Instantiate a registered policy (imported only now); unknown names list the valid ones.
+
+    With ``checkpoint`` (learned policies only) the policy loads those weights instead of the
+    shipped ones and is named ``NAME@FILE`` so its results are never mixed with the shipped
+    checkpoint's."""
     factory = load_entry_point(GROUP, name)
-    return factory(**kwargs)
+    if checkpoint is None:
+        return factory(**kwargs)
+    if "checkpoint" not in inspect.signature(factory).parameters:
+        raise ValueError(f"policy {name!r} loads no checkpoint")
+    policy = factory(checkpoint=checkpoint, **kwargs)
+    policy.name = f"{name}@{Path(checkpoint).name}"
+    return policy
 
 
 def plan_problem(plan: object) -> str:

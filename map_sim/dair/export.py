@@ -5,6 +5,12 @@ labels with track ids, cooperative rows and labels, and one HD map per road map.
 reader must cope with: world coordinates with a UTM-like offset, a LiDAR rotated 90° against
 the NovAtel (so the heading must come from the composite pose), microsecond timestamps with
 jitter, and the occasional dropped frame.
+
+Beside the replays, ``expert_predictions.json`` holds what the expert drove: for every
+written frame, its logged positions 0.5 … 5 s later at exact simulator times, in that frame's
+LiDAR frame (the predictions format of ``score-openloop``). Scored against the replays it
+checks export, reading, 2 Hz resampling and scoring end to end: L2 is near zero, not zero,
+only where a dropped frame moved a 2 Hz sample or its future by 0.1 s.
 """
 
 from __future__ import annotations
@@ -17,8 +23,8 @@ import numpy as np
 import shapely
 
 from map_sim.dair.format import point_text, yaw_of
-from map_sim.geometry import wrap_angle
-from map_sim.types import EpisodeLog, RoadMap
+from map_sim.geometry import to_local, wrap_angle
+from map_sim.types import PLAN_DT, PLAN_STEPS, EpisodeLog, RoadMap
 
 WORLD_OFFSET = np.array([450000.0, 4400000.0])
 LIDAR_HEIGHT = 1.6
@@ -27,6 +33,7 @@ TIMESTAMP_JITTER_S = 0.004
 DROP_PROBABILITY = 0.02
 # LiDAR -> NovAtel: the LiDAR's x axis is the NovAtel's y axis, 1.2 m above and 0.3 m ahead.
 LIDAR_TO_NOVATEL = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.3], [0.0, 0.0, 1.0, 1.2], [0, 0, 0, 1.0]])
+EXPERT_PREDICTIONS = "expert_predictions.json"
 
 
 def pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -92,6 +99,7 @@ class SpdWriter:
         self.coop_rows: list[dict] = []
         self.next_frame = 0
         self.maps: set[str] = set()
+        self.driven: dict[str, list] = {}  # frame id -> (10, 2) driven future, LiDAR frame
         self.rng = np.random.default_rng([seed, 0x5D])
 
     def add_episode(self, log: EpisodeLog) -> str:
@@ -109,10 +117,12 @@ class SpdWriter:
         jitter = np.clip(self.rng.normal(0.0, TIMESTAMP_JITTER_S, len(ids)), -0.02, 0.02)
         stamps = np.round((1.6e9 + log.times + jitter) * 1e6).astype(np.int64)
         rows = []
+        driven = driven_futures(log)
         for k, frame in enumerate(log.frames):
             if not keep[k]:
                 continue  # a dropped frame: its id is used up, nothing is written
             fid = f"{ids[k]:06d}"
+            self.driven[fid] = driven[k].round(4).tolist()
             e = frame.world.ego
             xy = np.array([e.x, e.y]) + WORLD_OFFSET
             world_lidar = pose(xy[0], xy[1], LIDAR_HEIGHT, e.heading)
@@ -182,6 +192,18 @@ class SpdWriter:
         _write(self.root / "vehicle-side" / "data_info.json", self.vehicle_rows)
         _write(self.root / "cooperative" / "data_info.json", self.coop_rows)
         _write(self.root / "infrastructure-side" / "data_info.json", [])
+        _write(self.root / EXPERT_PREDICTIONS, self.driven)
+
+
+def driven_futures(log: EpisodeLog) -> np.ndarray:
+    """(T, 10, 2) the ego's logged positions 0.5 … 5 s after each step, in that step's ego
+    frame (= its LiDAR frame); past the episode's end the last position is repeated (the
+    scorer masks those steps)."""
+    stride = int(round(PLAN_DT / log.dt))
+    steps = np.arange(len(log.frames))
+    idx = np.minimum(steps[:, None] + stride * np.arange(1, PLAN_STEPS + 1), len(steps) - 1)  # (T, 10)
+    ego = log.ego
+    return to_local(ego[idx, :2], ego[:, None, :2], ego[:, 2:3])  # one origin and heading per row
 
 
 def export_spd(

@@ -98,8 +98,10 @@ def train(
     resume: bool = False,
     on_step: Callable[[int, int, float], None] | None = None,
     on_epoch: Callable[[int, dict], None] | None = None,
+    init_from: Path | None = None,
 ) -> dict:
-    """Train from scratch (or resume from ``out``) and return the final validation metrics."""
+    """Train from scratch, from the weights of ``init_from`` (fine-tuning: same config, fresh
+    optimizer and schedule), or resume from ``out``; return the final validation metrics."""
     torch.set_num_threads(cfg.threads)
     train_set, val_set = SampleSet.open(data_dir, "train"), SampleSet.open(data_dir, "val")
     if len(train_set) == 0 or len(val_set) == 0:
@@ -115,6 +117,10 @@ def train(
 
     torch.manual_seed(cfg.seed)
     model = MapNet(model_cfg)
+    if init_from is not None:
+        model, _ = load_checkpoint(init_from)
+        if model.cfg != model_cfg:
+            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion")
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -155,6 +161,7 @@ def train(
         history.append(record)
         info = {
             "data": _names(data_dir),
+            "init_from": str(init_from) if init_from is not None else None,
             "train_samples": len(train_set),
             "val_samples": len(val_set),
             "train_config": dataclasses.asdict(cfg),
@@ -175,6 +182,8 @@ def train(
     return history[-1] if history else {}
 
 
-def train_command(data_dir: Path, config_name: str, out: Path, *, fusion: str, resume: bool, on_step=None, on_epoch=None, **hyper) -> dict:
+def train_command(
+    data_dir: Path, config_name: str, out: Path, *, fusion: str, resume: bool, on_step=None, on_epoch=None, init_from=None, **hyper
+) -> dict:
     """The ``map_sim.trainers`` entry point: plain keyword hyper-parameters (TrainConfig fields)."""
-    return train(data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch)
+    return train(data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch, init_from)

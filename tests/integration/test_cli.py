@@ -65,6 +65,35 @@ def test_bad_flags_give_one_line_errors(args, message, tmp_path):
     assert not (tmp_path / "x" / "summary.json").exists()
 
 
+def test_bench_with_a_checkpoint_names_the_run_after_it(tmp_path):
+    from policies.map.policy import shipped_checkpoint
+
+    ckpt = shipped_checkpoint()
+    out = tmp_path / "run"
+    r = run("bench", "--policy", "map", "--checkpoint", str(ckpt), "--episodes", "1", "--time-limit", "1",
+            "--out", str(out), "--no-calibrate")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["policy"] == f"map@{ckpt.name}" and summary["checkpoint"] == str(ckpt)
+
+
+@pytest.mark.parametrize(
+    "command, args, message",
+    [
+        ("bench", ("--policy", "constant-velocity", "--checkpoint", "x.safetensors"),
+         "--checkpoint: policy 'constant-velocity' loads no checkpoint"),
+        ("bench", ("--policy", "map", "--checkpoint", "missing.safetensors"), "--checkpoint: missing.safetensors: no such checkpoint"),
+        ("collect", ("--driver", "mapp"), "--driver: unknown policy 'mapp'"),
+        ("collect", ("--driver", "map", "--driver-checkpoint", "missing.safetensors"),
+         "--driver-checkpoint: missing.safetensors: no such checkpoint"),
+    ],
+)
+def test_bad_checkpoint_flags_give_one_line_errors(command, args, message, tmp_path):
+    r = run(command, *args, "--out", str(tmp_path / "x"), cwd=tmp_path)
+    assert r.returncode == 2 and message in " ".join(r.stderr.split())
+    assert not (tmp_path / "x").exists()
+
+
 def test_foreign_results_directory_is_refused(tmp_path):
     out = tmp_path / "run"
     assert run("bench", "--policy", "constant-velocity", "--episodes", "1", "--out", str(out), "--no-calibrate").returncode == 0

@@ -116,3 +116,17 @@ def test_dagger_collection_labels_the_drivers_states_with_expert_plans(tmp_path)
     assert b["future_valid"].all()
     # Constant velocity drives straight on, yet the expert's labels turn right at the junction.
     assert (b["future_xy"][:, -1, 1] < -2.0).any()
+
+
+def test_fine_tuning_starts_from_the_given_weights(dataset, tmp_path):
+    base = tmp_path / "base.safetensors"
+    train(dataset, "small", base, cfg=TrainConfig(epochs=1, batch_size=16, seed=1, threads=1))
+    tuned = tmp_path / "tuned.safetensors"
+    # A vanishing learning rate leaves the initial weights in place: the run started from them.
+    train(dataset, "small", tuned, cfg=TrainConfig(epochs=1, batch_size=16, lr=1e-9, seed=2, threads=1), init_from=base)
+    a, _ = load_checkpoint(base)
+    b, info = load_checkpoint(tuned)
+    assert info["init_from"] == str(base)
+    assert all(torch.allclose(x, y, atol=1e-5) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    with pytest.raises(ValueError, match="base.safetensors: trained with another config"):
+        train(dataset, "small", tmp_path / "x.safetensors", fusion="no_pom", cfg=TrainConfig(epochs=1, threads=1), init_from=base)

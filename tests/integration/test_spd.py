@@ -6,10 +6,10 @@ import shutil
 import numpy as np
 import pytest
 
-from map_sim.dair.export import DROP_PROBABILITY, WORLD_OFFSET, export_spd
+from map_sim.dair.export import DROP_PROBABILITY, EXPERT_PREDICTIONS, WORLD_OFFSET, export_spd
 from map_sim.dair.format import SpdFormatError
 from map_sim.dair.reader import read_spd, read_split
-from map_sim.dair.score import load_predictions
+from map_sim.dair.score import align_predictions, load_predictions
 from map_sim.dair.targets import planning_targets
 from map_sim.geometry import to_local
 from map_sim.metrics.open_loop import score_open_loop
@@ -187,3 +187,22 @@ def test_prediction_files(scored, tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({tokens[0]: [[0, 0]] * 3}))
     with pytest.raises(SpdFormatError, match=f"bad.json: {tokens[0]}: prediction shape"):
         load_predictions(tmp_path / "bad.json")
+
+
+def test_expert_driven_future_scores_near_zero_and_exactly_zero_where_no_frame_dropped(spd, scored):
+    """The exporter's expert_predictions.json: zero error (to its 1e-4 m rounding) on samples
+    whose 2 Hz frames all sit on whole 0.5 s steps; only a dropped frame moves a sample."""
+    replays, infos, targets = scored
+    pred = align_predictions(load_predictions(spd / EXPERT_PREDICTIONS), infos, spd / EXPERT_PREDICTIONS)
+    ids = np.array([int(f.frame_id) for f in replays.frames["0000"]])[replays.samples["0000"]]
+    err = np.linalg.norm(pred - targets.gt, axis=-1) * targets.mask  # (N, 10)
+    exact = 0
+    for n in range(len(ids)):
+        window = ids[n : n + 11]
+        if len(window) == 11 and np.all(window == ids[n] + 5 * np.arange(11)):
+            assert err[n].max() < 1e-3
+            exact += 1
+    assert exact > 3
+    res = score_open_loop(pred, targets)
+    assert res["l2"]["avg"] < 0.1
+    assert res["collision_rate"]["avg"] == 0 and res["offroad_rate"]["avg"] == 0
