@@ -1,9 +1,11 @@
 """Open-loop validation table of trained MAP checkpoints (the numbers in the model card).
 
-Reads the training history stored in each checkpoint's metadata (validation on held-out
-expert episodes: the seeds with seed % 10 == 9) and prints a markdown table.
+Reads the last validation record stored in each checkpoint's metadata (its own training
+data's held-out episodes: the seeds with seed % 10 == 9) and prints a markdown table. With
+``--data DIR`` every checkpoint is evaluated afresh on DIR's validation episodes instead, so
+checkpoints trained on different data are compared on the same held-out expert episodes.
 
-    python benchmarks/map_openloop_table.py [CKPT ...]   # default: the shipped checkpoints
+    python benchmarks/map_openloop_table.py [--data DIR] [CKPT ...]   # default: the shipped checkpoints
 """
 
 from __future__ import annotations
@@ -18,13 +20,24 @@ from policies.map.policy import CHECKPOINTS, shipped_checkpoint
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoints", nargs="*", type=Path)
+    parser.add_argument("--data", type=Path, help="evaluate on this collected directory's validation split")
     args = parser.parse_args()
+    val = None
+    if args.data:
+        from map_sim.dataset import SampleSet
+
+        val = SampleSet.open(args.data, "val")
     paths = args.checkpoints or [shipped_checkpoint(f) for f in CHECKPOINTS if shipped_checkpoint(f).exists()]
     print("| checkpoint | fusion | epochs | train time (min) | val samples | L2 1 s | L2 2 s | L2 3 s | L2 4 s | L2 5 s | L2 avg | map mIoU |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in paths:
         cfg, info = read_metadata(path)
         last = info["history"][-1]
+        if val is not None:
+            from policies.map.checkpoint import load_checkpoint
+            from policies.map.train import evaluate
+
+            last = {**last, **evaluate(load_checkpoint(path)[0], val)}
         l2 = last["l2_at_s"]
         print(
             f"| {path.name} | {cfg.fusion} | {last['epoch']} | {last['elapsed_s'] / 60:.1f} | {last['samples']} | "

@@ -189,6 +189,7 @@ def train(
     lr: float = typer.Option(1e-3, min=1e-7),
     seed: int = typer.Option(0, min=0),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
+    shift_px: int = typer.Option(0, min=0, help="Lateral shift augmentation: up to this many BEV cells either way (half the samples)."),
     resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
     init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
     trainer: str = typer.Option("map", help="Registered trainer (map_sim.trainers entry point)."),
@@ -218,7 +219,7 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
+                threads=threads, shift_px=shift_px, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
             )
         except (FileNotFoundError, ValueError) as exc:
             fail(str(exc))

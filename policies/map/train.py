@@ -33,6 +33,8 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     grad_clip: float = 1.0
+    shift_px: int = 0  # lateral shift augmentation: up to this many BEV cells either way
+    shift_probability: float = 0.5
 
 
 def _names(data: Path | list[Path]) -> str:
@@ -45,6 +47,29 @@ def learning_rate(peak: float, step: int, total: int, warmup: float = 0.05) -> f
     if step < w:
         return peak * (step + 1) / w
     return 0.5 * peak * (1 + math.cos(math.pi * min(1.0, (step - w) / max(1, total - w))))
+
+
+def shift_laterally(batch: dict[str, np.ndarray], shifts_px: np.ndarray, resolution: float) -> dict[str, np.ndarray]:
+    """The batch as if each ego stood ``shifts_px`` (B,) cells to its left (negative: right),
+    same heading: rasters roll along their columns (column 0 is the ego's far left; cells
+    rolled in from outside are empty), and the future and the obstacles, in the ego frame,
+    move by the opposite offset. The target is then the original path, reached from beside it:
+    the lateral recovery that expert demonstrations, always on the path, never show."""
+    out = dict(batch)
+    d = (shifts_px * resolution).astype(np.float32)
+    for key in ("bev", "masks"):
+        arr = batch[key].copy()
+        for n, k in enumerate(shifts_px):
+            if k > 0:
+                arr[n, ..., k:], arr[n, ..., :k] = batch[key][n, ..., :-k], 0
+            elif k < 0:
+                arr[n, ..., :k], arr[n, ..., k:] = batch[key][n, ..., -k:], 0
+        out[key] = arr
+    out["future_xy"] = batch["future_xy"].copy()
+    out["future_xy"][..., 1] -= d[:, None]
+    out["obstacles"] = batch["obstacles"].copy()
+    out["obstacles"][..., 1] -= d[:, None, None]
+    return out
 
 
 def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -140,9 +165,15 @@ def train(
         t0 = time.perf_counter()
         model.train()
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train_set))
+        shift_rng = np.random.default_rng([cfg.seed, epoch, 1])
         running = 0.0
         for step in range(steps_per_epoch):
-            b = to_torch(train_set.batch(np.sort(order[step * cfg.batch_size : (step + 1) * cfg.batch_size])))
+            batch = train_set.batch(np.sort(order[step * cfg.batch_size : (step + 1) * cfg.batch_size]))
+            if cfg.shift_px:
+                n = len(batch["command"])
+                k = shift_rng.integers(-cfg.shift_px, cfg.shift_px + 1, n) * (shift_rng.random(n) < cfg.shift_probability)
+                batch = shift_laterally(batch, k, resolution)
+            b = to_torch(batch)
             out_ = model(b["bev"], b["ego_status"], b["command"])
             terms = total_loss(out_, b, model_cfg.loss, resolution)
             for group in optimizer.param_groups:

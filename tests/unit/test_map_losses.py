@@ -117,3 +117,29 @@ def test_total_loss_has_every_term():
     assert {"map", "ade", "collision", "adaptive", "adaptive_l2", "adaptive_col", "adaptive_off", "loss"} <= set(terms)
     assert all(torch.isfinite(v) for v in terms.values())
     assert not terms["adaptive_col"].requires_grad and not terms["adaptive_off"].requires_grad
+
+
+def test_lateral_shift_moves_rasters_and_targets_consistently():
+    """An ego 2 cells (1.024 m) to the left sees the world 2 columns to the right (column 0
+    is far left) and its path 1.024 m to its right; a right shift is the mirror image."""
+    import numpy as np
+
+    from policies.map.train import shift_laterally
+
+    bev = np.zeros((2, 1, 4, 6), np.uint8)
+    bev[:, 0, :, 2] = 1  # a line along the ego's heading, column 2
+    batch = {
+        "bev": bev,
+        "masks": bev.copy(),
+        "future_xy": np.tile(np.array([[1.0, 0.0], [2.0, 0.5]], np.float32), (2, 1, 1)),
+        "obstacles": np.zeros((2, 2, 1, 5), np.float32),
+    }
+    out = shift_laterally(batch, np.array([2, -3]), 0.512)
+    assert out["bev"][0, 0, 0].tolist() == [0, 0, 0, 0, 1, 0]
+    assert out["bev"][1, 0, 0].tolist() == [0, 0, 0, 0, 0, 0]  # column 2 - 3 leaves the grid
+    assert (out["masks"] == out["bev"]).all()
+    assert out["future_xy"][0, :, 1] == pytest.approx([-1.024, -0.524])
+    assert out["future_xy"][1, :, 1] == pytest.approx([1.536, 2.036])
+    assert out["future_xy"][:, :, 0] == pytest.approx(batch["future_xy"][:, :, 0])  # along the heading: unchanged
+    assert out["obstacles"][0, :, 0, 1] == pytest.approx([-1.024, -1.024])
+    assert batch["bev"][0, 0, 0, 2] == 1  # the input batch is left as it was
