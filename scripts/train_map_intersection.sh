@@ -1,24 +1,36 @@
 #!/usr/bin/env bash
-# Reproduces the shipped MAP checkpoint (policies/map/checkpoints/MODEL_CARD.md):
-# expert data, two DAgger rounds, then one training run on everything collected.
-# Usage: scripts/train_map_intersection.sh [WORKDIR]   (about 1 h 10 min on 2 CPU cores)
+# The DAgger chain of policies/map/checkpoints/MODEL_CARD.md ("DAgger chain"), not the shipped recipe:
+# expert data and a first model, then rounds in which the latest model drives, the expert
+# labels every state it visits, and the model is retrained or fine-tuned on everything so far.
+# Usage: scripts/train_map_intersection.sh [WORKDIR]
+# Measured here (2 cores): collection ~3–5 min per step, training 8 + 11 + 29 + 11 + 9 min.
 set -euo pipefail
 W=${1:-runs/train-map}
 D=$W/data
 mkdir -p "$W"
+collect() { map-sim collect --scenario intersection "$@"; }
+train() { map-sim train --config small --fusion adaptive --seed 0 "$@"; }
 
-# 1. Expert demonstrations, and a first model trained on them alone.
-map-sim collect --scenario intersection --episodes 200 --seed 1000 --out "$D/intersection-s1000-n200"
-map-sim train --data "$D/intersection-s1000-n200" --config small --epochs 8 --lr 1e-3 --seed 0 --threads 1 \
-              --out "$W/round0.safetensors"
+# Round 0: 200 expert episodes; the model trained on them alone (= the shipped checkpoint's recipe).
+collect --episodes 200 --seed 1000 --out "$D/expert"
+train --data "$D/expert" --epochs 8 --lr 1e-3 --threads 1 --out "$W/round0.safetensors"
+ALL=(--data "$D/expert")
 
-# 2. DAgger round 1: round 0 drives, the expert labels the states it visits; retrain on both.
-map-sim collect --scenario intersection --episodes 60 --seed 1400 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-a"
-map-sim collect --scenario intersection --episodes 60 --seed 1460 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-b"
-map-sim train --data "$D/intersection-s1000-n200" --data "$D/dagger-a" --data "$D/dagger-b" --config small \
-              --epochs 8 --lr 1e-3 --seed 0 --threads 2 --out "$W/round1.safetensors"
+# Round 1: round 0 drives 120 episodes; a fresh 8-epoch model on expert + DAgger data.
+collect --episodes 60 --seed 1400 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-1a"
+collect --episodes 60 --seed 1460 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-1b"
+ALL+=(--data "$D/dagger-1a" --data "$D/dagger-1b")
+train "${ALL[@]}" --epochs 8 --lr 1e-3 --threads 2 --out "$W/round1.safetensors"
 
-# 3. DAgger round 2: round 1 drives; the final model trains on all four directories.
-map-sim collect --scenario intersection --episodes 120 --seed 1520 --driver map --driver-checkpoint "$W/round1.safetensors" --out "$D/dagger-r2"
-map-sim train --data "$D/intersection-s1000-n200" --data "$D/dagger-a" --data "$D/dagger-b" --data "$D/dagger-r2" \
-              --config small --epochs 16 --lr 1e-3 --seed 0 --threads 2 --out "$W/map-small-intersection.safetensors"
+# Round 2: round 1 drives; a fresh 16-epoch model with lateral shift augmentation.
+collect --episodes 120 --seed 1520 --driver map --driver-checkpoint "$W/round1.safetensors" --out "$D/dagger-2"
+ALL+=(--data "$D/dagger-2")
+train "${ALL[@]}" --epochs 16 --lr 1e-3 --threads 2 --shift-px 3 --out "$W/round2.safetensors"
+
+# Rounds 3 and 4: the previous round drives; fine-tune it on everything so far.
+collect --episodes 120 --seed 1640 --driver map --driver-checkpoint "$W/round2.safetensors" --out "$D/dagger-3"
+ALL+=(--data "$D/dagger-3")
+train "${ALL[@]}" --epochs 4 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round2.safetensors" --out "$W/round3.safetensors"
+collect --episodes 120 --seed 1760 --driver map --driver-checkpoint "$W/round3.safetensors" --out "$D/dagger-4"
+ALL+=(--data "$D/dagger-4")
+train "${ALL[@]}" --epochs 3 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round3.safetensors" --out "$W/round4.safetensors"
