@@ -42,6 +42,18 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def check_checkpoint(policy: str, checkpoint: Optional[Path], flag: str) -> str:
+    """The run's policy label; a checkpoint is loaded once now, so a bad file fails before any work."""
+    if checkpoint is None:
+        return policy
+    from map_sim.policy import make_policy
+
+    try:
+        return make_policy(policy, checkpoint).name
+    except (FileNotFoundError, ValueError) as exc:
+        fail(f"{flag}: {exc}")
+
+
 def default_policy() -> str:
     """The MAP planner when installed, else the expert."""
     from map_sim.policy import policy_names
@@ -66,7 +78,7 @@ def bench(
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, run_bench
-    from map_sim.policy import make_policy, policy_names
+    from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
     from map_sim.results import EpisodeFileError
     from map_sim.rollout import RunConfig
@@ -84,13 +96,7 @@ def bench(
     policy = policy or default_policy()
     if policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
-    if checkpoint is not None:
-        try:  # checked before any episode runs: a bad file must not surface after the baselines
-            label = make_policy(policy, checkpoint).name
-        except (FileNotFoundError, ValueError) as exc:
-            fail(f"--checkpoint: {exc}")
-    else:
-        label = policy
+    label = check_checkpoint(policy, checkpoint, "--checkpoint")
     root = out or Path("runs") / "bench" / spec.id / label
     runs = [(policy, root)]
     if calibrate:
@@ -147,16 +153,12 @@ def collect(
 ) -> None:
     """Record expert rollouts as training samples (see map_sim/dataset.py for the format)."""
     from map_sim.dataset import collect as run_collect
-    from map_sim.policy import make_policy, policy_names
+    from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
 
     if driver not in policy_names():
         fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
-    if driver_checkpoint is not None:
-        try:  # checked before the output directory is created
-            make_policy(driver, driver_checkpoint)
-        except (FileNotFoundError, ValueError) as exc:
-            fail(f"--driver-checkpoint: {exc}")
+    check_checkpoint(driver, driver_checkpoint, "--driver-checkpoint")
 
     total = 0
     with progress_bar() as progress:
@@ -257,6 +259,7 @@ def score_openloop(
     sequences: Optional[list[str]] = typer.Option(None, help="Sequence ids to score (repeatable); default all."),
     predictions: Optional[Path] = typer.Option(None, help="JSON or NPZ: token -> 10 × 2 waypoints (LiDAR frame)."),
     policy: Optional[str] = typer.Option(None, help="Registered policy to run on the replays instead."),
+    checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --policy instead of the shipped ones."),
     ego_dt: str = typer.Option("actual", help="Ego status from the actual or the fixed 0.5 s interval."),
     out: Path = typer.Option(Path("runs/openloop"), help="Output directory for summary.json."),
     skip_bad: bool = typer.Option(False, help="Score what parses; list what was skipped and why."),
@@ -277,6 +280,9 @@ def score_openloop(
         fail("give exactly one of --predictions FILE and --policy NAME")
     if policy is not None and policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
+    if checkpoint is not None and policy is None:
+        fail("--checkpoint needs --policy")
+    label = check_checkpoint(policy, checkpoint, "--checkpoint") if policy is not None else None
     if ego_dt not in ("actual", "fixed"):
         fail(f"--ego-dt must be actual or fixed, got {ego_dt!r}")
     try:
@@ -291,7 +297,9 @@ def score_openloop(
         else:
             with progress_bar() as progress:
                 task = progress.add_task(f"running {policy}", total=len(infos))
-                pred, extra = policy_predictions(replays, infos, policy, on_sample=lambda: progress.advance(task))
+                pred, extra = policy_predictions(
+                    replays, infos, policy, on_sample=lambda: progress.advance(task), checkpoint=checkpoint
+                )
     except SpdFormatError as exc:
         fail(str(exc))
     result = score_open_loop(pred, targets)
@@ -301,7 +309,9 @@ def score_openloop(
     summary = {
         "spd": str(spd),
         "sequences": sorted(replays.samples),
-        "source": {"policy": policy} if policy else {"predictions": str(predictions)},
+        "source": (
+            {"policy": label, **({"checkpoint": str(checkpoint)} if checkpoint else {})} if policy else {"predictions": str(predictions)}
+        ),
         "ego_dt": ego_dt,
         **result,
         **extra,

@@ -73,10 +73,13 @@ def align_predictions(preds: dict[str, np.ndarray], infos: list[SampleInfo], pat
     return np.stack([preds[i.token] for i in infos])
 
 
-def policy_predictions(replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None) -> tuple[np.ndarray, dict]:
-    """Run a registered policy on every sample (ground-truth-perception observations, the
-    sample's own 2 Hz ego status); invalid plans are replaced by the braking fallback and counted."""
-    policy = make_policy(policy_name)
+def policy_predictions(
+    replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None, checkpoint=None
+) -> tuple[np.ndarray, dict]:
+    """Run a registered policy (with ``checkpoint``'s weights if given) on every sample
+    (ground-truth-perception observations, the sample's own 2 Hz ego status); invalid plans
+    are replaced by the braking fallback and counted."""
+    policy = make_policy(policy_name, checkpoint)
     index = {i.token: k for k, i in enumerate(infos)}
     pred = np.zeros((len(infos), PLAN_STEPS, 2))
     invalid, latencies = 0, []

@@ -39,10 +39,29 @@ def test_expert_and_map_run_on_replays(spd, tmp_path, policy):
     assert s["ego_dt"] == "fixed" and s["plan_invalid"] == 0 and s["l2"]["avg"] < 10
 
 
+def test_the_exported_expert_future_scores_near_zero(spd, tmp_path):
+    r = run("score-openloop", "--spd", str(spd), "--predictions", str(spd / "expert_predictions.json"), "--out", str(tmp_path / "e"))
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "e" / "summary.json").read_text())
+    assert s["l2"]["avg"] < 0.1 and s["collision_rate"]["avg"] == 0 and s["offroad_rate"]["avg"] == 0
+
+
+def test_a_checkpoint_replaces_the_shipped_weights(spd, tmp_path):
+    from policies.map.policy import shipped_checkpoint
+
+    ckpt = shipped_checkpoint()
+    r = run("score-openloop", "--spd", str(spd), "--policy", "map", "--checkpoint", str(ckpt), "--out", str(tmp_path / "c"))
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert s["source"] == {"policy": f"map@{ckpt.name}", "checkpoint": str(ckpt)}
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
         ((), "give exactly one of --predictions FILE and --policy NAME"),
+        (("--predictions", "p.json", "--checkpoint", "c.safetensors"), "--checkpoint needs --policy"),
+        (("--policy", "expert", "--checkpoint", "c.safetensors"), "--checkpoint: policy 'expert' loads no checkpoint"),
         (("--policy", "mapp"), "--policy: unknown policy 'mapp'"),
         (("--policy", "expert", "--ego-dt", "nominal"), "--ego-dt must be actual or fixed"),
         (("--policy", "expert", "--sequences", "0099"), "sequence 0099 not present"),
