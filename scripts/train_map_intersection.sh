@@ -3,7 +3,7 @@
 # expert data and a first model, then rounds in which the latest model drives, the expert
 # labels every state it visits, and the model is retrained or fine-tuned on everything so far.
 # Usage: scripts/train_map_intersection.sh [WORKDIR]
-# Measured here (2 cores): collection ~3–5 min per step, training 8 + 11 + 29 + 11 + 9 min.
+# Measured here (2 cores): collection ~3–5 min per step, training 8 + 11 + 29 + 11 + 9 + 8 min.
 set -euo pipefail
 W=${1:-runs/train-map}
 D=$W/data
@@ -27,10 +27,13 @@ collect --episodes 120 --seed 1520 --driver map --driver-checkpoint "$W/round1.s
 ALL+=(--data "$D/dagger-2")
 train "${ALL[@]}" --epochs 16 --lr 1e-3 --threads 2 --shift-px 3 --out "$W/round2.safetensors"
 
-# Rounds 3 and 4: the previous round drives; fine-tune it on everything so far.
+# Rounds 3, 4 and 5: the previous round drives; fine-tune it on everything so far.
 collect --episodes 120 --seed 1640 --driver map --driver-checkpoint "$W/round2.safetensors" --out "$D/dagger-3"
 ALL+=(--data "$D/dagger-3")
 train "${ALL[@]}" --epochs 4 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round2.safetensors" --out "$W/round3.safetensors"
 collect --episodes 120 --seed 1760 --driver map --driver-checkpoint "$W/round3.safetensors" --out "$D/dagger-4"
 ALL+=(--data "$D/dagger-4")
 train "${ALL[@]}" --epochs 3 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round3.safetensors" --out "$W/round4.safetensors"
+collect --episodes 120 --seed 1880 --driver map --driver-checkpoint "$W/round4.safetensors" --out "$D/dagger-5"
+ALL+=(--data "$D/dagger-5")
+train "${ALL[@]}" --epochs 2 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round4.safetensors" --out "$W/round5.safetensors"
