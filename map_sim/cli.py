@@ -203,8 +203,7 @@ def train(
         run_training = load_entry_point("map_sim.trainers", trainer)
     except UnknownNameError as exc:
         fail(f"--trainer: {exc}")
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.fields[loss]}"))
-    with progress_bar() as progress:
+    with progress_bar(TextColumn("{task.fields[loss]}")) as progress:
         task = progress.add_task("training", total=None, loss="")
 
         def on_step(epoch: int, step: int, loss: float) -> None:

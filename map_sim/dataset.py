@@ -98,20 +98,19 @@ def samples_from_episode(
     """Training samples of one episode: each observation paired with the future the expert
     actually drove (from the log), in the observation's ego frame; or, given ``labels``, with
     the expert's plan for that observation (all steps valid, headings along the plan)."""
-    stride = int(round(PLAN_DT / log.dt))
     times = log.times
     ego = log.ego
     agents = log.agents
+    future_idx, future_valid = log.future_steps
     out: dict[str, list] = {k: [] for k in FIELDS}
     for n, obs in enumerate(observations):
         k0 = int(np.argmin(np.abs(times - obs.time)))
         origin, heading = ego[k0, :2], ego[k0, 2]
-        idx = k0 + stride * np.arange(1, PLAN_STEPS + 1)
-        valid = idx < len(times)
-        idx_c = np.minimum(idx, len(times) - 1)
-        fut = to_local(ego[idx_c, :2], origin, heading)  # (F, 2)
-        fut_yaw = wrap_angle(ego[idx_c, 2] - heading)
-        if labels is not None:
+        idx_c = future_idx[k0]
+        if labels is None:
+            fut, valid = log.ego_future[k0], future_valid[k0]  # (F, 2), (F,)
+            fut_yaw = wrap_angle(ego[idx_c, 2] - heading)
+        else:
             fut = labels[n].astype(float)
             d = np.diff(np.concatenate([np.zeros((1, 2)), fut]), axis=0)
             fut_yaw = np.where(np.linalg.norm(d, axis=1) > 1e-3, np.arctan2(d[:, 1], d[:, 0]), 0.0)

@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 import shapely
 
-from map_sim.geometry import box_corners
+from map_sim.geometry import box_corners, to_local
 
 COMMAND_RIGHT, COMMAND_LEFT, COMMAND_FORWARD = 0, 1, 2
 COMMAND_NAMES = {COMMAND_RIGHT: "right", COMMAND_LEFT: "left", COMMAND_FORWARD: "forward"}
@@ -292,6 +292,21 @@ class EpisodeLog:
                 for e in (f.world.ego for f in self.frames)
             ]
         )
+
+    @cached_property
+    def future_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T, 10) the log step 0.5 … 5 s after each step, clipped to the last step, and
+        (T, 10) whether that step exists."""
+        stride = int(round(PLAN_DT / self.dt))
+        idx = np.arange(len(self.frames))[:, None] + stride * np.arange(1, PLAN_STEPS + 1)
+        return np.minimum(idx, len(self.frames) - 1), idx < len(self.frames)
+
+    @cached_property
+    def ego_future(self) -> np.ndarray:
+        """(T, 10, 2) the ego's logged positions 0.5 … 5 s after each step, in that step's ego
+        frame; past the episode's end the last position repeats (see ``future_steps``)."""
+        idx, _ = self.future_steps
+        return to_local(self.ego[idx, :2], self.ego[:, None, :2], self.ego[:, 2:3])  # one origin per row
 
     @cached_property
     def ego_corners(self) -> np.ndarray:

@@ -23,8 +23,8 @@ import numpy as np
 import shapely
 
 from map_sim.dair.format import point_text, yaw_of
-from map_sim.geometry import to_local, wrap_angle
-from map_sim.types import PLAN_DT, PLAN_STEPS, EpisodeLog, RoadMap
+from map_sim.geometry import wrap_angle
+from map_sim.types import EpisodeLog, RoadMap
 
 WORLD_OFFSET = np.array([450000.0, 4400000.0])
 LIDAR_HEIGHT = 1.6
@@ -117,12 +117,11 @@ class SpdWriter:
         jitter = np.clip(self.rng.normal(0.0, TIMESTAMP_JITTER_S, len(ids)), -0.02, 0.02)
         stamps = np.round((1.6e9 + log.times + jitter) * 1e6).astype(np.int64)
         rows = []
-        driven = driven_futures(log)
         for k, frame in enumerate(log.frames):
             if not keep[k]:
                 continue  # a dropped frame: its id is used up, nothing is written
             fid = f"{ids[k]:06d}"
-            self.driven[fid] = driven[k].round(4).tolist()
+            self.driven[fid] = log.ego_future[k].round(4).tolist()  # ego frame = LiDAR frame
             e = frame.world.ego
             xy = np.array([e.x, e.y]) + WORLD_OFFSET
             world_lidar = pose(xy[0], xy[1], LIDAR_HEIGHT, e.heading)
@@ -193,17 +192,6 @@ class SpdWriter:
         _write(self.root / "cooperative" / "data_info.json", self.coop_rows)
         _write(self.root / "infrastructure-side" / "data_info.json", [])
         _write(self.root / EXPERT_PREDICTIONS, self.driven)
-
-
-def driven_futures(log: EpisodeLog) -> np.ndarray:
-    """(T, 10, 2) the ego's logged positions 0.5 … 5 s after each step, in that step's ego
-    frame (= its LiDAR frame); past the episode's end the last position is repeated (the
-    scorer masks those steps)."""
-    stride = int(round(PLAN_DT / log.dt))
-    steps = np.arange(len(log.frames))
-    idx = np.minimum(steps[:, None] + stride * np.arange(1, PLAN_STEPS + 1), len(steps) - 1)  # (T, 10)
-    ego = log.ego
-    return to_local(ego[idx, :2], ego[:, None, :2], ego[:, 2:3])  # one origin and heading per row
 
 
 def export_spd(
