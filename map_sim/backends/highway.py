@@ -97,9 +97,10 @@ def _sample_lane(lane: AbstractLane, s0: float, s1: float, lateral: float = 0.0)
     return np.array([lane.position(si, lateral) for si in s])
 
 
-def _lanes(network) -> list[tuple[str, AbstractLane]]:
+def _lanes(network) -> list[tuple[str, str, str, AbstractLane]]:
+    """(id, start node, end node, lane) for every lane of the network."""
     return [
-        (f"{a}->{b}:{k}", lane)
+        (f"{a}->{b}:{k}", a, b, lane)
         for a, tos in network.graph.items()
         for b, lanes in tos.items()
         for k, lane in enumerate(lanes)
@@ -155,7 +156,8 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
     marked: list[shapely.LineString] = []
     ends: dict[str, list[np.ndarray]] = {}  # node -> end edges (2, 2) of lanes arriving there
     starts: dict[str, list[np.ndarray]] = {}  # node -> start edges of lanes leaving it
-    for lane_id, lane in _lanes(network):
+    nodes: dict[str, tuple[str, str]] = {}  # lane id -> (start node, end node)
+    for lane_id, a, b, lane in _lanes(network):
         centre = _sample_lane(lane, 0.0, lane.length)
         inside = shapely.contains_xy(roi, centre[:, 0], centre[:, 1])
         if inside.sum() < 2:
@@ -171,7 +173,7 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
         for side, edge in ((0, right), (1, left)):
             if lane.line_types[side] in _MARKED:
                 marked.append(shapely.LineString(edge))
-        a, b = lane_id.split(":")[0].split("->")
+        nodes[lane_id] = (a, b)
         ends.setdefault(b, []).append(np.stack([left[-1], right[-1]]))
         starts.setdefault(a, []).append(np.stack([left[0], right[0]]))
     # highway-env's lanes meet only roughly (a roundabout entry ends a few metres from where
@@ -184,7 +186,7 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
         for s_ in starts.get(node, [])
         if np.linalg.norm(e.mean(0) - s_.mean(0)) < CONNECT_MAX_M
     ]
-    lanes = _with_successors(lanes)
+    lanes = _with_successors(lanes, nodes)
     drivable = shapely.union_all([lane.polygon for lane in lanes] + connectors)
     drivable = drivable.buffer(CLOSING_M).buffer(-CLOSING_M)
     boundary = drivable.boundary
@@ -195,20 +197,16 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
     return RoadMap(f"{env_name}:{digest}", tuple(lanes), drivable, dividers, boundary, ())
 
 
-def _with_successors(lanes: list[Lane]) -> list[Lane]:
-    """Each lane's successors: lanes leaving its end node whose start lies within
-    SUCCESSOR_GAP_M of its (clipped) end."""
-    def nodes(lane_id: str) -> tuple[str, str]:
-        a, b = lane_id.split(":")[0].split("->")
-        return a, b
-
+def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]]) -> list[Lane]:
+    """Each lane's successors: lanes leaving its end node (``nodes``: id -> start, end node)
+    whose start lies within SUCCESSOR_GAP_M of its (clipped) end."""
     return [
         dataclasses.replace(
             lane,
             successors=tuple(
                 o.id
                 for o in lanes
-                if nodes(o.id)[0] == nodes(lane.id)[1]
+                if nodes[o.id][0] == nodes[lane.id][1]
                 and np.linalg.norm(o.centreline[0] - lane.centreline[-1]) < SUCCESSOR_GAP_M
             ),
         )
