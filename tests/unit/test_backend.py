@@ -82,3 +82,19 @@ def test_other_scenarios_reset_and_step(backend, name):
     w = backend.step(Control(0.0, 0.0))
     assert ctx.road_map.drivable.geom_type == "Polygon"  # lane joints closed into one surface
     assert w.step == 1
+
+
+def test_lane_successors_continue_where_the_lane_ends(backend):
+    """Successors start at the node the lane ends at, within a metre of its end; the route's
+    consecutive lanes are linked that way."""
+    ctx, _ = backend.reset(get_scenario("intersection"), 3, 10)
+    lanes = {lane.id: lane for lane in ctx.road_map.lanes}
+    linked = 0
+    for lane in lanes.values():
+        for nxt in lane.successors:
+            assert nxt.split("->")[0] == lane.id.split(":")[0].split("->")[1]
+            assert np.linalg.norm(lanes[nxt].centreline[0] - lane.centreline[-1]) < 1.0
+            linked += 1
+    assert linked > 10
+    route = [i for i in ctx.route.lane_ids if i in lanes]
+    assert all(b in lanes[a].successors for a, b in zip(route, route[1:]))
