@@ -1,0 +1,57 @@
+"""Noisy expert: the privileged expert's plan, pushed sideways by a slowly wandering offset.
+
+A data-collection driver (DART-style): driving with it visits states off the expert's path,
+which `map-sim collect --driver noisy-expert` then labels with the clean expert's plan, so a
+learned planner sees how to recover to the path without a learned model in the loop. The
+offset is an Ornstein–Uhlenbeck process sampled once per plan call (every 0.5 s at 2 Hz),
+seeded by the episode seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan
+from policies.baselines.expert import ExpertPolicy
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    sigma_m: float = 0.6  # stationary standard deviation of the lateral offset
+    tau_s: float = 3.0  # correlation time of the offset
+    ramp_s: float = 1.0  # the plan reaches the offset this long into its horizon
+
+
+class NoisyExpertPolicy:
+    """Expert plan + lateral offset d (m, ego-frame y, left positive), ramped in over ``ramp_s``."""
+
+    name = "noisy-expert"
+    needs_privileged = True
+
+    def __init__(self, noise: NoiseConfig | None = None) -> None:
+        self.noise = noise or NoiseConfig()
+        self.expert = ExpertPolicy()
+        self.reset(0)
+
+    def reset(self, seed: int) -> None:
+        self.expert.reset(seed)
+        self._rng = np.random.default_rng([seed, 0xDA27])
+        self.offset_m = float(self._rng.normal(0.0, self.noise.sigma_m))
+
+    def step_offset(self) -> float:
+        """Advance the offset by one plan period (exact OU transition; stationary std sigma)."""
+        n = self.noise
+        keep = np.exp(-PLAN_DT / n.tau_s)
+        self.offset_m = keep * self.offset_m + n.sigma_m * np.sqrt(1 - keep**2) * float(self._rng.normal())
+        return self.offset_m
+
+    def act(self, observation: Observation) -> Plan:
+        plan = self.expert.act(observation)
+        self.step_offset()
+        n = self.noise
+        t = np.arange(1, PLAN_STEPS + 1) * PLAN_DT
+        waypoints = plan.waypoints.copy()
+        waypoints[:, 1] += self.offset_m * np.minimum(t / n.ramp_s, 1.0)
+        return Plan(waypoints, dt=plan.dt, info={**plan.info, "offset_m": self.offset_m})

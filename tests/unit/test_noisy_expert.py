@@ -1,0 +1,53 @@
+"""Noisy expert: the expert's plan plus a seeded, ramped Ornstein-Uhlenbeck lateral offset."""
+
+import numpy as np
+import pytest
+
+from map_sim.rollout import ClosedLoop
+from map_sim.scenarios import get_scenario
+from policies.baselines.expert import ExpertPolicy
+from policies.baselines.noisy_expert import NoiseConfig, NoisyExpertPolicy
+
+
+@pytest.fixture(scope="module")
+def observation():
+    loop = ClosedLoop(get_scenario("intersection"))
+    loop.reset(0)
+    obs = loop.observe(privileged=True)
+    loop.close()
+    return obs
+
+
+def test_plan_is_the_expert_plan_shifted_left_by_the_ramped_offset(observation):
+    noisy = NoisyExpertPolicy(NoiseConfig(sigma_m=0.6, tau_s=3.0, ramp_s=1.0))
+    noisy.reset(3)
+    plan = noisy.act(observation)
+    clean = ExpertPolicy().act(observation).waypoints
+    d = plan.info["offset_m"]
+    # t = 0.5 s is half-way up the 1 s ramp; from t = 1 s on the whole offset applies.
+    np.testing.assert_allclose(plan.waypoints[:, 0], clean[:, 0])
+    np.testing.assert_allclose(plan.waypoints[:, 1] - clean[:, 1], [d / 2] + [d] * 9, atol=1e-12)
+
+
+def test_offset_is_deterministic_by_seed_and_differs_across_seeds(observation):
+    def offsets(seed):
+        p = NoisyExpertPolicy()
+        p.reset(seed)
+        return [p.act(observation).info["offset_m"] for _ in range(3)]
+
+    assert offsets(5) == offsets(5)
+    assert offsets(5) != offsets(6)
+
+
+def test_offset_has_the_configured_spread_and_correlation():
+    # The OU recursion alone (no observation needed): stationary std sigma, lag-1 correlation
+    # exp(-dt/tau) at the 0.5 s plan period.
+    p = NoisyExpertPolicy(NoiseConfig(sigma_m=0.6, tau_s=3.0))
+    xs = []
+    for seed in range(200):
+        p.reset(seed)
+        xs.append([p.offset_m] + [p.step_offset() for _ in range(40)])
+    x = np.asarray(xs)
+    assert x.std() == pytest.approx(0.6, rel=0.05)
+    lag1 = np.corrcoef(x[:, :-1].ravel(), x[:, 1:].ravel())[0, 1]
+    assert lag1 == pytest.approx(np.exp(-0.5 / 3.0), abs=0.02)
