@@ -3,7 +3,9 @@
 # expert data and a first model, then rounds in which the latest model drives, the expert
 # labels every state it visits, and the model is retrained or fine-tuned on everything so far.
 # Usage: scripts/train_map_intersection.sh [WORKDIR]
-# Measured here (2 cores): collection ~3–5 min per step, training 8 + 11 + 29 + 11 + 9 + 8 min.
+# Measured here (2 cores): collection ~3–5 min per step; training 15.6 + 11.3 + ~29 + 10.6 + 9.7 + 7.7 min
+# (round 2 recorded 42.3 min, slowed by a parallel run). The model card's "shortened" chain
+# replaces round 2 by: train ... --epochs 4 --lr 5e-4 --shift-px 3 --init-from round1.safetensors.
 set -euo pipefail
 W=${1:-runs/train-map}
 D=$W/data
