@@ -1,5 +1,20 @@
 import os
 
+import pytest
+
 # Keep torch-free, display-free and reproducible; highway-env imports pygame for rendering.
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+
+@pytest.fixture(scope="session")
+def intersection_observation():
+    """The first privileged observation of intersection seed 0 (the closed loop is closed again)."""
+    from map_sim.rollout import ClosedLoop
+    from map_sim.scenarios import get_scenario
+
+    loop = ClosedLoop(get_scenario("intersection"))
+    loop.reset(0)
+    obs = loop.observe(privileged=True)
+    loop.close()
+    return obs

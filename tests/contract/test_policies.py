@@ -5,18 +5,7 @@ import pytest
 
 from map_sim.policy import check_policy, make_policy, policy_names
 from map_sim.registry import UnknownNameError
-from map_sim.rollout import ClosedLoop
-from map_sim.scenarios import get_scenario
 from map_sim.types import Plan
-
-
-@pytest.fixture(scope="module")
-def observation():
-    loop = ClosedLoop(get_scenario("intersection"))
-    loop.reset(0)
-    obs = loop.observe(privileged=True)
-    loop.close()
-    return obs
 
 
 def test_builtin_policies_are_registered():
@@ -24,9 +13,9 @@ def test_builtin_policies_are_registered():
 
 
 @pytest.mark.parametrize("name", policy_names())
-def test_policy_contract(name, observation):
+def test_policy_contract(name, intersection_observation):
     policy = make_policy(name)
-    plan = check_policy(policy, observation)
+    plan = check_policy(policy, intersection_observation)
     assert isinstance(plan, Plan) and plan.waypoints.shape == (10, 2)
     assert policy.name == name
 
@@ -47,13 +36,14 @@ class _Bad:
         return Plan(np.full((10, 2), np.nan))
 
 
-def test_check_policy_rejects_nan_plans(observation):
+def test_check_policy_rejects_nan_plans(intersection_observation):
     with pytest.raises(ValueError, match="bad: invalid plan: waypoints contain NaN"):
-        check_policy(_Bad(), observation)
+        check_policy(_Bad(), intersection_observation)
 
 
-def test_check_policy_requires_privileged_data_when_declared(observation):
+def test_check_policy_requires_privileged_data_when_declared(intersection_observation):
     expert = make_policy("expert")
-    stripped = type(observation)(observation.time, observation.bev, observation.channels, observation.can_bus)
+    obs = intersection_observation
+    stripped = type(obs)(obs.time, obs.bev, obs.channels, obs.can_bus)
     with pytest.raises(ValueError, match="needs privileged"):
         check_policy(expert, stripped)

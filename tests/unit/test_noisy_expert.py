@@ -3,37 +3,26 @@
 import numpy as np
 import pytest
 
-from map_sim.rollout import ClosedLoop
-from map_sim.scenarios import get_scenario
 from policies.baselines.expert import ExpertPolicy
 from policies.baselines.noisy_expert import NoiseConfig, NoisyExpertPolicy
 
 
-@pytest.fixture(scope="module")
-def observation():
-    loop = ClosedLoop(get_scenario("intersection"))
-    loop.reset(0)
-    obs = loop.observe(privileged=True)
-    loop.close()
-    return obs
-
-
-def test_plan_is_the_expert_plan_shifted_left_by_the_ramped_offset(observation):
+def test_plan_is_the_expert_plan_shifted_left_by_the_ramped_offset(intersection_observation):
     noisy = NoisyExpertPolicy(NoiseConfig(sigma_m=0.6, tau_s=3.0, ramp_s=1.0))
     noisy.reset(3)
-    plan = noisy.act(observation)
-    clean = ExpertPolicy().act(observation).waypoints
+    plan = noisy.act(intersection_observation)
+    clean = ExpertPolicy().act(intersection_observation).waypoints
     d = plan.info["offset_m"]
     # t = 0.5 s is half-way up the 1 s ramp; from t = 1 s on the whole offset applies.
     np.testing.assert_allclose(plan.waypoints[:, 0], clean[:, 0])
     np.testing.assert_allclose(plan.waypoints[:, 1] - clean[:, 1], [d / 2] + [d] * 9, atol=1e-12)
 
 
-def test_offset_is_deterministic_by_seed_and_differs_across_seeds(observation):
+def test_offset_is_deterministic_by_seed_and_differs_across_seeds(intersection_observation):
     def offsets(seed):
         p = NoisyExpertPolicy()
         p.reset(seed)
-        return [p.act(observation).info["offset_m"] for _ in range(3)]
+        return [p.act(intersection_observation).info["offset_m"] for _ in range(3)]
 
     assert offsets(5) == offsets(5)
     assert offsets(5) != offsets(6)
