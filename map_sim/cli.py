@@ -305,12 +305,13 @@ def score_openloop(
     out.mkdir(parents=True, exist_ok=True)
     if policy is not None:
         write_predictions(out / "predictions.json", infos, pred)
+    source = {"policy": label} if policy else {"predictions": str(predictions)}
+    if checkpoint is not None:  # only with --policy (checked above)
+        source["checkpoint"] = str(checkpoint)
     summary = {
         "spd": str(spd),
         "sequences": sorted(replays.samples),
-        "source": (
-            {"policy": label, **({"checkpoint": str(checkpoint)} if checkpoint else {})} if policy else {"predictions": str(predictions)}
-        ),
+        "source": source,
         "ego_dt": ego_dt,
         **result,
         **extra,
