@@ -9,7 +9,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from map_sim.registry import entry_point_names, load_entry_point
-from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan
+from map_sim.types import PLAN_DT, PLAN_STEPS, PLAN_TIMES, Observation, Plan
 
 GROUP = "map_sim.policies"
 
@@ -69,9 +69,7 @@ def plan_problem(plan: object) -> str:
 
 def fallback_plan(speed: float, decel: float = 3.0) -> Plan:
     """Straight-ahead braking at ``decel`` m/s² from ``speed``: what replaces a rejected plan."""
-    t = np.arange(1, PLAN_STEPS + 1) * PLAN_DT
-    t_stop = speed / decel
-    tt = np.minimum(t, t_stop)
+    tt = np.minimum(PLAN_TIMES, speed / decel)  # stopped from then on
     x = speed * tt - 0.5 * decel * tt**2
     return Plan(np.stack([x, np.zeros_like(x)], -1), info={"fallback": True})
 

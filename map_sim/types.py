@@ -223,6 +223,8 @@ class Observation:
 
 PLAN_STEPS = 10
 PLAN_DT = 0.5
+PLAN_TIMES = np.arange(1, PLAN_STEPS + 1) * PLAN_DT  # (10,) s: the waypoints' times
+PLAN_TIMES.setflags(write=False)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan
+from map_sim.types import PLAN_TIMES, Observation, Plan
 
 
 class ConstantVelocityPolicy:
@@ -17,6 +17,5 @@ class ConstantVelocityPolicy:
         pass
 
     def act(self, observation: Observation) -> Plan:
-        t = np.arange(1, PLAN_STEPS + 1) * PLAN_DT
-        x = observation.can_bus.speed * t
+        x = observation.can_bus.speed * PLAN_TIMES
         return Plan(np.stack([x, np.zeros_like(x)], -1))

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan
+from map_sim.types import PLAN_DT, PLAN_TIMES, Observation, Plan
 from policies.baselines.expert import ExpertPolicy
 
 
@@ -50,8 +50,6 @@ class NoisyExpertPolicy:
     def act(self, observation: Observation) -> Plan:
         plan = self.expert.act(observation)
         self.step_offset()
-        n = self.noise
-        t = np.arange(1, PLAN_STEPS + 1) * PLAN_DT
         waypoints = plan.waypoints.copy()
-        waypoints[:, 1] += self.offset_m * np.minimum(t / n.ramp_s, 1.0)
+        waypoints[:, 1] += self.offset_m * np.minimum(PLAN_TIMES / self.noise.ramp_s, 1.0)
         return Plan(waypoints, dt=plan.dt, info={**plan.info, "offset_m": self.offset_m})
