@@ -2,7 +2,8 @@
 
 Latency is the wall time of one forward pass (torch, CPU threads as given), p50 and p95 over
 repeated calls on random BEV rasters; throughput is training samples per second (forward,
-all losses, backward, optimiser step) at batch 32.
+all losses, backward, optimiser step) at batch 32, with MapNet's channels-last conv weights against
+the contiguous layout as the reference, in one process.
 
     python benchmarks/bench_map.py [--threads 2] [--repeats 30]
 """
@@ -52,8 +53,9 @@ def training_rate(model: MapNet, batch: int, steps: int) -> float:
     b = random_batch(batch)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     model.train()
-    t = time.perf_counter()
-    for _ in range(steps):
+    for i in range(steps + 2):  # two warm-up steps, untimed
+        if i == 2:
+            t = time.perf_counter()
         loss = total_loss(model(b["bev"], b["ego_status"], b["command"]), b, LossWeights(), 0.512)["loss"]
         opt.zero_grad()
         loss.backward()
@@ -77,8 +79,12 @@ def main() -> None:
             p50, p95 = latency(model, batch, reps)
             print(f"{name:5s} ({params / 1e6:.2f} M params) batch {batch:2d}: p50 {p50:8.1f} ms  p95 {p95:8.1f} ms  "
                   f"({p50 / batch:.1f} ms/frame)")
-    torch.manual_seed(0)
-    print(f"small training: {training_rate(MapNet(get_config('small')), 32, 10):.1f} samples/s at batch 32")
+    rates = {}
+    for layout in (torch.contiguous_format, torch.channels_last):  # reference first, then MapNet's own
+        torch.manual_seed(0)
+        rates[layout] = training_rate(MapNet(get_config("small")).to(memory_format=layout), 32, 10)
+    print(f"small training: {rates[torch.channels_last]:.1f} samples/s at batch 32 (channels-last conv weights, "
+          f"{rates[torch.channels_last] / rates[torch.contiguous_format]:.2f}x the contiguous-layout reference)")
 
 
 if __name__ == "__main__":

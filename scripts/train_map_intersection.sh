@@ -15,19 +15,20 @@ train() { map-sim train --config small --fusion adaptive --seed 0 "$@"; }
 
 # Round 0: 200 expert episodes; the model trained on them alone (= the shipped checkpoint's recipe).
 collect --episodes 200 --seed 1000 --out "$D/expert"
-train --data "$D/expert" --epochs 8 --lr 1e-3 --threads 1 --out "$W/round0.safetensors"
+train --data "$D/expert" --epochs 8 --lr 1e-3 --threads 2 --out "$W/round0.safetensors"
 ALL=(--data "$D/expert")
 
-# Round 1: round 0 drives 120 episodes; a fresh 8-epoch model on expert + DAgger data.
+# Round 1: round 0 drives 120 episodes; a fresh 4-epoch model on expert + DAgger data (it only
+# has to drive round 2's collection).
 collect --episodes 60 --seed 1400 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-1a"
 collect --episodes 60 --seed 1460 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-1b"
 ALL+=(--data "$D/dagger-1a" --data "$D/dagger-1b")
-train "${ALL[@]}" --epochs 8 --lr 1e-3 --threads 2 --out "$W/round1.safetensors"
+train "${ALL[@]}" --epochs 4 --lr 1e-3 --threads 2 --out "$W/round1.safetensors"
 
-# Round 2: round 1 drives; a fresh 16-epoch model with lateral shift augmentation.
+# Round 2: round 1 drives; a fresh 12-epoch model with lateral shift augmentation.
 collect --episodes 120 --seed 1520 --driver map --driver-checkpoint "$W/round1.safetensors" --out "$D/dagger-2"
 ALL+=(--data "$D/dagger-2")
-train "${ALL[@]}" --epochs 16 --lr 1e-3 --threads 2 --shift-px 3 --out "$W/round2.safetensors"
+train "${ALL[@]}" --epochs 12 --lr 1e-3 --threads 2 --shift-px 3 --out "$W/round2.safetensors"
 
 # Rounds 3, 4 and 5: the previous round drives; fine-tune it on everything so far.
 collect --episodes 120 --seed 1640 --driver map --driver-checkpoint "$W/round2.safetensors" --out "$D/dagger-3"
