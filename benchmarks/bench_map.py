@@ -49,17 +49,22 @@ def latency(model: MapNet, batch: int, repeats: int) -> tuple[float, float]:
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 95) * 1e3)
 
 
-def training_rate(model: MapNet, batch: int, steps: int) -> float:
+def training_rate(model: MapNet, batch: int, steps: int, warmup: int = 2) -> float:
     b = random_batch(batch)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     model.train()
-    for i in range(steps + 2):  # two warm-up steps, untimed
-        if i == 2:
-            t = time.perf_counter()
+
+    def step() -> None:
         loss = total_loss(model(b["bev"], b["ego_status"], b["command"]), b, LossWeights(), 0.512)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
+
+    for _ in range(warmup):  # untimed: the first steps allocate and pick kernels
+        step()
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
     return batch * steps / (time.perf_counter() - t)
 
 

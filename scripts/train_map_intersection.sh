@@ -6,8 +6,9 @@
 # The defaults are the card's full chain (second session; round 0 then ran with one thread):
 # training 15.6 + 11.3 + ~29 + 10.6 + 9.7 + 7.7 min here. R1_EPOCHS=4 R2_EPOCHS=8 is the card's
 # fourth-session chain (this script up to round 2's collection, then its remaining commands):
-# 9.1 + 5.5 + 13.0 + 10.0 + 10.2 + 8.3 = 56.2 min of training, 23.7 min of collection. The card's "shortened" chain instead replaces
-# round 2 by: train ... --epochs 4 --lr 5e-4 --shift-px 3 --init-from round1.safetensors.
+# 9.1 + 5.5 + 13.0 + 10.0 + 10.2 + 8.3 = 56.2 min of training, 23.7 min of collection.
+# The card's "shortened" chain instead replaces round 2 by:
+# train ... --epochs 4 --lr 5e-4 --shift-px 3 --init-from round1.safetensors.
 set -euo pipefail
 W=${1:-runs/train-map}
 R1_EPOCHS=${R1_EPOCHS:-8}

@@ -184,7 +184,7 @@ class MapNet(nn.Module):
             nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * 5)
         )
         # Conv weights in channels-last layout: oneDNN then runs the encoder without reordering
-        # every activation, ~1.2x faster training on CPU (benchmarks/bench_map.py); same maths.
+        # every activation: 1.13x training throughput on CPU (benchmarks/bench_map.py); same maths.
         self.to(memory_format=torch.channels_last)
 
     def forward(self, bev: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> MapOutput:

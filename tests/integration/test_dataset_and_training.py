@@ -70,6 +70,9 @@ def test_checkpoint_round_trip(tmp_path):
     loaded, info = load_checkpoint(path)
     assert info == {"note": "x"} and loaded.cfg == model.cfg
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), loaded.state_dict().values()))
+    # safetensors stores contiguous tensors; the loaded conv weights are channels-last again
+    convs = [m.weight for m in loaded.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert convs and all(w.is_contiguous(memory_format=torch.channels_last) for w in convs)
     (tmp_path / "bad.safetensors").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="bad.safetensors: not a safetensors checkpoint"):
         read_metadata(tmp_path / "bad.safetensors")
