@@ -1,5 +1,7 @@
 """Noisy expert: the expert's plan plus a seeded, ramped Ornstein-Uhlenbeck lateral offset."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -40,3 +42,16 @@ def test_offset_has_the_configured_spread_and_correlation():
     assert x.std() == pytest.approx(0.6, rel=0.05)
     lag1 = np.corrcoef(x[:, :-1].ravel(), x[:, 1:].ravel())[0, 1]
     assert lag1 == pytest.approx(np.exp(-0.5 / 3.0), abs=0.02)
+
+
+def test_offset_advances_by_the_time_between_plan_calls(intersection_observation):
+    # At a 10 Hz planner the second call is 0.1 s later: one OU transition over 0.1 s, not 0.5 s.
+    obs = intersection_observation
+    p = NoisyExpertPolicy()
+    p.reset(4)
+    p.act(obs)
+    second = p.act(dataclasses.replace(obs, time=obs.time + 0.1)).info["offset_m"]
+    ref = NoisyExpertPolicy()
+    ref.reset(4)
+    ref.step_offset(0.5)
+    assert second == pytest.approx(ref.step_offset(0.1), abs=1e-12)
