@@ -12,7 +12,7 @@ from map_sim.policy import make_policy
 from map_sim.results import EpisodeWriter, config_dict, write_summary
 from map_sim.rollout import ClosedLoop, RunConfig, run_episode
 from map_sim.scenarios import get_scenario
-from map_sim.types import EpisodeLog
+from map_sim.types import COMMAND_NAMES, EpisodeLog
 
 CALIBRATION_POLICIES = ("expert", "constant-velocity")
 
@@ -28,8 +28,35 @@ def episode_record(log: EpisodeLog) -> dict:
         "steps": len(log.frames) - 1,
         "sim_time_s": float(log.times[-1]),
         "route_length_m": log.context.route.length,
+        "route_command": COMMAND_NAMES[log.context.route.command],
         "metrics": score_episode(log),
         "contacts": [dataclasses.asdict(c) for c in facts.contacts],
+    }
+
+
+def count_terminations(records: list[dict]) -> dict[str, int]:
+    """``{termination: episodes}`` over episode records, keys sorted."""
+    kinds = sorted({r["termination"] for r in records})
+    return {k: sum(r["termination"] == k for r in records) for k in kinds}
+
+
+def by_route_command(records: list[dict]) -> dict[str, dict]:
+    """Episode records grouped by the route's overall turn: ``{command: {"episodes",
+    "terminations", "metrics"}}`` (``metrics`` as in the summary). Where a scenario's routes
+    differ in kind, a mean over all episodes hides which kind fails (on intersection, every
+    left turn of a planner can end off-road while its straight and right routes finish).
+    Records written before ``route_command`` existed are left out."""
+    groups: dict[str, list[dict]] = {}
+    for r in records:
+        if "route_command" in r:
+            groups.setdefault(r["route_command"], []).append(r)
+    return {
+        command: {
+            "episodes": len(rs),
+            "terminations": count_terminations(rs),
+            "metrics": aggregate([r["metrics"] for r in rs]),
+        }
+        for command, rs in sorted(groups.items())
     }
 
 
@@ -92,7 +119,8 @@ def run_bench(
         "seed": seed,
         "config": config_dict(config),
         "metrics": aggregate([r["metrics"] for r in records]),
-        "terminations": {k: sum(r["termination"] == k for r in records) for k in sorted({r["termination"] for r in records})},
+        "terminations": count_terminations(records),
+        "by_command": by_route_command(records),
     }
     write_summary(out_dir, summary)
     return summary

@@ -121,6 +121,8 @@ def bench(
             except EpisodeFileError as exc:
                 fail(f"--out: {exc}")
     console.print(result_table(spec.id, episodes, seed, summaries))
+    if any(s["by_command"] for s in summaries.values()):
+        console.print(command_table(summaries))
     for name, directory in runs:
         console.print(f"{name}: {directory / 'summary.json'}", highlight=False)
     for path in filter(None, recordings):
@@ -139,6 +141,23 @@ def result_table(scenario: str, episodes: int, seed: int, summaries: dict[str, d
             lo, hi = m["ci95"]
             cells.append(f"{m['mean']:.3g} [{lo:.3g}, {hi:.3g}]")
         table.add_row(metric, *cells)
+    return table
+
+
+COMMAND_COLUMNS = {"success_rate": "success", "route_completion": "completion", "collision_rate": "collision",
+                   "offroad_rate": "off-road"}
+
+
+def command_table(summaries: dict[str, dict]) -> Table:
+    """Means per route command (left / forward / right) of each policy; the terminations per
+    command are in summary.json's ``by_command``."""
+    table = Table(title="by route command (mean)")
+    for column in ("policy", "command", "n", *COMMAND_COLUMNS.values()):
+        table.add_column(column, justify="left" if column in ("policy", "command") else "right")
+    for name, s in summaries.items():
+        for command, group in s["by_command"].items():
+            means = [f"{group['metrics'][m]['mean']:.3g}" for m in COMMAND_COLUMNS]
+            table.add_row(name, command, str(group["episodes"]), *means)
     return table
 
 

@@ -28,7 +28,14 @@ def test_bench_writes_summary_and_episode_lines(tmp_path):
         assert set(m) >= {"mean", "ci95"} and m["ci95"][0] <= m["mean"] <= m["ci95"][1]
     lines = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
     assert [x["seed"] for x in lines] == [4, 5]
-    assert "collision_rate" in r.stdout  # the result table
+    assert [x["route_command"] for x in lines] == ["forward", "left"]  # the routes of seeds 4 and 5
+    groups = summary["by_command"]
+    assert {c: g["episodes"] for c, g in groups.items()} == {"forward": 1, "left": 1}
+    for command, group in groups.items():
+        (line,) = [x for x in lines if x["route_command"] == command]
+        assert group["terminations"] == {line["termination"]: 1}
+        assert group["metrics"]["route_completion"]["mean"] == line["metrics"]["route_completion"]
+    assert "collision_rate" in r.stdout and "by route command" in r.stdout  # the result tables
 
 
 def test_bench_resumes_instead_of_rerunning(tmp_path):
