@@ -1,46 +1,46 @@
 #!/usr/bin/env bash
-# The DAgger chain of policies/map/checkpoints/MODEL_CARD.md ("DAgger chain"), not the shipped recipe:
-# expert data and a first model, then rounds in which the latest model drives, the expert
-# labels every state it visits, and the model is retrained or fine-tuned on everything so far.
-# Usage: [R1_EPOCHS=8] [R2_EPOCHS=16] scripts/train_map_intersection.sh [WORKDIR]
-# The defaults are the card's full chain (second session; round 0 then ran with one thread):
-# training 15.6 + 11.3 + ~29 + 10.6 + 9.7 + 7.7 min here. R1_EPOCHS=4 R2_EPOCHS=8 is the card's
-# fourth-session chain (this script up to round 2's collection, then its remaining commands):
-# 9.1 + 5.5 + 13.0 + 10.0 + 10.2 + 8.3 = 56.2 min of training, 23.7 min of collection.
-# The card's "shortened" chain instead replaces round 2 by:
-# train ... --epochs 4 --lr 5e-4 --shift-px 3 --init-from round1.safetensors.
+# The shipped `map` checkpoint's recipe (policies/map/checkpoints/MODEL_CARD.md, "Recipe"): a DAgger
+# chain. Expert data and a first model, then rounds in which the latest model drives 120 episodes,
+# the expert labels every state it visits with its own plan, and the model is retrained (rounds
+# 1-2) or fine-tuned (rounds 3-8) on everything collected so far. The last round's weights,
+# WORKDIR/round8.safetensors, are the shipped file.
+# Usage: [FUSION=adaptive|no_pom|no_ep|univ2x] scripts/train_map_intersection.sh [WORKDIR]
+# Measured here for FUSION=adaptive (2 threads, nothing else running): training 9.1 + 5.5 + 13.0
+# + 5.0 + 2.7 + 3.2 + 3.7 + 4.6 + 4.7 = 51.5 min, collection 33.2 min. The other heads drive their
+# own chains (--driver is the head's policy); their chains have not been run yet.
 set -euo pipefail
 W=${1:-runs/train-map}
-R1_EPOCHS=${R1_EPOCHS:-8}
-R2_EPOCHS=${R2_EPOCHS:-16}
+FUSION=${FUSION:-adaptive}
+declare -A DRIVER=([adaptive]=map [no_pom]=map-no-pom [no_ep]=map-no-ep [univ2x]=univ2x-head)
 D=$W/data
 mkdir -p "$W"
 collect() { map-sim collect --scenario intersection "$@"; }
-train() { map-sim train --config small --fusion adaptive --seed 0 "$@"; }
+train() { map-sim train --config small --fusion "$FUSION" --seed 0 --threads 2 "$@"; }
+drive() { collect --episodes "$1" --seed "$2" --driver "${DRIVER[$FUSION]}" --driver-checkpoint "$3" --out "$4"; }
 
-# Round 0: 200 expert episodes; the model trained on them alone (= the shipped checkpoint's recipe).
+# Round 0: 200 expert episodes; a model trained on them alone.
 collect --episodes 200 --seed 1000 --out "$D/expert"
-train --data "$D/expert" --epochs 8 --lr 1e-3 --threads 2 --out "$W/round0.safetensors"
+train --data "$D/expert" --epochs 8 --lr 1e-3 --out "$W/round0.safetensors"
 ALL=(--data "$D/expert")
 
-# Round 1: round 0 drives 120 episodes; a fresh model on expert + DAgger data.
-collect --episodes 60 --seed 1400 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-1a"
-collect --episodes 60 --seed 1460 --driver map --driver-checkpoint "$W/round0.safetensors" --out "$D/dagger-1b"
+# Round 1: round 0 drives 120 episodes; a fresh model on expert + DAgger data (it only drives round 2).
+drive 60 1400 "$W/round0.safetensors" "$D/dagger-1a"
+drive 60 1460 "$W/round0.safetensors" "$D/dagger-1b"
 ALL+=(--data "$D/dagger-1a" --data "$D/dagger-1b")
-train "${ALL[@]}" --epochs "$R1_EPOCHS" --lr 1e-3 --threads 2 --out "$W/round1.safetensors"
+train "${ALL[@]}" --epochs 4 --lr 1e-3 --out "$W/round1.safetensors"
 
-# Round 2: round 1 drives; a fresh model with lateral shift augmentation.
-collect --episodes 120 --seed 1520 --driver map --driver-checkpoint "$W/round1.safetensors" --out "$D/dagger-2"
+# Round 2: round 1 drives; a fresh model with lateral shift augmentation (the base of every fine-tune).
+drive 120 1520 "$W/round1.safetensors" "$D/dagger-2"
 ALL+=(--data "$D/dagger-2")
-train "${ALL[@]}" --epochs "$R2_EPOCHS" --lr 1e-3 --threads 2 --shift-px 3 --out "$W/round2.safetensors"
+train "${ALL[@]}" --epochs 8 --lr 1e-3 --shift-px 3 --out "$W/round2.safetensors"
 
-# Rounds 3, 4 and 5: the previous round drives; fine-tune it on everything so far.
-collect --episodes 120 --seed 1640 --driver map --driver-checkpoint "$W/round2.safetensors" --out "$D/dagger-3"
-ALL+=(--data "$D/dagger-3")
-train "${ALL[@]}" --epochs 4 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round2.safetensors" --out "$W/round3.safetensors"
-collect --episodes 120 --seed 1760 --driver map --driver-checkpoint "$W/round3.safetensors" --out "$D/dagger-4"
-ALL+=(--data "$D/dagger-4")
-train "${ALL[@]}" --epochs 3 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round3.safetensors" --out "$W/round4.safetensors"
-collect --episodes 120 --seed 1880 --driver map --driver-checkpoint "$W/round4.safetensors" --out "$D/dagger-5"
-ALL+=(--data "$D/dagger-5")
-train "${ALL[@]}" --epochs 2 --lr 3e-4 --threads 2 --shift-px 3 --init-from "$W/round4.safetensors" --out "$W/round5.safetensors"
+# Rounds 3-8: the previous round drives; fine-tune it on everything so far (2 epochs, then 1).
+seed=1640
+for round in 3 4 5 6 7 8; do
+  prev=$W/round$((round - 1)).safetensors
+  drive 120 "$seed" "$prev" "$D/dagger-$round"
+  ALL+=(--data "$D/dagger-$round")
+  epochs=$([ "$round" = 3 ] && echo 2 || echo 1)
+  train "${ALL[@]}" --epochs "$epochs" --lr 3e-4 --shift-px 3 --init-from "$prev" --out "$W/round$round.safetensors"
+  seed=$((seed + 120))
+done
