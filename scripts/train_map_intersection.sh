@@ -7,7 +7,8 @@
 # Usage: [FUSION=adaptive|no_pom|no_ep|univ2x] scripts/train_map_intersection.sh [WORKDIR]
 # Measured here for FUSION=adaptive (2 threads, nothing else running): training 9.1 + 5.5 + 13.0
 # + 5.0 + 2.7 + 3.2 + 3.7 + 4.6 + 4.7 = 51.5 min, collection 33.2 min. The other heads drive their
-# own chains (--driver is the head's policy); their chains have not been run yet.
+# own chains (--driver is the head's policy): the shipped univ2x-head is FUSION=univ2x (model card);
+# no_pom and no_ep have not been run yet.
 set -euo pipefail
 W=${1:-runs/train-map}
 FUSION=${FUSION:-adaptive}
