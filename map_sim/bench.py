@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from pathlib import Path
 from typing import Callable
 
@@ -36,8 +37,7 @@ def episode_record(log: EpisodeLog) -> dict:
 
 def count_terminations(records: list[dict]) -> dict[str, int]:
     """``{termination: episodes}`` over episode records, keys sorted."""
-    kinds = sorted({r["termination"] for r in records})
-    return {k: sum(r["termination"] == k for r in records) for k in kinds}
+    return dict(sorted(Counter(r["termination"] for r in records).items()))
 
 
 def by_route_command(records: list[dict]) -> dict[str, dict]:
