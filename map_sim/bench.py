@@ -1,29 +1,35 @@
-"""A benchmark run: one policy on one scenario over consecutive seeds, written as it goes."""
+"""A benchmark run: policies on one scenario over consecutive seeds, written as it goes."""
 
 from __future__ import annotations
 
 import dataclasses
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from map_sim.metrics.aggregate import aggregate, score_episode
 from map_sim.metrics.facts import EpisodeFacts
-from map_sim.policy import make_policy
 from map_sim.results import EpisodeWriter, config_dict, write_summary
-from map_sim.rollout import ClosedLoop, RunConfig, run_episode
+from map_sim.rollout import RunConfig
+from map_sim.runs.executors import Executor, run_jobs
+from map_sim.runs.jobs import EpisodeJob, PolicyRecipe, config_hash
+from map_sim.runs.sinks import RecordRerun
 from map_sim.scenarios import get_scenario
 from map_sim.types import COMMAND_NAMES, EpisodeLog
 
 CALIBRATION_POLICIES = ("expert", "constant-velocity")
 
 
-def episode_record(log: EpisodeLog) -> dict:
-    """The JSON line written for one finished episode."""
+def episode_record(log: EpisodeLog, job: EpisodeJob | None = None) -> dict:
+    """The JSON line written for one finished episode (with ``job``, the run key's checkpoint
+    and config hashes, by which a resumed run recognises it)."""
     facts = EpisodeFacts(log)
     return {
         "scenario": log.context.scenario_id,
         "policy": log.policy,
+        "checkpoint_sha256": job.policy.checkpoint_sha256 if job else None,
+        "config_hash": config_hash(job.config) if job else None,
         "seed": log.context.seed,
         "termination": log.termination,
         "steps": len(log.frames) - 1,
@@ -60,67 +66,118 @@ def by_route_command(records: list[dict]) -> dict[str, dict]:
     }
 
 
+@dataclass(frozen=True)
+class BenchRun:
+    """One policy's part of a benchmark and the directory its results go to."""
+
+    policy: PolicyRecipe
+    out_dir: Path
+
+
+def run_description(scenario_id: str, recipe: PolicyRecipe, config: RunConfig) -> dict:
+    """What every episode of a results directory shares (``results.EpisodeWriter``)."""
+    return {
+        "scenario": scenario_id,
+        "policy": recipe.label,
+        "checkpoint": recipe.checkpoint,
+        "checkpoint_sha256": recipe.checkpoint_sha256,
+        "config_hash": config_hash(config),
+        "config": config_dict(config),
+    }
+
+
 def run_bench(
     scenario: str,
-    policy: str,
+    runs: list[BenchRun],
     episodes: int,
     seed: int,
-    out_dir: Path,
+    executor: Executor,
     config: RunConfig | None = None,
-    on_episode: Callable[[dict], None] | None = None,
+    retries: int = 0,
     record_dir: Path | None = None,
-    checkpoint: Path | None = None,
-) -> dict:
-    """Run ``episodes`` episodes (seeds ``seed`` … ``seed + episodes - 1``) and write
-    ``out_dir/episodes.jsonl`` line by line and ``out_dir/summary.json`` at the end.
+    on_episode: Callable[[str, dict | None], None] | None = None,
+    on_recovered: Callable[[str], None] | None = None,
+) -> dict[str, dict]:
+    """Run every policy of ``runs`` on ``episodes`` seeds (``seed`` … ``seed + episodes - 1``)
+    as one list of jobs on ``executor``; returns ``{policy label: summary}``.
 
-    Episodes already in ``episodes.jsonl`` for the same scenario and policy are kept, not rerun.
-    ``on_episode`` is called with each record (new or resumed) for progress display. With
-    ``record_dir`` every newly run episode is also written there as a rerun ``.rrd``
-    (its path in the record's ``recording``); without it nothing is traced or recorded.
-    ``checkpoint`` replaces a learned policy's shipped weights (see ``make_policy``).
+    Each run's ``episodes.jsonl`` gets a line the moment its episode is done (in seed order);
+    episodes already there are kept, not rerun (``results.EpisodeWriter`` checks they belong
+    to the same run). A job that fails ``retries + 1`` times is listed in the summary's
+    ``failures``. ``on_episode(label, record)`` is called for every episode, resumed or new
+    (record None for a failure); ``on_recovered`` with each truncated line that was dropped.
+    With ``record_dir`` every new episode is also written there as a rerun ``.rrd`` (its path
+    in the record's ``recording``).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     config = config or RunConfig()
     spec = get_scenario(scenario)
-    planner = make_policy(policy, checkpoint)
-    if record_dir is not None:
-        from map_sim.record.rerun import TracingPolicy, record_episode
-
-        planner = TracingPolicy(planner)
-    writer = EpisodeWriter(out_dir, spec.id, planner.name)
     seeds = list(range(seed, seed + episodes))
-    loop = ClosedLoop(spec, config)
-    try:
-        for s in seeds:
-            resumed = [r for r in writer.records if int(r["seed"]) == s]
-            if resumed:
-                record = resumed[0]
-            else:
-                log = run_episode(spec, planner, s, loop=loop)
-                record = episode_record(log)
-                if record_dir is not None:
-                    rrd = Path(record_dir) / f"{spec.id}-{planner.name}-seed{s}.rrd"
-                    record_episode(rrd, log, planner.trace, record["metrics"], config_dict(config))
-                    record["recording"] = str(rrd)
-                writer.append(record)
-            if on_episode:
-                on_episode(record)
-    finally:
-        loop.close()
-    by_seed = {int(r["seed"]): r for r in writer.records}
-    records = [by_seed[s] for s in seeds]
-    summary = {
-        "scenario": spec.id,
-        "policy": planner.name,
-        "checkpoint": str(checkpoint) if checkpoint is not None else None,
-        "episodes": episodes,
-        "seed": seed,
+    writers = {}
+    for run in runs:
+        writer = EpisodeWriter(run.out_dir, run_description(spec.id, run.policy, config))
+        writers[run.policy.label] = writer
+        for line in writer.recovered:
+            if on_recovered:
+                on_recovered(line)
+        for record in writer.records:
+            if on_episode and record["seed"] in seeds:
+                on_episode(run.policy.label, record)
+    sinks = (RecordRerun(str(record_dir), config_dict(config)),) if record_dir is not None else ()
+    jobs = [
+        EpisodeJob(spec.id, s, run.policy, config, sinks)
+        for run in runs
+        for s in seeds
+        if s not in writers[run.policy.label].done_seeds
+    ]
+    failures: dict[str, list[dict]] = {label: [] for label in writers}
+    for outcome in run_jobs(jobs, executor, retries):
+        label = outcome.job.policy.label
+        if outcome.ok:
+            record = outcome.record
+            if record_dir is not None:
+                record["recording"] = outcome.products[0]
+            writers[label].append(record)
+        else:
+            record = None
+            failures[label].append({"seed": outcome.job.seed, "reason": outcome.failure, "attempts": outcome.attempts})
+        if on_episode:
+            on_episode(label, record)
+    summaries = {}
+    for run in runs:
+        label = run.policy.label
+        summary = bench_summary(spec.id, run.policy, seeds, config, writers[label].records, failures[label], executor)
+        write_summary(run.out_dir, summary)
+        summaries[label] = summary
+    return summaries
+
+
+def bench_summary(
+    scenario_id: str, recipe: PolicyRecipe, seeds: list[int], config: RunConfig, records: list[dict],
+    failures: list[dict], executor: Executor,
+) -> dict:
+    """The summary of one policy's run over ``seeds``: every seed must be accounted for exactly
+    once, as an episode record or a failure."""
+    by_seed = {r["seed"]: r for r in records if r["seed"] in seeds}
+    failed = [f["seed"] for f in failures]
+    accounted = sorted(list(by_seed) + failed)
+    if accounted != seeds:
+        raise RuntimeError(f"{recipe.label}: seeds accounted for {accounted} != expected {seeds}")
+    chosen = [by_seed[s] for s in seeds if s in by_seed]
+    return {
+        "scenario": scenario_id,
+        "policy": recipe.label,
+        "checkpoint": recipe.checkpoint,
+        "checkpoint_sha256": recipe.checkpoint_sha256,
+        "episodes": len(seeds),
+        "seed": seeds[0],
+        "completed": len(chosen),
+        "failures": failures,
         "config": config_dict(config),
-        "metrics": aggregate([r["metrics"] for r in records]),
-        "terminations": count_terminations(records),
-        "by_command": by_route_command(records),
+        "config_hash": config_hash(config),
+        "executor": executor.description,
+        "metrics": aggregate([r["metrics"] for r in chosen]) if chosen else {},
+        "terminations": count_terminations(chosen),
+        "by_command": by_route_command(chosen),
     }
-    write_summary(out_dir, summary)
-    return summary

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
+import signal
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -16,6 +19,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="Closed- and 
 console = Console()
 err = Console(stderr=True)
 
+DEFAULT_WORKERS = 1
 TABLE_METRICS = (
     "success_rate",
     "collision_rate",
@@ -54,11 +58,73 @@ def check_checkpoint(policy: str, checkpoint: Optional[Path], flag: str) -> str:
         fail(f"{flag}: {exc}")
 
 
+def check_out_dir(path: Path, flag: str) -> Path:
+    """Create ``path`` (a directory results go to) now, so that a file in the way or an
+    unwritable place fails in one line before any episode runs."""
+    if path.exists() and not path.is_dir():
+        fail(f"{flag}: {path} is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".map-sim-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        fail(f"{flag}: cannot write to {path} ({exc.strerror or exc})")
+    return path
+
+
 def default_policy() -> str:
     """The MAP planner when installed, else the expert."""
     from map_sim.policy import policy_names
 
     return "map" if "map" in policy_names() else "expert"
+
+
+EXECUTOR_HELP = "Where episodes run: local (this process), process (a pool of --workers processes) or ray."
+
+
+def open_executor(executor: Optional[str], workers: int, ray_address: Optional[str], episode_timeout: Optional[float]):
+    """The executor of the run's flags; --workers > 1 defaults to the process pool."""
+    from map_sim.runs import EXECUTORS, make_executor
+
+    kind = executor or ("local" if workers == 1 and ray_address is None else "process" if ray_address is None else "ray")
+    if kind not in EXECUTORS:
+        fail(f"--executor: unknown executor {kind!r}; valid: {', '.join(EXECUTORS)}")
+    if ray_address is not None and kind != "ray":
+        fail(f"--ray-address needs --executor ray, not {kind}")
+    if kind == "local" and workers != 1:
+        fail(f"--workers: the local executor runs one worker, got {workers}; use --executor process")
+    if episode_timeout is not None and not (episode_timeout > 0 and math.isfinite(episode_timeout)):
+        fail(f"--episode-timeout must be a finite number of seconds > 0, got {episode_timeout}")
+    try:
+        return make_executor(kind, workers, episode_timeout, None, ray_address)
+    except ValueError as exc:
+        fail(f"--executor: {exc}")
+    except (ConnectionError, RuntimeError, TimeoutError) as exc:
+        fail(f"--ray-address: cannot connect to {ray_address} ({exc})")
+
+
+@contextmanager
+def stop_on_sigterm():
+    """SIGTERM stops the run like Ctrl-C: as a KeyboardInterrupt in the main process."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def stopped(done: int, total: int, where: str, command: str = "the same command") -> None:
+    """Report an interrupted run (what finished, where, how to resume) and exit 130."""
+    err.print(
+        f"interrupted: {done} of {total} episodes finished and kept in {where}; rerun {command} to resume",
+        highlight=False,
+    )
+    raise typer.Exit(130)
 
 
 @app.command()
@@ -75,13 +141,19 @@ def bench(
     time_limit: Optional[float] = typer.Option(None, min=0.1, help="Episode time limit (s); default: the scenario's."),
     record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per episode into this directory."),
     checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --policy instead of the shipped ones."),
+    executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
+    workers: int = typer.Option(DEFAULT_WORKERS, min=1, help="Worker processes (process / ray executors)."),
+    ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
+    retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
+    episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
-    from map_sim.bench import CALIBRATION_POLICIES, run_bench
+    from map_sim.bench import CALIBRATION_POLICIES, BenchRun, run_bench
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
     from map_sim.results import EpisodeFileError
     from map_sim.rollout import RunConfig
+    from map_sim.runs import PolicyRecipe
     from map_sim.scenarios import get_scenario
 
     try:
@@ -92,41 +164,62 @@ def bench(
     except UnknownNameError as exc:
         fail(f"--scenario: {exc}")
     except ValueError as exc:
-        fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz"))
+        fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz")
+             .replace("time_limit_s", "--time-limit"))
     policy = policy or default_policy()
     if policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
     label = check_checkpoint(policy, checkpoint, "--checkpoint")
     root = out or Path("runs") / "bench" / spec.id / label
-    runs = [(policy, root)]
+    runs = [BenchRun(PolicyRecipe.of(policy, checkpoint), root)]
     if calibrate:
-        runs += [(p, root / "calibration" / p) for p in CALIBRATION_POLICIES if p != policy]
+        runs += [BenchRun(PolicyRecipe(p), root / "calibration" / p) for p in CALIBRATION_POLICIES if p != policy]
+    for run in runs:
+        check_out_dir(run.out_dir, "--out")
+    if record is not None:
+        check_out_dir(record, "--record")
+    pool = open_executor(executor, workers, ray_address, episode_timeout)
 
-    summaries: dict[str, dict] = {}
-    recordings: list[str | None] = []
-    with progress_bar() as progress:
-        for name, directory in runs:
-            task = progress.add_task(f"{name:>18} on {spec.id}", total=episodes)
+    recordings: list[str] = []
+    done = 0
+    with progress_bar() as progress, stop_on_sigterm():
+        tasks = {run.policy.label: progress.add_task(f"{run.policy.label:>18} on {spec.id}", total=episodes) for run in runs}
 
-            def episode_done(record_line: dict, task=task) -> None:
-                progress.advance(task)
-                recordings.append(record_line.get("recording"))
+        def episode_done(run_label: str, record_line: dict | None) -> None:
+            nonlocal done
+            progress.advance(tasks[run_label])
+            if record_line is not None:
+                done += 1
+                if record_line.get("recording"):
+                    recordings.append(record_line["recording"])
 
-            try:
-                summary = run_bench(
-                    spec.id, name, episodes, seed, directory, config, on_episode=episode_done, record_dir=record,
-                    checkpoint=checkpoint if name == policy else None,
-                )
-                summaries[summary["policy"]] = summary
-            except EpisodeFileError as exc:
-                fail(f"--out: {exc}")
-    console.print(result_table(spec.id, episodes, seed, summaries))
-    if any(s["by_command"] for s in summaries.values()):
-        console.print(command_table(summaries))
-    for name, directory in runs:
-        console.print(f"{name}: {directory / 'summary.json'}", highlight=False)
-    for path in filter(None, recordings):
+        try:
+            summaries = run_bench(
+                spec.id, runs, episodes, seed, pool, config, retries=retries, record_dir=record,
+                on_episode=episode_done, on_recovered=lambda line: progress.console.print(f"recovered: {line}", highlight=False),
+            )
+        except EpisodeFileError as exc:
+            fail(f"--out: {exc}")
+        except KeyboardInterrupt:
+            progress.stop()
+            stopped(done, episodes * len(runs), ", ".join(str(r.out_dir / "episodes.jsonl") for r in runs))
+        finally:
+            pool.close()
+    completed = {name: s for name, s in summaries.items() if s["metrics"]}
+    if completed:
+        console.print(result_table(spec.id, episodes, seed, completed))
+        if any(s["by_command"] for s in completed.values()):
+            console.print(command_table(completed))
+    for run in runs:
+        console.print(f"{run.policy.label}: {run.out_dir / 'summary.json'}", highlight=False)
+    for path in recordings:
         console.print(f"recording: {path}", highlight=False)
+    failures = [(name, f) for name, s in summaries.items() for f in s["failures"]]
+    for name, f in failures:
+        err.print(f"failed: {name} seed {f['seed']} after {f['attempts']} attempt(s): {f['reason']}", highlight=False)
+    if failures:
+        err.print(f"{len(failures)} episode(s) failed; rerun the same command to retry them", highlight=False)
+        raise typer.Exit(1)
 
 
 def result_table(scenario: str, episodes: int, seed: int, summaries: dict[str, dict]) -> Table:
@@ -169,34 +262,57 @@ def collect(
     out: Path = typer.Option(..., help="New directory for the dataset."),
     driver: str = typer.Option("expert", help="Who drives: expert, or a policy the expert then labels (DAgger)."),
     driver_checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --driver instead of the shipped ones."),
+    executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
+    workers: int = typer.Option(DEFAULT_WORKERS, min=1, help="Worker processes (process / ray executors)."),
+    ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
+    retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
+    episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
 ) -> None:
     """Record expert rollouts as training samples (see map_sim/dataset.py for the format)."""
     from map_sim.dataset import collect as run_collect
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
+    from map_sim.scenarios import get_scenario
 
+    try:
+        get_scenario(scenario)
+    except UnknownNameError as exc:
+        fail(f"--scenario: {exc}")
     if driver not in policy_names():
         fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
     check_checkpoint(driver, driver_checkpoint, "--driver-checkpoint")
+    if (out / "meta.json").exists():
+        fail(f"--out: {out / 'meta.json'} exists: collect into a new --out directory")
+    check_out_dir(out, "--out")
+    pool = open_executor(executor, workers, ray_address, episode_timeout)
 
-    total = 0
-    with progress_bar() as progress:
+    total = done = 0
+    with progress_bar() as progress, stop_on_sigterm():
         task = progress.add_task(f"collecting {scenario}", total=episodes)
 
         def advance(_seed: int, n: int) -> None:
-            nonlocal total
+            nonlocal total, done
             total += n
+            done += 1
             progress.advance(task)
 
         try:
             meta = run_collect(
-                scenario, episodes, seed, out, on_episode=advance, driver=driver, driver_checkpoint=driver_checkpoint
+                scenario, episodes, seed, out, pool, on_episode=advance, driver=driver,
+                driver_checkpoint=driver_checkpoint, retries=retries,
             )
-        except UnknownNameError as exc:
-            fail(f"--scenario: {exc}")
-        except FileExistsError as exc:
-            fail(f"--out: {exc}")
+        except KeyboardInterrupt:
+            progress.stop()
+            err.print(f"interrupted: {done} of {episodes} episodes ({total} samples) kept in {out}, readable as a "
+                      "dataset; collect the rest into a new --out with --seed past the last one", highlight=False)
+            raise typer.Exit(130)
+        finally:
+            pool.close()
     console.print(f"{total} samples from {len(meta['seeds'])} episodes of {meta['scenario']} in {out}", highlight=False)
+    for f in meta["failed"]:
+        err.print(f"failed: seed {f['seed']}: {f['reason']} (left out of the dataset)", highlight=False)
+    if meta["failed"]:
+        raise typer.Exit(1)
 
 
 @app.command()
@@ -252,21 +368,42 @@ def export_spd(
     episodes: int = typer.Option(5, min=1, help="Expert episodes to export, one sequence each."),
     seed: int = typer.Option(0, min=0, help="First episode seed."),
     out: Path = typer.Option(..., help="New SPD root directory."),
+    executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
+    workers: int = typer.Option(DEFAULT_WORKERS, min=1, help="Worker processes (process / ray executors)."),
+    ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
+    retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
+    episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
 ) -> None:
     """Write expert simulator episodes as DAIR-V2X-Seq-SPD replays."""
     from map_sim.dair.export import EXPERT_PREDICTIONS, export_spd as run_export
     from map_sim.registry import UnknownNameError
+    from map_sim.scenarios import get_scenario
 
-    with progress_bar() as progress:
+    try:
+        get_scenario(scenario)
+    except UnknownNameError as exc:
+        fail(f"--scenario: {exc}")
+    if (out / "cooperative" / "data_info.json").exists():
+        fail(f"--out: {out / 'cooperative/data_info.json'} exists: export into a new --out directory")
+    check_out_dir(out, "--out")
+    pool = open_executor(executor, workers, ray_address, episode_timeout)
+    with progress_bar() as progress, stop_on_sigterm():
         task = progress.add_task(f"exporting {scenario}", total=episodes)
         try:
-            info = run_export(scenario, episodes, seed, out, on_episode=lambda s: progress.advance(task))
-        except UnknownNameError as exc:
-            fail(f"--scenario: {exc}")
-        except FileExistsError as exc:
-            fail(f"--out: {exc}")
+            info = run_export(scenario, episodes, seed, out, on_episode=lambda s: progress.advance(task),
+                              executor=pool, retries=retries)
+        except KeyboardInterrupt:
+            progress.stop()
+            err.print(f"interrupted: the sequences finished so far are written to {out}", highlight=False)
+            raise typer.Exit(130)
+        finally:
+            pool.close()
     console.print(f"{info['frames']} frames in {len(info['sequences'])} sequences of {info['scenario']} -> {out}", highlight=False)
     console.print(f"the expert's driven future, as predictions: {out / EXPERT_PREDICTIONS}", highlight=False)
+    for f in info["failed"]:
+        err.print(f"failed: seed {f['seed']}: {f['reason']} (not exported)", highlight=False)
+    if info["failed"]:
+        raise typer.Exit(1)
 
 
 @app.command("score-openloop")

@@ -37,7 +37,9 @@ import numpy as np
 
 from map_sim.geometry import to_local, wrap_angle
 from map_sim.observe.map_mask import MAP_LAYERS
-from map_sim.types import PLAN_DT, PLAN_STEPS, EpisodeLog, Observation, Plan
+from map_sim.policy import Policy
+from map_sim.sinks import EpisodeSink
+from map_sim.types import PLAN_DT, PLAN_STEPS, EpisodeLog, Observation
 
 MAX_OBSTACLES = 16
 SHARD_SAMPLES = 2048
@@ -62,34 +64,39 @@ def is_validation(seed: int) -> bool:
     return seed % 10 == 9
 
 
-class RecordingPolicy:
-    """Wraps the privileged expert and keeps every observation it is given (for collection).
+class SampleCollector(EpisodeSink):
+    """A sink that turns one episode into training samples (``result()``: the field arrays).
 
-    With a ``driver``, the driver's plan is executed and the expert only labels: its plan for
-    each observation is kept in ``labels`` (DAgger-style data from the states the driver
-    visits). Without one the expert drives and ``labels`` stays empty.
+    It keeps every observation with ground truth (the map masks are a training target). With
+    a ``labeller`` (the expert) it also asks it for its plan at each observation the driver
+    saw: DAgger-style labels from the states the driver visits; the driver itself, a policy
+    like any other, never sees the ground truth given to the labeller. Without one the
+    targets are the future the driver executed.
     """
 
-    def __init__(self, expert, driver=None) -> None:
-        self.expert, self.driver = expert, driver
-        self.name = driver.name if driver is not None else expert.name
-        self.needs_privileged = True
+    needs_privileged = True
+
+    def __init__(self, labeller: Policy | None = None) -> None:
+        self.labeller = labeller
         self.observations: list[Observation] = []
         self.labels: list[np.ndarray] = []
+        self.samples: dict[str, np.ndarray] | None = None
 
-    def reset(self, seed: int) -> None:
-        self.observations, self.labels = [], []
-        self.expert.reset(seed)
-        if self.driver is not None:
-            self.driver.reset(seed)
+    def on_reset(self, context, world) -> None:
+        self.observations, self.labels, self.samples = [], [], None
+        if self.labeller is not None:
+            self.labeller.reset(context.seed)
 
-    def act(self, observation: Observation) -> Plan:
+    def on_observation(self, observation: Observation) -> None:
         self.observations.append(observation)
-        plan = self.expert.act(observation)
-        if self.driver is None:
-            return plan
-        self.labels.append(np.asarray(plan.waypoints, np.float32))
-        return self.driver.act(observation)
+        if self.labeller is not None:
+            self.labels.append(np.asarray(self.labeller.act(observation).waypoints, np.float32))
+
+    def on_end(self, log: EpisodeLog) -> None:
+        self.samples = samples_from_episode(log, self.observations, self.labels if self.labeller else None)
+
+    def result(self) -> dict[str, np.ndarray] | None:
+        return self.samples
 
 
 def samples_from_episode(
@@ -167,6 +174,7 @@ class ShardWriter:
 
     def flush(self) -> None:
         if not self._buffer:
+            self._write_meta()
             return
         name = f"shard-{len(self.meta['shards']):05d}"
         shard = self.out_dir / name
@@ -176,6 +184,9 @@ class ShardWriter:
             np.save(shard / f"{k}.npy", v)
         self.meta["shards"].append({"name": name, "samples": int(len(arrays["command"]))})
         self._buffer, self._buffered = [], 0
+        self._write_meta()
+
+    def _write_meta(self) -> None:
         # meta.json is rewritten after every shard, so an interrupted collection stays readable.
         (self.out_dir / "meta.json").write_text(json.dumps(self.meta, indent=2))
 
@@ -185,19 +196,24 @@ def collect(
     episodes: int,
     seed: int,
     out_dir: Path,
+    executor=None,
     config=None,
     on_episode: Callable[[int, int], None] | None = None,
     driver: str = "expert",
     driver_checkpoint: Path | None = None,
+    retries: int = 0,
 ) -> dict:
-    """Record ``episodes`` episodes (seeds seed … seed+N-1) into ``out_dir``.
+    """Record ``episodes`` episodes (seeds seed … seed+N-1) into ``out_dir`` on ``executor``
+    (default: in this process), in seed order whatever order they finish in.
 
     ``driver`` "expert": the expert drives and its executed future is the target. Any other
     registered policy (with ``driver_checkpoint``'s weights if given): that policy drives and
-    the expert's plan at each visited state is the target (DAgger-style).
+    the expert's plan at each visited state is the target (DAgger-style). An episode that
+    still fails after ``retries`` is left out and listed in ``meta.json``'s ``failed``.
     """
-    from map_sim.policy import make_policy
-    from map_sim.rollout import ClosedLoop, RunConfig, run_episode
+    from map_sim.rollout import RunConfig
+    from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
+    from map_sim.runs.sinks import CollectSamples
     from map_sim.scenarios import get_scenario
 
     if episodes < 1:
@@ -205,6 +221,7 @@ def collect(
     config = config or RunConfig()
     spec = get_scenario(scenario)
     grid = config.observation.grid
+    recipe = PolicyRecipe.of(driver, driver_checkpoint)
     writer = ShardWriter(
         out_dir,
         {
@@ -212,6 +229,7 @@ def collect(
             "policy": "expert",
             "driver": driver,
             "driver_checkpoint": str(driver_checkpoint) if driver_checkpoint is not None else None,
+            "driver_checkpoint_sha256": recipe.checkpoint_sha256,
             "labels": "executed expert future" if driver == "expert" else "expert plan at the driver's states",
             "first_seed": seed,
             "episodes": episodes,
@@ -221,22 +239,26 @@ def collect(
             "future": {"steps": PLAN_STEPS, "dt": PLAN_DT},
             "max_obstacles": MAX_OBSTACLES,
             "split": "validation if episode_seed % 10 == 9",
+            "failed": [],
         },
     )
-    recorder = RecordingPolicy(
-        make_policy("expert"), None if driver == "expert" else make_policy(driver, driver_checkpoint)
-    )
-    loop = ClosedLoop(spec, config)
+    sink = CollectSamples(None if driver == "expert" else PolicyRecipe("expert"))
+    jobs = [EpisodeJob(spec.id, s, recipe, config, (sink,)) for s in range(seed, seed + episodes)]
+    owned = executor is None
+    executor = executor or make_executor("local")
     try:
-        for s in range(seed, seed + episodes):
-            log = run_episode(spec, recorder, s, loop=loop)
-            samples = samples_from_episode(log, recorder.observations, recorder.labels if recorder.driver else None)
-            writer.add(samples, s)
+        for outcome in run_jobs(jobs, executor, retries):
+            if not outcome.ok:
+                writer.meta["failed"].append({"seed": outcome.job.seed, "reason": outcome.failure})
+                continue
+            samples = outcome.products[0]
+            writer.add(samples, outcome.job.seed)
             if on_episode:
-                on_episode(s, len(samples["command"]))
+                on_episode(outcome.job.seed, len(samples["command"]))
     finally:
         writer.flush()
-        loop.close()
+        if owned:
+            executor.close()
     return writer.meta
 
 

@@ -18,13 +18,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from map_sim.geometry import project_to_polyline
+from map_sim import events
+from map_sim.events import Termination
+from map_sim.policy import WAYPOINT_LIMIT_M
 from map_sim.rollout import ClosedLoop, RunConfig
 from map_sim.scenarios import get_scenario, scenario_ids
 from map_sim.types import PLAN_STEPS, Observation, Plan
 
-WAYPOINT_LIMIT_M = 200.0  # 5 s at 40 m/s, highway-env's top speed
-TERMINATING = ("route_end", "collision", "offroad")
 # speed m/s, accel_lon, accel_lat m/s², yaw_rate rad/s, heading rad: physical bounds.
 EGO_STATUS_LOW = np.array([0.0, -100.0, -100.0, -20.0, -np.pi], np.float32)
 EGO_STATUS_HIGH = np.array([100.0, 100.0, 100.0, 20.0, np.pi], np.float32)
@@ -68,26 +68,27 @@ class MapSimEnv(gym.Env):
         return self._to_gym(obs), {"seed": episode_seed, "scenario": self.scenario.id}
 
     def step(self, action):
+        if self.loop.context is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
         plan = Plan(np.asarray(action, dtype=np.float64))
         termination = self.loop.advance(plan)
         progress = self._route_progress()
         route_length = self.loop.context.route.length
         reward = (progress - self._progress) / route_length
         self._progress = progress
-        if termination in ("collision", "offroad"):
+        if termination in (Termination.COLLISION, Termination.OFFROAD):
             reward -= 1.0
         obs = self.loop.observe(privileged=False)
         call = self.loop.last_plan_call
         info = {"termination": termination, "plan_invalid": call.invalid, "plan_problem": call.reason}
-        return self._to_gym(obs), float(reward), termination in TERMINATING, termination == "time_limit", info
+        ended = Termination(termination) if termination else None
+        return self._to_gym(obs), float(reward), bool(ended and ended.terminates), ended is Termination.TIME_LIMIT, info
 
     def close(self) -> None:
         self.loop.close()
 
     def _route_progress(self) -> float:
-        route = self.loop.context.route
-        s, _ = project_to_polyline(self.loop.history[-1].ego.xy[None], route.centreline, route.s)
-        return float(s[0])
+        return float(events.route_progress_m(self.loop.context.route, self.loop.history[-1].ego.xy)[0])
 
     @staticmethod
     def _to_gym(obs: Observation) -> dict:

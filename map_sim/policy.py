@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import inspect
+from functools import lru_cache
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -12,6 +14,7 @@ from map_sim.registry import entry_point_names, load_entry_point
 from map_sim.types import PLAN_DT, PLAN_STEPS, PLAN_TIMES, Observation, Plan
 
 GROUP = "map_sim.policies"
+WAYPOINT_LIMIT_M = 200.0  # |x|, |y| bound of a plan's waypoints: 5 s at 40 m/s, highway-env's top speed
 
 
 @runtime_checkable
@@ -35,19 +38,45 @@ def policy_names() -> list[str]:
     return entry_point_names(GROUP)
 
 
+@lru_cache(maxsize=64)
+def _file_sha256(path: str, size: int, mtime_ns: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (cached while its size and modification time stay the same)."""
+    st = Path(path).stat()
+    return _file_sha256(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+
+
+def policy_label(name: str, checkpoint: str | Path | None = None, sha256: str | None = None) -> str:
+    """A run's policy name: ``NAME``, or ``NAME@STEM-HASH8`` with a checkpoint, identified by
+    its content (two different files called ``x.safetensors`` are two names; the same bytes
+    under two names are one hash)."""
+    if checkpoint is None:
+        return name
+    return f"{name}@{Path(checkpoint).stem}-{(sha256 or file_sha256(checkpoint))[:8]}"
+
+
 def make_policy(name: str, checkpoint: str | Path | None = None, **kwargs) -> Policy:
     """Instantiate a registered policy (imported only now); unknown names list the valid ones.
 
     With ``checkpoint`` (learned policies only) the policy loads those weights instead of the
-    shipped ones and is named ``NAME@FILE`` so its results are never mixed with the shipped
+    shipped ones and is named by ``policy_label`` so its results are never mixed with another
     checkpoint's."""
     factory = load_entry_point(GROUP, name)
     if checkpoint is None:
         return factory(**kwargs)
     if "checkpoint" not in inspect.signature(factory).parameters:
         raise ValueError(f"policy {name!r} loads no checkpoint")
+    if not Path(checkpoint).is_file():
+        raise FileNotFoundError(f"{checkpoint}: no such checkpoint")
     policy = factory(checkpoint=checkpoint, **kwargs)
-    policy.name = f"{name}@{Path(checkpoint).name}"
+    policy.name = policy_label(name, checkpoint)
     return policy
 
 
@@ -62,6 +91,8 @@ def plan_problem(plan: object) -> str:
         return f"waypoints dtype {wp.dtype} is not numeric"
     if not np.isfinite(wp).all():
         return "waypoints contain NaN or inf"
+    if np.abs(wp).max() > WAYPOINT_LIMIT_M:
+        return f"waypoints beyond ±{WAYPOINT_LIMIT_M:g} m"
     if not np.isclose(plan.dt, PLAN_DT):
         return f"plan dt {plan.dt}, expected {PLAN_DT}"
     return ""

@@ -7,21 +7,20 @@
 
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-
+from map_sim import events
 from map_sim.backends import Backend, make_backend
 from map_sim.control import TrackerConfig, WorldPlan, track
-from map_sim.geometry import box_corners, boxes_overlap, project_to_polyline
 from map_sim.observe.builder import ObservationBuilder, ObservationConfig
 from map_sim.policy import Policy, fallback_plan, plan_problem
 from map_sim.scenarios import ScenarioSpec
+from map_sim.sinks import EpisodeSink
 from map_sim.types import EpisodeLog, Frame, Observation, Plan, PlanCall, ScenarioContext, WorldState
 
 COLLISION_MODES = ("end", "continue")
-ROUTE_END_TOLERANCE_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -40,31 +39,19 @@ class RunConfig:
     def __post_init__(self) -> None:
         if not (isinstance(self.sim_hz, int) and self.sim_hz >= 1):
             raise ValueError(f"sim_hz must be a positive integer, got {self.sim_hz!r}")
-        if not self.plan_hz > 0:
-            raise ValueError(f"plan_hz must be > 0, got {self.plan_hz!r}")
+        if not (self.plan_hz > 0 and math.isfinite(self.plan_hz)):
+            raise ValueError(f"plan_hz must be a finite number > 0, got {self.plan_hz!r}")
         ratio = self.sim_hz / self.plan_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(f"sim_hz ({self.sim_hz}) must be a whole multiple of plan_hz ({self.plan_hz})")
         if self.on_collision not in COLLISION_MODES:
             raise ValueError(f"on_collision must be one of {COLLISION_MODES}, got {self.on_collision!r}")
-        if self.time_limit_s is not None and not self.time_limit_s > 0:
-            raise ValueError(f"time_limit_s must be > 0, got {self.time_limit_s!r}")
+        if self.time_limit_s is not None and not (self.time_limit_s > 0 and math.isfinite(self.time_limit_s)):
+            raise ValueError(f"time_limit_s must be a finite number > 0, got {self.time_limit_s!r}")
 
     @property
     def steps_per_plan(self) -> int:
         return int(round(self.sim_hz / self.plan_hz))
-
-
-def ego_collides(world: WorldState) -> bool:
-    """Whether the ego box overlaps any agent box in ``world`` (separating-axis test)."""
-    a, e = world.agents, world.ego
-    # Only boxes whose circumcircles meet can overlap: a cheap filter before the polygon test.
-    reach = (np.hypot(e.length, e.width) + np.hypot(a.length, a.width)) / 2
-    near = a.valid & (np.hypot(*(a.xy - e.xy).T) <= reach)
-    if not near.any():
-        return False
-    ego = box_corners(e.xy, e.heading, e.length, e.width)
-    return bool(boxes_overlap(ego[None], a.corners()[near]).any())
 
 
 class ClosedLoop:
@@ -76,6 +63,7 @@ class ClosedLoop:
         self.backend = backend or make_backend(spec)
         self.builder = ObservationBuilder(self.config.observation)
         self.context: ScenarioContext | None = None
+        self.history: list[WorldState] = []
         self.termination = ""
 
     def reset(self, seed: int) -> None:
@@ -89,41 +77,42 @@ class ClosedLoop:
         self.termination = ""
 
     def observe(self, privileged: bool) -> Observation:
+        if not self.history:
+            raise RuntimeError("observe() before reset()")
         return self.builder.build(self.history, privileged=privileged)
 
-    def advance(self, plan: object, latency_ms: float = 0.0) -> str:
-        """Track ``plan`` for one planner interval; returns the termination reason or ""."""
+    def advance(self, plan: object, latency_ms: float = 0.0, sinks: tuple[EpisodeSink, ...] = ()) -> str:
+        """Track ``plan`` for one planner interval; returns the termination reason or "".
+
+        A plan that cannot be tracked (``plan_problem``) is replaced by the braking fallback
+        and the call marked invalid. ``sinks`` see the plan call and every frame."""
+        if not self.history:
+            raise RuntimeError("advance() before reset()")
         if self.termination:
             raise RuntimeError(f"episode already ended ({self.termination})")
         world = self.history[-1]
         problem = plan_problem(plan)
         used: Plan = fallback_plan(world.ego.speed) if problem else plan  # type: ignore[assignment]
-        call = PlanCall(used, float(latency_ms), bool(problem), problem)
+        call = PlanCall(used, float(latency_ms), bool(problem), problem, world.time, world.ego)
         self.last_plan_call = call
+        for sink in sinks:
+            sink.on_plan(call)
         anchored = WorldPlan.from_plan(used, world.ego, world.time)
+        ctx, collisions_end = self.context, self.config.on_collision == "end"
         for _ in range(self.config.steps_per_plan):
             control = track(anchored, self.history[-1].ego, self.history[-1].time, self.config.tracker)
             world = self.backend.step(control)
+            frame = Frame(world, control, call)
             self.history.append(world)
-            self.frames.append(Frame(world, control, call))
+            self.frames.append(frame)
+            for sink in sinks:
+                sink.on_frame(frame)
             call = None
-            self.termination = self._termination(world)
-            if self.termination:
+            ended = events.termination(world, ctx.road_map, ctx.route, ctx.time_limit_s, collisions_end)
+            if ended is not None:
+                self.termination = ended.value
                 break
         return self.termination
-
-    def _termination(self, world: WorldState) -> str:
-        ctx = self.context
-        if self.config.on_collision == "end" and ego_collides(world):
-            return "collision"
-        if not self.builder.raster.sample(world.ego.xy[None])[0] & 1:  # centre off the drivable area
-            return "offroad"
-        s, _ = project_to_polyline(world.ego.xy[None], ctx.route.centreline, ctx.route.s)
-        if s[0] >= ctx.route.length - ROUTE_END_TOLERANCE_M:
-            return "route_end"
-        if world.time >= ctx.time_limit_s - 1e-9:
-            return "time_limit"
-        return ""
 
     def log(self, policy: str) -> EpisodeLog:
         return EpisodeLog(
@@ -140,18 +129,32 @@ def run_episode(
     seed: int,
     config: RunConfig | None = None,
     loop: ClosedLoop | None = None,
+    sinks: tuple[EpisodeSink, ...] = (),
 ) -> EpisodeLog:
     """Run ``policy`` on ``spec`` for one seeded episode and return its log.
 
-    Pass ``loop`` to reuse a simulator across episodes (its backend is kept warm).
+    Pass ``loop`` to reuse a simulator across episodes (its backend is kept warm). ``sinks``
+    see the episode as it runs (``map_sim.sinks``); the policy sees ground truth only if it
+    asked for it, whatever the sinks need.
     """
     loop = loop or ClosedLoop(spec, config)
     loop.reset(seed)
     policy.reset(seed)
+    sinks = tuple(sinks)
+    for sink in sinks:
+        sink.on_reset(loop.context, loop.history[-1])
+    privileged = policy.needs_privileged or any(s.needs_privileged for s in sinks)
     while True:
-        observation = loop.observe(policy.needs_privileged)
+        observation = loop.observe(privileged)
+        for sink in sinks:
+            sink.on_observation(observation)
+        if not policy.needs_privileged:
+            observation = replace(observation, privileged=None)
         start = _time.perf_counter()
         plan = policy.act(observation)
         latency_ms = (_time.perf_counter() - start) * 1e3
-        if loop.advance(plan, latency_ms):
-            return loop.log(policy.name)
+        if loop.advance(plan, latency_ms, sinks):
+            log = loop.log(policy.name)
+            for sink in sinks:
+                sink.on_end(log)
+            return log

@@ -249,12 +249,15 @@ class Control:
 
 @dataclass(frozen=True)
 class PlanCall:
-    """One planner call: the plan used, its wall time and whether the policy's plan was rejected."""
+    """One planner call: the plan used, its wall time, whether the policy's plan was rejected
+    (and why), and the simulation time (s) and ego pose it was issued at (the plan's frame)."""
 
     plan: Plan
     latency_ms: float
     invalid: bool
     reason: str = ""
+    time: float = 0.0
+    ego: EgoState | None = None
 
 
 @dataclass(frozen=True)

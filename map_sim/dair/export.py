@@ -195,25 +195,33 @@ class SpdWriter:
 
 
 def export_spd(
-    scenario: str, episodes: int, seed: int, out: Path, on_episode: Callable[[int], None] | None = None
+    scenario: str, episodes: int, seed: int, out: Path, on_episode: Callable[[int], None] | None = None,
+    executor=None, retries: int = 0,
 ) -> dict:
-    """Run the expert for ``episodes`` seeds and write them to ``out`` as SPD replays."""
-    from map_sim.policy import make_policy
-    from map_sim.rollout import ClosedLoop, run_episode
+    """Run the expert for ``episodes`` seeds on ``executor`` (default: in this process) and
+    write them to ``out`` as SPD replays, in seed order. Seeds that still fail after
+    ``retries`` are left out and listed in the result's ``failed``."""
+    from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
     from map_sim.scenarios import get_scenario
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     spec = get_scenario(scenario)
     writer = SpdWriter(out, seed)
-    loop, expert = ClosedLoop(spec), make_policy("expert")
-    sequences = []
+    jobs = [EpisodeJob(spec.id, s, PolicyRecipe("expert"), keep_log=True) for s in range(seed, seed + episodes)]
+    owned = executor is None
+    executor = executor or make_executor("local")
+    sequences, failed = [], []
     try:
-        for s in range(seed, seed + episodes):
-            sequences.append(writer.add_episode(run_episode(spec, expert, s, loop=loop)))
+        for outcome in run_jobs(jobs, executor, retries):
+            if outcome.ok:
+                sequences.append(writer.add_episode(outcome.log))
+            else:
+                failed.append({"seed": outcome.job.seed, "reason": outcome.failure})
             if on_episode:
-                on_episode(s)
+                on_episode(outcome.job.seed)
     finally:
         writer.close()
-        loop.close()
-    return {"scenario": spec.id, "sequences": sequences, "frames": len(writer.vehicle_rows)}
+        if owned:
+            executor.close()
+    return {"scenario": spec.id, "sequences": sequences, "frames": len(writer.vehicle_rows), "failed": failed}

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from map_sim import events
+from map_sim.events import OFFROAD_TOLERANCE_M, Termination
 from map_sim.metrics.facts import EpisodeFacts
 from map_sim.metrics.registry import register
 
-OFFROAD_TOLERANCE_M = 0.3
 TTC_OK_S = 0.95
 COMFORT_LIMITS = {  # nuPlan thresholds: (min, max)
     "accel_lon": (-4.05, 2.40),
@@ -38,7 +39,7 @@ def at_fault_collision(f: EpisodeFacts) -> float:
 
 @register("offroad", "rate", f"an ego corner more than {OFFROAD_TOLERANCE_M} m outside the drivable area")
 def offroad(f: EpisodeFacts) -> float:
-    return float((f.corner_offroad_m > OFFROAD_TOLERANCE_M).any())
+    return float(events.is_offroad(f.corner_offroad_m).any())
 
 
 @register("route_completion", "mean", "furthest progress along the route / route length, in [0, 1]")
@@ -49,7 +50,7 @@ def route_completion(f: EpisodeFacts) -> float:
 
 @register("success", "rate", "reached the route end in time, no at-fault collision, no off-road")
 def success(f: EpisodeFacts) -> float:
-    reached = f.log.termination == "route_end"
+    reached = f.log.termination == Termination.ROUTE_END
     return float(reached and not at_fault_collision(f) and not offroad(f))
 
 
@@ -106,26 +107,26 @@ def speed_ok(f: EpisodeFacts) -> float:
 
 @register("red_light", "rate", "entered a junction lane on red (backends with signals)")
 def red_light(f: EpisodeFacts) -> float:
-    return float(any(fr.world.ego_entered_red for fr in f.log.frames))
+    return float(any(events.entered_red(fr.world) for fr in f.log.frames))
 
 
 def _latencies(f: EpisodeFacts) -> np.ndarray:
     return np.array([c.latency_ms for c in f.log.plan_calls])
 
 
-@register("plan_latency_ms", "mean", "median planner wall time per call (ms)")
+@register("plan_latency_ms", "mean", "median planner wall time per call (ms)", timing=True)
 def plan_latency_ms(f: EpisodeFacts) -> float:
     lat = _latencies(f)
     return float(np.median(lat)) if len(lat) else 0.0
 
 
-@register("plan_latency_p95_ms", "mean", "95th-percentile planner wall time per call (ms)")
+@register("plan_latency_p95_ms", "mean", "95th-percentile planner wall time per call (ms)", timing=True)
 def plan_latency_p95_ms(f: EpisodeFacts) -> float:
     lat = _latencies(f)
     return float(np.percentile(lat, 95)) if len(lat) else 0.0
 
 
-@register("plan_over_budget", "mean", "planner calls slower than the run's budget (count)")
+@register("plan_over_budget", "mean", "planner calls slower than the run's budget (count)", timing=True)
 def plan_over_budget(f: EpisodeFacts) -> float:
     return float((_latencies(f) > f.log.plan_budget_ms).sum())
 

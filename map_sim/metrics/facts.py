@@ -12,7 +12,8 @@ import numpy as np
 import shapely
 from scipy.signal import savgol_filter
 
-from map_sim.geometry import box_corners, boxes_overlap, project_to_polyline, to_local, wrap_angle
+from map_sim import events
+from map_sim.geometry import box_corners, boxes_overlap, to_local, wrap_angle
 from map_sim.types import EpisodeLog
 
 STOPPED_SPEED = 0.05  # m/s, nuPlan's stopped threshold
@@ -53,8 +54,7 @@ class EpisodeFacts:
     def overlap(self) -> np.ndarray:
         """(T, A) bool: ego box overlaps agent slot a at step t."""
         a = self.log.agents
-        ego = self.log.ego_corners[:, None]  # (T, 1, 4, 2)
-        return boxes_overlap(ego, a.corners()) & a.valid
+        return events.overlaps(self.log.ego_corners[:, None], a.corners(), a.valid)  # (T, 1, 4, 2) vs (T, A, 4, 2)
 
     @cached_property
     def contacts(self) -> list[Contact]:
@@ -98,16 +98,12 @@ class EpisodeFacts:
     @cached_property
     def corner_offroad_m(self) -> np.ndarray:
         """(T, 4) distance (m) of each ego corner outside the drivable area (0 inside)."""
-        corners = self.log.ego_corners.reshape(-1, 2)
-        d = shapely.distance(self.road_map.drivable, shapely.points(corners))
-        return d.reshape(-1, 4)
+        return events.corner_offroad_m(self.road_map, self.log.ego_corners)
 
     @cached_property
     def progress_m(self) -> np.ndarray:
         """(T,) arc length (m) of the ego centre projected on the route."""
-        route = self.log.context.route
-        s, _ = project_to_polyline(self.log.ego[:, :2], route.centreline, route.s)
-        return s
+        return events.route_progress_m(self.log.context.route, self.log.ego[:, :2])
 
     @cached_property
     def lane_pairs(self) -> tuple[np.ndarray, np.ndarray]:

@@ -17,12 +17,14 @@ KINDS = ("rate", "mean")
 @dataclass(frozen=True)
 class Metric:
     """``fn`` maps EpisodeFacts to a float; ``kind`` "rate" metrics are 0/1 per episode and
-    aggregate to ``aggregate_name`` (name + "_rate") with a Wilson interval."""
+    aggregate to ``aggregate_name`` (name + "_rate") with a Wilson interval. ``timing``
+    metrics measure wall time, so they differ between two runs of the same episode."""
 
     name: str
     fn: Callable
     kind: str
     description: str
+    timing: bool = False
 
     @property
     def aggregate_name(self) -> str:
@@ -32,7 +34,7 @@ class Metric:
 METRICS: dict[str, Metric] = {}
 
 
-def register(name: str, kind: str, description: str) -> Callable[[Callable], Callable]:
+def register(name: str, kind: str, description: str, timing: bool = False) -> Callable[[Callable], Callable]:
     """Decorator: register ``fn`` under ``name``."""
     if kind not in KINDS:
         raise ValueError(f"metric {name!r}: kind must be one of {KINDS}, got {kind!r}")
@@ -40,7 +42,7 @@ def register(name: str, kind: str, description: str) -> Callable[[Callable], Cal
     def wrap(fn: Callable) -> Callable:
         if name in METRICS:
             raise ValueError(f"metric {name!r} is already registered")
-        METRICS[name] = Metric(name, fn, kind, description)
+        METRICS[name] = Metric(name, fn, kind, description, timing)
         return fn
 
     return wrap

@@ -1,7 +1,8 @@
 """Rerun recordings of closed-loop episodes and open-loop replays; the only module importing rerun.
 
-A recorder is a sink: it reads a finished EpisodeLog (plus the observations and plans the
-policy saw, when they were kept) and writes one ``.rrd``. With recording off nothing runs.
+``RerunSink`` is a per-step sink (``map_sim.sinks``): it keeps the observations and plans of
+the episode and, when it ends, writes one ``.rrd`` from the EpisodeLog. With recording off
+nothing runs.
 Timeline: ``sim_time`` (a duration, s). Oriented boxes are closed line strips, since
 ``Boxes2D`` cannot rotate in rerun 0.41.
 """
@@ -16,7 +17,9 @@ import numpy as np
 import rerun as rr
 import shapely
 
+from map_sim import events
 from map_sim.geometry import box_corners, to_parent
+from map_sim.sinks import EpisodeSink
 from map_sim.types import EpisodeLog, Observation, Plan, RoadMap
 
 TIMELINE = "sim_time"
@@ -26,28 +29,42 @@ EGO_COLOUR, AGENT_COLOUR, PLAN_COLOUR, GT_COLOUR = (230, 60, 60), (60, 120, 230)
 
 @dataclass
 class PlannerTrace:
-    """What a policy saw and returned at each call, kept only when recording."""
+    """What a policy saw and the plan the tracker followed at each call, kept only when recording."""
 
     observations: list[Observation] = field(default_factory=list)
     plans: list[Plan] = field(default_factory=list)
 
 
-class TracingPolicy:
-    """Wraps a policy and keeps each observation and plan for the recorder."""
+class RerunSink(EpisodeSink):
+    """Records the episode into ``directory/SCENARIO-POLICY-seedN.rrd``; ``result()`` is the path.
 
-    def __init__(self, inner) -> None:
-        self.inner, self.name, self.needs_privileged = inner, inner.name, inner.needs_privileged
-        self.trace = PlannerTrace()
+    Ground truth map masks are drawn beside the policy's own when available, so the sink asks
+    for privileged observations (the policy still sees only what it asked for)."""
 
-    def reset(self, seed: int) -> None:
-        self.trace = PlannerTrace()
-        self.inner.reset(seed)
+    needs_privileged = True
 
-    def act(self, observation: Observation) -> Plan:
-        plan = self.inner.act(observation)
+    def __init__(self, directory: Path, config: dict | None = None) -> None:
+        self.directory, self.config = Path(directory), config or {}
+        self.trace, self.path = PlannerTrace(), None
+
+    def on_reset(self, context, world) -> None:
+        self.trace, self.path = PlannerTrace(), None
+
+    def on_observation(self, observation: Observation) -> None:
         self.trace.observations.append(observation)
-        self.trace.plans.append(plan)
-        return plan
+
+    def on_plan(self, call) -> None:
+        self.trace.plans.append(call.plan)
+
+    def on_end(self, log: EpisodeLog) -> None:
+        from map_sim.metrics.aggregate import score_episode
+
+        ctx = log.context
+        path = self.directory / f"{ctx.scenario_id}-{log.policy}-seed{ctx.seed}.rrd"
+        self.path = str(record_episode(path, log, self.trace, score_episode(log), self.config))
+
+    def result(self) -> str | None:
+        return self.path
 
 
 def _strips(geom) -> list[np.ndarray]:
@@ -95,7 +112,7 @@ def record_episode(
 
     facts = EpisodeFacts(log)
     overlap = facts.overlap.any(1)
-    offroad = (facts.corner_offroad_m > 0.3).any(1)
+    offroad = events.is_offroad(facts.corner_offroad_m)
     kin = facts.kinematics
     agents = log.agents
     corners = agents.corners()
@@ -118,11 +135,11 @@ def record_episode(
             rec.log("events", rr.TextLog("collision", level="ERROR"))
         if offroad[t] and (t == 0 or not offroad[t - 1]):
             rec.log("events", rr.TextLog("off-road", level="WARN"))
-        if frame.world.ego_entered_red:
+        if events.entered_red(frame.world):
             rec.log("events", rr.TextLog("red light", level="WARN"))
         if frame.plan_call is not None:
             plan = frame.plan_call.plan
-            start = log.frames[t - 1].world.ego if t > 0 else frame.world.ego
+            start = frame.plan_call.ego or (log.frames[t - 1].world.ego if t > 0 else frame.world.ego)
             world_plan = to_parent(np.concatenate([np.zeros((1, 2)), plan.waypoints]), start.xy, start.heading)
             rec.log("world/plan", rr.LineStrips2D([world_plan], colors=PLAN_COLOUR))
             rec.log("planner/latency_ms", rr.Scalars(frame.plan_call.latency_ms))

@@ -2,11 +2,16 @@
 
 import pytest
 
-from map_sim.bench import run_bench
+from map_sim.bench import BenchRun, run_bench
+from map_sim.runs import PolicyRecipe, make_executor
 
 
 def _bench(tmp_path, policy, episodes):
-    return run_bench("intersection", policy, episodes, 0, tmp_path / policy)["metrics"]
+    executor = make_executor("local")
+    try:
+        return run_bench("intersection", [BenchRun(PolicyRecipe(policy), tmp_path / policy)], episodes, 0, executor)[policy]["metrics"]
+    finally:
+        executor.close()
 
 
 @pytest.mark.parametrize("episodes", [pytest.param(8, id="8-episodes"), pytest.param(40, id="40-episodes", marks=pytest.mark.slow)])

@@ -8,17 +8,16 @@ import pytest
 
 from map_sim.metrics.facts import EpisodeFacts
 from map_sim.policy import make_policy
-from map_sim.record.rerun import TracingPolicy, read_column, record_episode, summarize
+from map_sim.record.rerun import RerunSink, read_column, record_episode, summarize
 from map_sim.rollout import RunConfig, run_episode
 from map_sim.scenarios import get_scenario
 
 
 @pytest.fixture(scope="module")
 def expert_recording(tmp_path_factory):
-    policy = TracingPolicy(make_policy("expert"))
-    log = run_episode(get_scenario("intersection"), policy, 1, RunConfig(time_limit_s=4.0))
-    path = record_episode(tmp_path_factory.mktemp("rec") / "expert.rrd", log, policy.trace, {"score": 0.5})
-    return path, log
+    sink = RerunSink(tmp_path_factory.mktemp("rec"))
+    log = run_episode(get_scenario("intersection"), make_policy("expert"), 1, RunConfig(time_limit_s=4.0), sinks=(sink,))
+    return sink.result(), log
 
 
 def test_entities_and_frame_count(expert_recording):
@@ -53,11 +52,11 @@ def test_collision_is_an_event_at_its_step(tmp_path):
 
 
 def test_map_recording_has_alpha_and_predicted_masks(tmp_path):
-    policy = TracingPolicy(make_policy("map"))
-    log = run_episode(get_scenario("intersection"), policy, 0, RunConfig(time_limit_s=1.5))
-    info = summarize(record_episode(tmp_path / "map.rrd", log, policy.trace))
+    sink = RerunSink(tmp_path)
+    log = run_episode(get_scenario("intersection"), make_policy("map"), 0, RunConfig(time_limit_s=1.5), sinks=(sink,))
+    info = summarize(sink.result())
     assert "/planner/alpha" in info["entities"] and "/map/predicted/drivable" in info["entities"]
-    _, alpha = read_column(tmp_path / "map.rrd", "/planner/alpha", "scalars")
+    _, alpha = read_column(sink.result(), "/planner/alpha", "scalars")
     assert np.allclose(np.ravel(alpha), [c.plan.info["alpha"] for c in log.plan_calls], atol=1e-6)
 
 
@@ -93,8 +92,10 @@ def test_play_without_a_display_says_how(tmp_path, expert_recording, monkeypatch
 
 def test_recording_off_never_imports_rerun(tmp_path):
     code = (
-        "import sys; from map_sim.bench import run_bench; "
-        f"run_bench('intersection', 'constant-velocity', 1, 0, {str(tmp_path / 'x')!r}); "
+        "import sys; from pathlib import Path; from map_sim.bench import BenchRun, run_bench; "
+        "from map_sim.runs import PolicyRecipe, make_executor; "
+        f"run_bench('intersection', [BenchRun(PolicyRecipe('constant-velocity'), Path({str(tmp_path / 'x')!r}))], 1, 0, "
+        "make_executor('local')); "
         "assert 'rerun' not in sys.modules, 'rerun imported'"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

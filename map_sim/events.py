@@ -1,0 +1,113 @@
+"""One rule per event: collision, off-road, route progress, red light and why an episode ends.
+
+The closed loop (``rollout``), the Gymnasium env (``envs``) and the metrics
+(``metrics.facts`` / ``metrics.closed_loop``) all decide these with the functions below, so an
+episode that ends "offroad" is off-road by the same test the ``offroad`` metric counts.
+
+Off-road is an ego box corner more than ``OFFROAD_TOLERANCE_M`` outside the drivable area,
+measured exactly on the map's polygons (not on a raster): the tolerance forgives the paint
+width and highway-env's lane joints, and corners (not the centre) catch a box that has half
+left the road while its centre is still on it.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+import numpy as np
+import shapely
+
+from map_sim.geometry import box_corners, boxes_overlap, project_to_polyline
+from map_sim.types import RoadMap, Route, WorldState
+
+OFFROAD_TOLERANCE_M = 0.3
+ROUTE_END_TOLERANCE_M = 1.0
+
+
+class Termination(StrEnum):
+    """Why an episode ended (its value is what episode records store)."""
+
+    ROUTE_END = "route_end"
+    COLLISION = "collision"
+    OFFROAD = "offroad"
+    TIME_LIMIT = "time_limit"
+
+    @property
+    def terminates(self) -> bool:
+        """Gymnasium's ``terminated`` (a terminal state) as opposed to ``truncated``."""
+        return self is not Termination.TIME_LIMIT
+
+
+def overlaps(ego_corners: np.ndarray, agent_corners: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(..., A) bool: the ego box (..., 1, 4, 2) overlaps agent box (..., A, 4, 2) in a valid slot."""
+    return boxes_overlap(ego_corners, agent_corners) & valid
+
+
+def ego_collides(world: WorldState) -> bool:
+    """Whether the ego box overlaps any agent box in ``world`` (the rule of ``overlaps``)."""
+    a, e = world.agents, world.ego
+    # Only boxes whose circumcircles meet can overlap: a cheap filter before the polygon test.
+    reach = (np.hypot(e.length, e.width) + np.hypot(a.length, a.width)) / 2
+    near = a.valid & (np.hypot(*(a.xy - e.xy).T) <= reach)
+    if not near.any():
+        return False
+    ego = box_corners(e.xy, e.heading, e.length, e.width)
+    return bool(overlaps(ego[None], a.corners()[near], True).any())
+
+
+def corner_offroad_m(road_map: RoadMap, corners: np.ndarray) -> np.ndarray:
+    """(..., 4) distance (m) of each box corner (..., 4, 2) outside the drivable area, 0 inside.
+
+    Corners inside (the usual case) are settled by a point-in-polygon test on the prepared
+    polygon; only the others pay for an exact distance.
+    """
+    drivable = road_map.drivable
+    shapely.prepare(drivable)  # idempotent; the RoadMap keeps the prepared geometry
+    flat = np.asarray(corners, float).reshape(-1, 2)
+    out = np.zeros(len(flat))
+    outside = ~shapely.contains_xy(drivable, flat[:, 0], flat[:, 1])
+    if outside.any():
+        out[outside] = shapely.distance(drivable, shapely.points(flat[outside]))
+    return out.reshape(np.shape(corners)[:-1])
+
+
+def is_offroad(corner_distance_m: np.ndarray) -> np.ndarray:
+    """(...) bool from (..., 4) corner distances: some corner beyond the tolerance."""
+    return (np.asarray(corner_distance_m) > OFFROAD_TOLERANCE_M).any(-1)
+
+
+def ego_offroad(world: WorldState, road_map: RoadMap) -> bool:
+    """The off-road rule at one state."""
+    e = world.ego
+    return bool(is_offroad(corner_offroad_m(road_map, box_corners(e.xy, e.heading, e.length, e.width))))
+
+
+def route_progress_m(route: Route, xy: np.ndarray) -> np.ndarray:
+    """(N,) arc length (m) along the route of positions (N, 2), projected on its centreline."""
+    s, _ = project_to_polyline(np.asarray(xy, float).reshape(-1, 2), route.centreline, route.s)
+    return s
+
+
+def reached_route_end(route: Route, progress_m: float) -> bool:
+    return progress_m >= route.length - ROUTE_END_TOLERANCE_M
+
+
+def entered_red(world: WorldState) -> bool:
+    """The ego entered a junction lane on red at this step (backends with signals set it)."""
+    return bool(world.ego_entered_red)
+
+
+def termination(
+    world: WorldState, road_map: RoadMap, route: Route, time_limit_s: float, collisions_end: bool
+) -> Termination | None:
+    """Why the episode ends at ``world``, or None; checked in this order: collision (when
+    collisions end episodes), off-road, route end, time limit."""
+    if collisions_end and ego_collides(world):
+        return Termination.COLLISION
+    if ego_offroad(world, road_map):
+        return Termination.OFFROAD
+    if reached_route_end(route, float(route_progress_m(route, world.ego.xy)[0])):
+        return Termination.ROUTE_END
+    if world.time >= time_limit_s - 1e-9:
+        return Termination.TIME_LIMIT
+    return None

@@ -1,0 +1,19 @@
+"""Running many episodes one way: jobs, executors (local, process pool, Ray) and sink recipes.
+
+``run_jobs(jobs, executor)`` is the only loop over episodes; ``bench``, ``collect`` and
+``export-spd`` (and the study) build their jobs and consume its outcomes in job order.
+"""
+
+from map_sim.runs.executors import EXECUTORS, default_threads, make_executor, run_jobs
+from map_sim.runs.jobs import EpisodeJob, EpisodeOutcome, PolicyRecipe, config_hash
+
+__all__ = [
+    "EXECUTORS",
+    "EpisodeJob",
+    "EpisodeOutcome",
+    "PolicyRecipe",
+    "config_hash",
+    "default_threads",
+    "make_executor",
+    "run_jobs",
+]
