@@ -19,7 +19,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="Closed- and 
 console = Console()
 err = Console(stderr=True)
 
-DEFAULT_WORKERS = 1
+WORKERS_HELP = "Workers (processes or Ray actors); default one per core, at most one per episode."
 TABLE_METRICS = (
     "success_rate",
     "collision_rate",
@@ -42,7 +42,7 @@ def progress_bar(*extra) -> Progress:
 
 
 def fail(message: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)  # one line, however long
     raise typer.Exit(code)
 
 
@@ -83,10 +83,14 @@ def default_policy() -> str:
 EXECUTOR_HELP = "Where episodes run: local (this process), process (a pool of --workers processes) or ray."
 
 
-def open_executor(executor: Optional[str], workers: int, ray_address: Optional[str], episode_timeout: Optional[float]):
-    """The executor of the run's flags; --workers > 1 defaults to the process pool."""
-    from map_sim.runs import EXECUTORS, make_executor
+def open_executor(executor: Optional[str], workers: Optional[int], ray_address: Optional[str],
+                  episode_timeout: Optional[float], jobs: int):
+    """The executor of the run's flags. --workers defaults to one per core (never more than
+    ``jobs``); more than one worker defaults to the process pool."""
+    from map_sim.runs import EXECUTORS, default_workers, make_executor
 
+    if workers is None:
+        workers = 1 if executor == "local" else default_workers(jobs)
     kind = executor or ("local" if workers == 1 and ray_address is None else "process" if ray_address is None else "ray")
     if kind not in EXECUTORS:
         fail(f"--executor: unknown executor {kind!r}; valid: {', '.join(EXECUTORS)}")
@@ -122,7 +126,7 @@ def stopped(done: int, total: int, where: str, command: str = "the same command"
     """Report an interrupted run (what finished, where, how to resume) and exit 130."""
     err.print(
         f"interrupted: {done} of {total} episodes finished and kept in {where}; rerun {command} to resume",
-        highlight=False,
+        highlight=False, soft_wrap=True,
     )
     raise typer.Exit(130)
 
@@ -142,7 +146,7 @@ def bench(
     record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per episode into this directory."),
     checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --policy instead of the shipped ones."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
-    workers: int = typer.Option(DEFAULT_WORKERS, min=1, help="Worker processes (process / ray executors)."),
+    workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
@@ -178,7 +182,7 @@ def bench(
         check_out_dir(run.out_dir, "--out")
     if record is not None:
         check_out_dir(record, "--record")
-    pool = open_executor(executor, workers, ray_address, episode_timeout)
+    pool = open_executor(executor, workers, ray_address, episode_timeout, episodes * len(runs))
 
     recordings: list[str] = []
     done = 0
@@ -196,7 +200,7 @@ def bench(
         try:
             summaries = run_bench(
                 spec.id, runs, episodes, seed, pool, config, retries=retries, record_dir=record,
-                on_episode=episode_done, on_recovered=lambda line: progress.console.print(f"recovered: {line}", highlight=False),
+                on_episode=episode_done, on_recovered=lambda line: progress.console.print(f"recovered: {line}", highlight=False, soft_wrap=True),
             )
         except EpisodeFileError as exc:
             fail(f"--out: {exc}")
@@ -216,7 +220,8 @@ def bench(
         console.print(f"recording: {path}", highlight=False)
     failures = [(name, f) for name, s in summaries.items() for f in s["failures"]]
     for name, f in failures:
-        err.print(f"failed: {name} seed {f['seed']} after {f['attempts']} attempt(s): {f['reason']}", highlight=False)
+        err.print(f"failed: {name} seed {f['seed']} after {f['attempts']} attempt(s): {f['reason']}", highlight=False,
+                  soft_wrap=True)
     if failures:
         err.print(f"{len(failures)} episode(s) failed; rerun the same command to retry them", highlight=False)
         raise typer.Exit(1)
@@ -263,7 +268,7 @@ def collect(
     driver: str = typer.Option("expert", help="Who drives: expert, or a policy the expert then labels (DAgger)."),
     driver_checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --driver instead of the shipped ones."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
-    workers: int = typer.Option(DEFAULT_WORKERS, min=1, help="Worker processes (process / ray executors)."),
+    workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
@@ -284,7 +289,7 @@ def collect(
     if (out / "meta.json").exists():
         fail(f"--out: {out / 'meta.json'} exists: collect into a new --out directory")
     check_out_dir(out, "--out")
-    pool = open_executor(executor, workers, ray_address, episode_timeout)
+    pool = open_executor(executor, workers, ray_address, episode_timeout, episodes)
 
     total = done = 0
     with progress_bar() as progress, stop_on_sigterm():
@@ -328,6 +333,7 @@ def train(
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
     shift_px: int = typer.Option(0, min=0, help="Lateral shift augmentation: up to this many BEV cells either way (half the samples)."),
     resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out checkpoint (without it, an existing one is refused)."),
     init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
     trainer: str = typer.Option("map", help="Registered trainer (map_sim.trainers entry point)."),
 ) -> None:
@@ -356,7 +362,10 @@ def train(
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                 threads=threads, shift_px=shift_px, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
+                overwrite=overwrite,
             )
+        except FileExistsError as exc:
+            fail(f"--out: {exc}")
         except (FileNotFoundError, ValueError) as exc:
             fail(str(exc))
     console.print(f"checkpoint: {out}", highlight=False)
@@ -369,7 +378,7 @@ def export_spd(
     seed: int = typer.Option(0, min=0, help="First episode seed."),
     out: Path = typer.Option(..., help="New SPD root directory."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
-    workers: int = typer.Option(DEFAULT_WORKERS, min=1, help="Worker processes (process / ray executors)."),
+    workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
@@ -386,7 +395,7 @@ def export_spd(
     if (out / "cooperative" / "data_info.json").exists():
         fail(f"--out: {out / 'cooperative/data_info.json'} exists: export into a new --out directory")
     check_out_dir(out, "--out")
-    pool = open_executor(executor, workers, ray_address, episode_timeout)
+    pool = open_executor(executor, workers, ray_address, episode_timeout, episodes)
     with progress_bar() as progress, stop_on_sigterm():
         task = progress.add_task(f"exporting {scenario}", total=episodes)
         try:
@@ -416,7 +425,8 @@ def score_openloop(
     policy: Optional[str] = typer.Option(None, help="Registered policy to run on the replays instead."),
     checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --policy instead of the shipped ones."),
     ego_dt: str = typer.Option("actual", help="Ego status from the actual or the fixed 0.5 s interval."),
-    out: Path = typer.Option(Path("runs/openloop"), help="Output directory for summary.json."),
+    out: Optional[Path] = typer.Option(None, help="Output directory (default runs/openloop/SPD-SOURCE); an existing result is refused."),
+    overwrite: bool = typer.Option(False, help="Replace the results already in --out (summary.json, predictions.json)."),
     skip_bad: bool = typer.Option(False, help="Score what parses; list what was skipped and why."),
     allow_pickle: bool = typer.Option(False, help="Allow a UniV2X results.pkl (executes code from the file)."),
     record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per sequence into this directory."),
@@ -440,6 +450,12 @@ def score_openloop(
     label = check_checkpoint(policy, checkpoint, "--checkpoint") if policy is not None else None
     if ego_dt not in ("actual", "fixed"):
         fail(f"--ego-dt must be actual or fixed, got {ego_dt!r}")
+    out = out or Path("runs") / "openloop" / f"{spd.resolve().name}-{label or predictions.stem}"
+    if (out / "summary.json").exists() and not overwrite:
+        fail(f"--out: {out / 'summary.json'} exists; choose another --out or pass --overwrite")
+    check_out_dir(out, "--out")
+    if record is not None:
+        check_out_dir(record, "--record")
     try:
         wanted = list(sequences or []) + (read_split(split) if split else []) + (list(VAL_SEQUENCES) if official_val else [])
         replays = read_spd(spd, wanted or None, skip_bad=skip_bad)
@@ -458,9 +474,12 @@ def score_openloop(
     except SpdFormatError as exc:
         fail(str(exc))
     result = score_open_loop(pred, targets)
-    out.mkdir(parents=True, exist_ok=True)
+    if not all(math.isfinite(v) for v in _numbers(result)):
+        fail(f"{predictions or policy}: the scores are not finite numbers; nothing written")
     if policy is not None:
         write_predictions(out / "predictions.json", infos, pred)
+    elif (out / "predictions.json").exists() and (out / "predictions.json").resolve() != predictions.resolve():
+        (out / "predictions.json").unlink()  # never leave another run's predictions beside this summary
     source = {"policy": label} if policy else {"predictions": str(predictions)}
     if checkpoint is not None:  # only with --policy (checked above)
         source["checkpoint"] = str(checkpoint)
@@ -501,6 +520,18 @@ def score_openloop(
             )
             start += n
             console.print(f"recording: {path}", highlight=False)
+
+
+def _numbers(tree: object):
+    """Every number in a nested dict/list result."""
+    if isinstance(tree, dict):
+        for v in tree.values():
+            yield from _numbers(v)
+    elif isinstance(tree, (list, tuple)):
+        for v in tree:
+            yield from _numbers(v)
+    elif isinstance(tree, (int, float)) and not isinstance(tree, bool):
+        yield float(tree)
 
 
 @app.command()

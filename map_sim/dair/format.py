@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 VAL_SEQUENCES = (
     "0003 0007 0014 0015 0017 0020 0021 0042 0052 0058 0059 0061 0063 0071 0073 0075 0085 0086 0088 0089 0092"
 ).split()
+ROTATION_TOLERANCE = 1e-3  # |R^T R - I| per entry, for rotations stored with a few decimals
 _POINT = re.compile(r"^\s*\(?\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*(?:,\s*[-+0-9.eE]+\s*)?\)?\s*$")
 
 
@@ -39,6 +41,10 @@ def load_json(path: Path) -> object:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise SpdFormatError(path, "(file)", f"bad JSON ({exc.msg} at line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise SpdFormatError(path, "(file)", "not UTF-8 text, so not JSON (a binary file?)") from None
+    except OSError as exc:
+        raise SpdFormatError(path, "(file)", f"cannot read ({exc.strerror or exc})") from None
 
 
 def matrix(value: object, shape: tuple[int, ...], path: Path, field: str) -> np.ndarray:
@@ -64,6 +70,9 @@ def read_transform(path: Path, nested: bool) -> np.ndarray:
         raise SpdFormatError(path, "transform" if nested else "(root)", "expected an object")
     key = "transform." if nested else ""
     rot = matrix(block.get("rotation"), (3, 3), path, f"{key}rotation")
+    # A pose is a rigid motion: a scaled or sheared "rotation" would silently stretch the scene.
+    if not np.allclose(rot.T @ rot, np.eye(3), atol=ROTATION_TOLERANCE) or np.linalg.det(rot) <= 0:
+        raise SpdFormatError(path, f"{key}rotation", "not a rotation (expected an orthonormal matrix with determinant 1)")
     trans = matrix(block.get("translation"), (3, 1), path, f"{key}translation")
     t = np.eye(4)
     t[:3, :3], t[:3, 3] = rot, trans[:, 0]
@@ -81,7 +90,21 @@ def parse_point(text: object, path: Path, field: str) -> tuple[float, float]:
 def parse_points(items: object, path: Path, field: str) -> np.ndarray:
     if not isinstance(items, list):
         raise SpdFormatError(path, field, "expected a list of point strings")
-    return np.array([parse_point(p, path, f"{field}[{i}]") for i, p in enumerate(items)]).reshape(-1, 2)
+    points = np.array([parse_point(p, path, f"{field}[{i}]") for i, p in enumerate(items)]).reshape(-1, 2)
+    if not np.isfinite(points).all():
+        raise SpdFormatError(path, field, "contains NaN or inf")
+    return points
+
+
+def number(value: object, path: Path, field: str, low: float, high: float) -> float:
+    """``value`` as a finite float in [low, high], else SpdFormatError naming the field."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise SpdFormatError(path, field, f"not a number: {str(value)[:40]!r}") from None
+    if not (math.isfinite(x) and low <= x <= high):
+        raise SpdFormatError(path, field, f"{x!r} is outside [{low:g}, {high:g}]")
+    return x
 
 
 def yaw_of(transform: np.ndarray) -> float:

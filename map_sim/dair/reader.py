@@ -15,6 +15,7 @@ from map_sim.metrics.open_loop import VEHICLE_TYPES
 from map_sim.dair.format import (
     SpdFormatError,
     load_json,
+    number,
     parse_points,
     read_transform,
     resolve,
@@ -24,6 +25,9 @@ from map_sim.dair.format import (
 SAMPLE_BIN = 5  # 10 Hz frames -> 2 Hz samples: the first existing frame of each 5 ids
 VEHICLE_TYPES_SET = frozenset(VEHICLE_TYPES)
 DEFAULT_SPEED_LIMIT = 13.9  # m/s (50 km/h, urban) where a map lane gives none
+MAX_SPEED_LIMIT = 70.0  # m/s: more is not a road's limit but a broken map
+LABEL_RANGE_M = 1000.0  # |x|, |y| of a label in its LiDAR frame: beyond any sensor's reach
+LABEL_SIZE_M = 50.0  # longest box side accepted (an articulated bus is ~25 m)
 
 
 @dataclass(frozen=True)
@@ -93,43 +97,54 @@ def _box(row: object, path: Path, k: int) -> Box:
         raise SpdFormatError(path, f, "expected a label object")
     try:
         dims, loc = row["3d_dimensions"], row["3d_location"]
+        if not isinstance(dims, dict) or not isinstance(loc, dict):
+            raise SpdFormatError(path, f"{f}.3d_dimensions/3d_location", "expected objects")
+        r = LABEL_RANGE_M
         return Box(
             str(row["type"]),
             str(row.get("track_id", "")),
-            float(loc["x"]),
-            float(loc["y"]),
-            float(row["rotation"]),
-            float(dims["l"]),
-            float(dims["w"]),
+            number(loc["x"], path, f"{f}.3d_location.x", -r, r),
+            number(loc["y"], path, f"{f}.3d_location.y", -r, r),
+            number(row["rotation"], path, f"{f}.rotation", -100.0, 100.0),
+            number(dims["l"], path, f"{f}.3d_dimensions.l", 0.0, LABEL_SIZE_M),
+            number(dims["w"], path, f"{f}.3d_dimensions.w", 0.0, LABEL_SIZE_M),
         )
     except KeyError as exc:
         raise SpdFormatError(path, f"{f}.{exc.args[0]}", "missing") from None
-    except (TypeError, ValueError) as exc:
-        raise SpdFormatError(path, f, f"not numeric ({exc})") from None
 
 
 def read_map(path: Path) -> HdMap:
     data = load_json(path)
     if not isinstance(data, dict):
         raise SpdFormatError(path, "(root)", "expected an object with LANE, JUNCTION, CROSSWALK")
+    for key in ("LANE", "JUNCTION", "CROSSWALK"):
+        if not isinstance(data.get(key, {}), dict):
+            raise SpdFormatError(path, key, f"expected an object of id -> {key.lower()}")
+    if not data.get("LANE"):
+        raise SpdFormatError(path, "LANE", "no lanes: without them nothing is drivable and off-road cannot be scored")
     ids, centres, limits, succ, lanes, bounds = [], [], [], [], [], []
-    for lane_id, lane in (data.get("LANE") or {}).items():
+    for lane_id, lane in data["LANE"].items():
         if not isinstance(lane, dict):
             raise SpdFormatError(path, f"LANE.{lane_id}", "expected an object")
         left = parse_points(lane.get("left_boundary"), path, f"LANE.{lane_id}.left_boundary")
         right = parse_points(lane.get("right_boundary"), path, f"LANE.{lane_id}.right_boundary")
         ids.append(str(lane_id))
         centres.append(parse_points(lane.get("centerline"), path, f"LANE.{lane_id}.centerline"))
-        limits.append(float(lane.get("speed_limit", DEFAULT_SPEED_LIMIT)))
-        succ.append(tuple(str(x) for x in lane.get("successors") or ()))
+        limits.append(number(lane.get("speed_limit", DEFAULT_SPEED_LIMIT), path, f"LANE.{lane_id}.speed_limit", 0.0, MAX_SPEED_LIMIT))
+        successors = lane.get("successors") or []
+        if not isinstance(successors, list):
+            raise SpdFormatError(path, f"LANE.{lane_id}.successors", "expected a list of lane ids")
+        succ.append(tuple(str(x) for x in successors))
         lanes.append(np.concatenate([left, right[::-1]]))
         bounds += [left, right]
     polys = {}
     for key in ("JUNCTION", "CROSSWALK"):
-        polys[key] = tuple(
-            parse_points(item.get("polygon"), path, f"{key}.{item_id}.polygon")
-            for item_id, item in (data.get(key) or {}).items()
-        )
+        polys[key] = []
+        for item_id, item in (data.get(key) or {}).items():
+            if not isinstance(item, dict):
+                raise SpdFormatError(path, f"{key}.{item_id}", "expected an object with a polygon")
+            polys[key].append(parse_points(item.get("polygon"), path, f"{key}.{item_id}.polygon"))
+        polys[key] = tuple(polys[key])
     return HdMap(
         path.stem, tuple(ids), tuple(centres), tuple(limits), tuple(succ), tuple(lanes), polys["JUNCTION"],
         polys["CROSSWALK"], tuple(bounds)
@@ -227,8 +242,10 @@ def read_split(path: Path) -> list[str]:
     data = load_json(Path(path))
     if isinstance(data, dict):
         data = data.get("val", data.get("sequences"))
-    if not isinstance(data, list) or not all(isinstance(s, (str, int)) for s in data):
+    if not isinstance(data, list) or not all(isinstance(s, (str, int)) and not isinstance(s, bool) for s in data):
         raise SpdFormatError(path, "val", "expected a list of sequence ids")
+    if not data:
+        raise SpdFormatError(path, "val", "lists no sequences (an empty split would score nothing, not everything)")
     return [f"{int(s):04d}" if str(s).isdigit() else str(s) for s in data]
 
 

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import pickle
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from map_sim.dair.reader import SpdReplays
 from map_sim.dair.replay import REPLAY_OBSERVATION, replay_sequence
 from map_sim.dair.targets import SampleInfo
 from map_sim.observe.builder import ObservationBuilder
-from map_sim.policy import fallback_plan, make_policy, plan_problem
+from map_sim.policy import WAYPOINT_LIMIT_M, fallback_plan, make_policy, plan_problem
 from map_sim.types import PLAN_STEPS
 
 
@@ -29,6 +30,8 @@ def _as_waypoints(value: object, path: Path, token: str) -> np.ndarray:
     arr = arr.reshape(PLAN_STEPS, 2)
     if not np.isfinite(arr).all():
         raise SpdFormatError(path, token, "prediction contains NaN or inf")
+    if np.abs(arr).max() > WAYPOINT_LIMIT_M:
+        raise SpdFormatError(path, token, f"prediction beyond ±{WAYPOINT_LIMIT_M:g} m (5 s of driving cannot reach it)")
     return arr
 
 
@@ -44,13 +47,21 @@ def load_predictions(path: Path, allow_pickle: bool = False) -> dict[str, np.nda
     elif suffix == ".npz":
         if not path.exists():
             raise SpdFormatError(path, "(file)", "missing")
-        with np.load(path, allow_pickle=False) as npz:
-            data = {k: npz[k] for k in npz.files}
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                data = {k: npz[k] for k in npz.files}
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+            raise SpdFormatError(path, "(file)", f"not a numeric .npz archive ({exc})") from None
+        except AttributeError:  # np.load returned a bare array (an .npy renamed .npz)
+            raise SpdFormatError(path, "(file)", "an .npy array, not an .npz archive of token -> waypoints") from None
     elif suffix in (".pkl", ".pickle"):
         if not allow_pickle:
             raise SpdFormatError(path, "(file)", "reading a pickle executes code from it; pass --allow-pickle to trust it")
-        with path.open("rb") as fh:
-            data = pickle.load(fh)  # noqa: S301 - explicit opt-in above
+        try:
+            with path.open("rb") as fh:
+                data = pickle.load(fh)  # noqa: S301 - explicit opt-in above
+        except (pickle.UnpicklingError, EOFError, OSError, AttributeError, ImportError, ValueError) as exc:
+            raise SpdFormatError(path, "(file)", f"not a readable pickle ({type(exc).__name__}: {exc})") from None
     else:
         raise SpdFormatError(path, "(file)", f"unknown predictions format {suffix!r}; use .json, .npz or .pkl")
     if isinstance(data, list):  # UniV2X results: [{"token": ..., "planning_traj": ...}, ...]

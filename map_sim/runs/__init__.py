@@ -4,16 +4,17 @@
 ``export-spd`` (and the study) build their jobs and consume its outcomes in job order.
 """
 
-from map_sim.runs.executors import EXECUTORS, default_threads, make_executor, run_jobs
+from map_sim.runs.executors import DEFAULT_THREADS, EXECUTORS, default_workers, make_executor, run_jobs
 from map_sim.runs.jobs import EpisodeJob, EpisodeOutcome, PolicyRecipe, config_hash
 
 __all__ = [
+    "DEFAULT_THREADS",
     "EXECUTORS",
     "EpisodeJob",
     "EpisodeOutcome",
     "PolicyRecipe",
     "config_hash",
-    "default_threads",
+    "default_workers",
     "make_executor",
     "run_jobs",
 ]

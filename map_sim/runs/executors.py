@@ -11,8 +11,7 @@ allows, ``wait`` for at least one outcome):
   existing cluster (``address``).
 
 Every worker is an ``EpisodeWorker``, so the same job gives the same episode on each.
-``threads`` is torch's intra-op thread count per worker; ``default_threads`` keeps workers ×
-threads within the cores.
+``threads`` is torch's intra-op thread count per worker (``DEFAULT_THREADS``).
 """
 
 from __future__ import annotations
@@ -40,9 +39,18 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def default_threads(workers: int) -> int:
-    """Torch threads per worker so that workers × threads never exceed the cores."""
-    return max(1, cpu_count() // max(1, workers))
+# One torch thread per worker, whatever the executor. Measured here (2 cores): a MAP episode
+# spends ~5 % of its time in the planner, so a second thread changes nothing measurable
+# (8 episodes: 32-37 s either way), while a different thread count changes the planner's
+# floating-point sums in the last bits, which a closed loop amplifies into other episodes.
+# With one thread everywhere, local, process and Ray runs give bit-identical episodes, and
+# workers × threads stays within the cores as long as workers do.
+DEFAULT_THREADS = 1
+
+
+def default_workers(jobs: int) -> int:
+    """One worker per core, but never more workers than jobs."""
+    return max(1, min(cpu_count(), jobs))
 
 
 class Executor(Protocol):
@@ -67,7 +75,7 @@ class LocalExecutor:
     capacity = 1
 
     def __init__(self, timeout_s: float | None = None, threads: int | None = None) -> None:
-        threads = threads if threads is not None else default_threads(1)
+        threads = threads if threads is not None else DEFAULT_THREADS
         self.worker = EpisodeWorker("local", threads)
         self.timeout_s = timeout_s
         self.description = {"kind": "local", "workers": 1, "threads": threads}
@@ -148,7 +156,7 @@ class ProcessExecutor:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.capacity = workers
         self.timeout_s = timeout_s
-        self.threads = threads if threads is not None else default_threads(workers)
+        self.threads = threads if threads is not None else DEFAULT_THREADS
         self.description = {"kind": "process", "workers": workers, "threads": self.threads}
         self._ctx = mp.get_context("spawn")
         self._started = 0
@@ -233,7 +241,7 @@ class RayExecutor:
         self.ray = ray
         self.capacity = workers
         self.timeout_s = timeout_s
-        self.threads = threads if threads is not None else default_threads(workers)
+        self.threads = threads if threads is not None else DEFAULT_THREADS
         self.description = {"kind": "ray", "workers": workers, "threads": self.threads, "address": address}
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:

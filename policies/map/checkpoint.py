@@ -46,16 +46,41 @@ def read_metadata(path: Path) -> tuple[MapConfig, dict]:
         raise ValueError(f"{path}: not a safetensors checkpoint ({exc})") from None
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    return MapConfig.from_dict(json.loads(meta["config"])), json.loads(meta.get("info", "{}"))
+    if "config" not in meta:
+        raise ValueError(f"{path}: metadata field 'config': missing")
+    fields = {}
+    for key in ("config", "info"):
+        try:
+            fields[key] = json.loads(meta.get(key, "{}"))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: metadata field {key!r}: not JSON ({exc.msg})") from None
+    if not isinstance(fields["info"], dict):
+        raise ValueError(f"{path}: metadata field 'info': expected an object")
+    try:
+        cfg = MapConfig.from_dict(fields["config"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: metadata field {exc}" if str(exc).startswith("config") else f"{path}: config: {exc}") from None
+    return cfg, fields["info"]
 
 
 def load_checkpoint(path: Path) -> tuple[MapNet, dict]:
-    """The model (in eval mode) and the info dict stored with it."""
+    """The model (in eval mode) and the info dict stored with it; every tensor must have the
+    shape the stored config gives it and be finite (a diverged training's NaN weights would
+    otherwise drive, and show up only as rejected plans)."""
     cfg, info = read_metadata(path)
     model = MapNet(cfg)
-    missing, unexpected = model.load_state_dict(load_file(str(path)), strict=False)
+    weights = load_file(str(path))
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(weights))
+    unexpected = sorted(set(weights) - set(expected))
     if missing or unexpected:
         raise ValueError(f"{path}: weights do not match the config (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    for name, tensor in weights.items():
+        if tuple(tensor.shape) != tuple(expected[name].shape):
+            raise ValueError(f"{path}: tensor {name!r}: shape {tuple(tensor.shape)}, the config needs {tuple(expected[name].shape)}")
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise ValueError(f"{path}: tensor {name!r}: contains NaN or inf")
+    model.load_state_dict(weights)
     return model.eval(), info
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x")
@@ -68,10 +69,35 @@ class MapConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> MapConfig:
-        data = dict(data)
-        data["loss"] = LossWeights(**data.get("loss", {}))
+    def from_dict(cls, data: object) -> MapConfig:
+        """The config stored as ``to_dict()``; ValueError naming the field if it is not one."""
+        data = dict(_typed_fields(cls, data, "config"))
+        data["loss"] = LossWeights(**_typed_fields(LossWeights, data.get("loss", {}), "config.loss"))
         return cls(**data)
+
+
+def _typed_fields(cls, data: object, where: str) -> dict:
+    """``data`` checked against the dataclass ``cls``: known fields only, each of its default's
+    type (ints > 0, floats finite), so a hand-made checkpoint fails with the field named."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{where}.{unknown[0]}: unknown field")
+    for name, value in data.items():
+        default = getattr(cls(), name)
+        if isinstance(default, LossWeights):
+            continue  # checked field by field by the caller
+        if isinstance(default, int):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{where}.{name}: expected an integer >= 1, got {value!r}")
+        elif isinstance(default, float):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"{where}.{name}: expected a finite number >= 0, got {value!r}")
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ValueError(f"{where}.{name}: expected a string, got {value!r}")
+    return data
 
 
 CONFIGS = {

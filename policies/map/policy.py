@@ -36,9 +36,12 @@ class MapPolicy:
     fusion = "adaptive"
     needs_privileged = False
 
-    def __init__(self, checkpoint: str | Path | None = None, threads: int = 2) -> None:
+    def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
+        """``threads``: torch intra-op threads; None leaves the process's setting (an executor's
+        worker sets it so that workers × threads fit the cores)."""
         self.checkpoint = Path(checkpoint) if checkpoint else shipped_checkpoint(self.fusion)
-        torch.set_num_threads(threads)
+        if threads is not None:
+            torch.set_num_threads(threads)
         self.model, self.info = load_checkpoint(self.checkpoint)
         if self.model.cfg.fusion != self.fusion:
             raise ValueError(f"{self.checkpoint}: trained with fusion {self.model.cfg.fusion!r}, not {self.fusion!r}")

@@ -124,9 +124,15 @@ def train(
     on_step: Callable[[int, int, float], None] | None = None,
     on_epoch: Callable[[int, dict], None] | None = None,
     init_from: Path | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Train from scratch, from the weights of ``init_from`` (fine-tuning: same config, fresh
-    optimizer and schedule), or resume from ``out``; return the final validation metrics."""
+    optimizer and schedule), or resume from ``out``; return the final validation metrics.
+
+    An existing ``out`` is never silently replaced: it is resumed with ``resume`` or
+    overwritten with ``overwrite``, else FileExistsError."""
+    if Path(out).exists() and not (resume or overwrite):
+        raise FileExistsError(f"{out} exists: pass --resume to continue its training or --overwrite to replace it")
     torch.set_num_threads(cfg.threads)
     train_set, val_set = SampleSet.open(data_dir, "train"), SampleSet.open(data_dir, "val")
     if len(train_set) == 0 or len(val_set) == 0:
@@ -214,7 +220,8 @@ def train(
 
 
 def train_command(
-    data_dir: Path, config_name: str, out: Path, *, fusion: str, resume: bool, on_step=None, on_epoch=None, init_from=None, **hyper
+    data_dir: Path, config_name: str, out: Path, *, fusion: str, resume: bool, on_step=None, on_epoch=None, init_from=None,
+    overwrite: bool = False, **hyper
 ) -> dict:
     """The ``map_sim.trainers`` entry point: plain keyword hyper-parameters (TrainConfig fields)."""
-    return train(data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch, init_from)
+    return train(data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch, init_from, overwrite)

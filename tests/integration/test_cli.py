@@ -81,7 +81,11 @@ def test_bench_with_a_checkpoint_names_the_run_after_it(tmp_path):
             "--out", str(out), "--no-calibrate")
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["policy"] == f"map@{ckpt.name}" and summary["checkpoint"] == str(ckpt)
+    from map_sim.policy import file_sha256
+
+    sha = file_sha256(ckpt)
+    assert summary["policy"] == f"map@{ckpt.stem}-{sha[:8]}" and summary["checkpoint"] == str(ckpt)
+    assert summary["checkpoint_sha256"] == sha
 
 
 @pytest.mark.parametrize(

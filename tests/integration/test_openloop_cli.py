@@ -53,7 +53,9 @@ def test_a_checkpoint_replaces_the_shipped_weights(spd, tmp_path):
     r = run("score-openloop", "--spd", str(spd), "--policy", "map", "--checkpoint", str(ckpt), "--out", str(tmp_path / "c"))
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "c" / "summary.json").read_text())
-    assert s["source"] == {"policy": f"map@{ckpt.name}", "checkpoint": str(ckpt)}
+    from map_sim.policy import file_sha256
+
+    assert s["source"] == {"policy": f"map@{ckpt.stem}-{file_sha256(ckpt)[:8]}", "checkpoint": str(ckpt)}
 
 
 @pytest.mark.parametrize(
