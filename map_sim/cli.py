@@ -593,9 +593,40 @@ def policies() -> None:
     console.print(table)
 
 
-def main() -> None:  # pragma: no cover - console-script shim
-    app()
+def main(argv: list[str] | None = None) -> int:
+    """The console script: like ``app()``, but a usage error (an unknown flag, a value of the
+    wrong type or out of range) is one ``error:`` line naming the flag, like every other
+    error, instead of click's usage box; ``--help`` and no arguments still print the help."""
+    usage_errors, aborts = _click_exceptions()
+    try:
+        code = app(args=argv, standalone_mode=False, prog_name="map-sim")
+    except usage_errors as exc:
+        if not exc.format_message():  # no arguments: the help was printed
+            return exc.exit_code
+        command = exc.ctx.command_path if exc.ctx is not None else "map-sim"
+        err.print(f"[bold red]error:[/] {exc.format_message()} (see: {command} --help)", highlight=False, soft_wrap=True)
+        return 2
+    except aborts:
+        err.print("interrupted", highlight=False)
+        return 130
+    return code if isinstance(code, int) else 0
+
+
+def _click_exceptions() -> tuple[tuple[type, ...], tuple[type, ...]]:
+    """(UsageError, Abort) classes of the click typer runs on: newer typers vendor click as
+    ``typer._click``, older ones use click itself."""
+    import importlib
+
+    usage, abort = [], [typer.Abort]
+    for name in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            module = importlib.import_module(name)
+        except ImportError:
+            continue
+        usage.append(module.UsageError)
+        abort.append(getattr(module, "Abort", typer.Abort))
+    return tuple(usage), tuple(abort)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    sys.exit(main())

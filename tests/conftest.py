@@ -18,3 +18,13 @@ def intersection_observation():
     obs = loop.observe(privileged=True)
     loop.close()
     return obs
+
+
+@pytest.fixture(scope="session")
+def small_spd(tmp_path_factory):
+    """A one-sequence SPD root exported from intersection seed 1 (read-only: copy to change)."""
+    from map_sim.dair.export import export_spd
+
+    root = tmp_path_factory.mktemp("small-spd") / "root"
+    export_spd("intersection", 1, 1, root)
+    return root
