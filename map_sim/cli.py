@@ -12,6 +12,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -41,8 +42,13 @@ def progress_bar(*extra) -> Progress:
     return Progress(*columns, console=console)
 
 
+def one_line(text: str) -> str:
+    """``text`` with control characters (a newline in a file's key, say) escaped."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in text)
+
+
 def fail(message: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)  # one line, however long
+    err.print(f"[bold red]error:[/] {escape(one_line(message))}", highlight=False, soft_wrap=True)  # one line, however long
     raise typer.Exit(code)
 
 
@@ -604,7 +610,8 @@ def main(argv: list[str] | None = None) -> int:
         if not exc.format_message():  # no arguments: the help was printed
             return exc.exit_code
         command = exc.ctx.command_path if exc.ctx is not None else "map-sim"
-        err.print(f"[bold red]error:[/] {exc.format_message()} (see: {command} --help)", highlight=False, soft_wrap=True)
+        err.print(f"[bold red]error:[/] {escape(one_line(exc.format_message()))} (see: {command} --help)",
+                  highlight=False, soft_wrap=True)
         return 2
     except aborts:
         err.print("interrupted", highlight=False)
