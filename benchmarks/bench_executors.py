@@ -3,8 +3,7 @@
     python benchmarks/bench_executors.py [--episodes 16] [--seed 0]
 
 Runs the same jobs (seeds seed … seed+N-1, shipped ``map``) on: the local executor with 1 and
-2 torch threads, the process pool with 1 worker (2 threads) and 2 workers (1 thread each),
-and Ray with 2 workers, all in this one process, and prints episodes per hour, the speed-up
+2 torch threads, the process pool with 1 and 2 workers and Ray with 2 workers (1 thread each), all in this one process, and prints episodes per hour, the speed-up
 of each against the local 1-worker reference, and each executor's start-up time (spawning
 workers, importing, loading the planner: the time to the first outcome minus that episode's
 own wall time). It also checks that every configuration produced the same episodes.
@@ -50,7 +49,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     jobs = [EpisodeJob("intersection-v1", s, PolicyRecipe("map")) for s in range(args.seed, args.seed + args.episodes)]
-    runs = [("local", 1, 1), ("local", 1, 2), ("process", 1, 2), ("process", 2, 1), ("ray", 2, 1)]
+    runs = [("local", 1, 1), ("local", 1, 2), ("process", 1, 1), ("process", 2, 1), ("ray", 2, 1)]
     results = [measure(kind, workers, threads, jobs) for kind, workers, threads in runs]
     reference = results[0]
     print(f"{args.episodes} MAP episodes of intersection-v1 (seeds {args.seed}-{args.seed + args.episodes - 1})")
@@ -59,8 +58,11 @@ def main() -> None:
     for r in results:
         print(f"{r['kind']:>8} {r['workers']:>7} {r['threads']:>7} {r['total_s']:>8.1f} {r['startup_s']:>10.1f} "
               f"{r['per_hour']:>7.0f} {r['steady_per_hour']:>12.0f} {r['steady_per_hour'] / reference['steady_per_hour']:>9.2f}")
-    same = all(r["records"] == reference["records"] for r in results)
-    print(f"identical episodes across all configurations: {same}")
+    one = [r for r in results if r["threads"] == 1]
+    same = all(r["records"] == reference["records"] for r in one)
+    print(f"identical episodes across the one-thread configurations ({len(one)}): {same}")
+    two = [r for r in results if r["threads"] == 2]
+    print(f"identical episodes between two threads and one: {all(r['records'] == reference['records'] for r in two)}")
 
 
 if __name__ == "__main__":

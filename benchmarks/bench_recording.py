@@ -1,7 +1,7 @@
 """Rerun recording overhead per simulator step, against the same episodes run unrecorded.
 
 Runs the expert on intersection-v1 for a few seeds twice, once plain (the reference) and once
-traced and written to .rrd files, and prints the extra time per simulator step and the ratio.
+with a RerunSink writing .rrd files, and prints the extra time per simulator step and the ratio.
 
     python benchmarks/bench_recording.py [--episodes 3]
 """
@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from map_sim.policy import make_policy
-from map_sim.record.rerun import TracingPolicy, record_episode
+from map_sim.record.rerun import RerunSink
 from map_sim.rollout import ClosedLoop, run_episode
 from map_sim.scenarios import get_scenario
 
@@ -34,9 +34,7 @@ def main() -> None:
             plain += time.perf_counter() - t
             steps += len(log.frames) - 1
             t = time.perf_counter()
-            traced = TracingPolicy(make_policy("expert"))
-            log = run_episode(spec, traced, seed, loop=loop)
-            record_episode(Path(tmp) / f"{seed}.rrd", log, traced.trace)
+            run_episode(spec, make_policy("expert"), seed, loop=loop, sinks=(RerunSink(Path(tmp)),))
             recorded += time.perf_counter() - t
     print(f"{args.episodes} expert episodes, {steps} simulator steps")
     print(f"unrecorded: {plain / steps * 1e3:6.2f} ms/step")

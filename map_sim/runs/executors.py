@@ -21,6 +21,7 @@ import os
 import signal
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import replace
 from multiprocessing.connection import wait as wait_connections
 from typing import Iterable, Iterator, Protocol
@@ -130,6 +131,26 @@ def _process_worker(conn, name: str, threads: int) -> None:
         worker.close()
 
 
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def thread_limits(threads: int):
+    """The environment a spawned worker starts with: its BLAS / OpenMP pools sized to
+    ``threads`` before numpy or torch is imported there. (Measured: without it two workers
+    scaled 1.5×, each process's OpenBLAS spinning threads on the other's core.)"""
+    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    os.environ.update({k: str(threads) for k in THREAD_VARIABLES})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class _Slot:
     """One pool process and the job it is running (key, job, start time) if any."""
 
@@ -137,7 +158,8 @@ class _Slot:
         self.name = f"process-{index}"
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_process_worker, args=(child, self.name, threads), daemon=True)
-        self.process.start()
+        with thread_limits(threads):
+            self.process.start()
         child.close()
         self.job: tuple[int, EpisodeJob, float] | None = None
 

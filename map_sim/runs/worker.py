@@ -18,8 +18,8 @@ from map_sim.scenarios import get_scenario
 
 def set_torch_threads(threads: int) -> None:
     """Limit torch's intra-op threads in this process, if torch is installed (map_sim itself
-    never needs it: the import happens only here, lazily)."""
-    os.environ["OMP_NUM_THREADS"] = str(threads)  # for libraries that read it at import
+    never needs it: the import happens only here, lazily). BLAS pools are sized by the
+    environment the process was started with (``executors.thread_limits``)."""
     try:
         import torch
     except ImportError:
