@@ -1,9 +1,9 @@
 """Episodes per hour of the shipped MAP on ``intersection``, by executor, workers and threads.
 
-    python benchmarks/bench_executors.py [--episodes 16] [--seed 0]
+    python benchmarks/bench_executors.py [--episodes 24] [--seed 0]
 
 Runs the same jobs (seeds seed … seed+N-1, shipped ``map``) on: the local executor with 1 and
-2 torch threads, the process pool with 1 and 2 workers and Ray with 2 workers (1 thread each), all in this one process, and prints episodes per hour, the speed-up
+2 torch threads, the process pool and Ray with 1 and 2 workers (1 thread each), all in this one process, and prints episodes per hour, the speed-up
 of each against the local 1-worker reference, and each executor's start-up time (spawning
 workers, importing, loading the planner: the time to the first outcome minus that episode's
 own wall time). It also checks that every configuration produced the same episodes.
@@ -45,11 +45,11 @@ def measure(kind: str, workers: int, threads: int, jobs: list[EpisodeJob]) -> di
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument("--episodes", type=int, default=24)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     jobs = [EpisodeJob("intersection-v1", s, PolicyRecipe("map")) for s in range(args.seed, args.seed + args.episodes)]
-    runs = [("local", 1, 1), ("local", 1, 2), ("process", 1, 1), ("process", 2, 1), ("ray", 2, 1)]
+    runs = [("local", 1, 1), ("local", 1, 2), ("process", 1, 1), ("process", 2, 1), ("ray", 1, 1), ("ray", 2, 1)]
     results = [measure(kind, workers, threads, jobs) for kind, workers, threads in runs]
     reference = results[0]
     print(f"{args.episodes} MAP episodes of intersection-v1 (seeds {args.seed}-{args.seed + args.episodes - 1})")

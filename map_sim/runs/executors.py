@@ -269,7 +269,9 @@ class RayExecutor:
         if self._owns_ray:
             options = {"address": address} if address else {"num_cpus": max(workers, cpu_count())}
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **options)
-        self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
+        # Ray sizes OpenMP to the actor's CPUs but not OpenBLAS; the same limits as the pool's.
+        env = {"env_vars": {k: str(self.threads) for k in THREAD_VARIABLES}}
+        self._actor_class = ray.remote(num_cpus=1, max_restarts=0, runtime_env=env)(_RayWorker)
         self._started = 0
         self._actors = [self._new_actor() for _ in range(workers)]
         self._running: dict = {}  # object ref -> (actor index, key, job, start time)

@@ -6,18 +6,21 @@ from map_sim.bench import BenchRun, run_bench
 from map_sim.runs import PolicyRecipe, make_executor
 
 
-def _bench(tmp_path, policy, episodes):
-    executor = make_executor("local")
+def _bench(tmp_path, episodes):
+    """Both baselines on seeds 0 … episodes-1, as one list of jobs on a two-worker pool (the
+    episodes are the same on any executor: test_executors)."""
+    executor = make_executor("process", 2)
     try:
-        return run_bench("intersection", [BenchRun(PolicyRecipe(policy), tmp_path / policy)], episodes, 0, executor)[policy]["metrics"]
+        runs = [BenchRun(PolicyRecipe(p), tmp_path / p) for p in ("expert", "constant-velocity")]
+        summaries = run_bench("intersection", runs, episodes, 0, executor)
     finally:
         executor.close()
+    return summaries["expert"]["metrics"], summaries["constant-velocity"]["metrics"]
 
 
 @pytest.mark.parametrize("episodes", [pytest.param(8, id="8-episodes"), pytest.param(40, id="40-episodes", marks=pytest.mark.slow)])
 def test_expert_is_safe_and_constant_velocity_clearly_worse(tmp_path, episodes):
-    expert = _bench(tmp_path, "expert", episodes)
-    cv = _bench(tmp_path, "constant-velocity", episodes)
+    expert, cv = _bench(tmp_path, episodes)
     assert expert["collision_rate"]["mean"] < 0.10
     assert expert["route_completion"]["mean"] > 0.8
     assert cv["success_rate"]["mean"] < expert["success_rate"]["mean"] - 0.3
