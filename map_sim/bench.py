@@ -21,15 +21,15 @@ from map_sim.types import COMMAND_NAMES, EpisodeLog
 CALIBRATION_POLICIES = ("expert", "constant-velocity")
 
 
-def episode_record(log: EpisodeLog, job: EpisodeJob | None = None) -> dict:
-    """The JSON line written for one finished episode (with ``job``, the run key's checkpoint
-    and config hashes, by which a resumed run recognises it)."""
+def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
+    """The JSON line written for one finished episode of ``job``; its checkpoint and config
+    hashes are how a resumed run recognises it."""
     facts = EpisodeFacts(log)
     return {
         "scenario": log.context.scenario_id,
         "policy": log.policy,
-        "checkpoint_sha256": job.policy.checkpoint_sha256 if job else None,
-        "config_hash": config_hash(job.config) if job else None,
+        "checkpoint_sha256": job.policy.checkpoint_sha256,
+        "config_hash": config_hash(job.config),
         "seed": log.context.seed,
         "termination": log.termination,
         "steps": len(log.frames) - 1,

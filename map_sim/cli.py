@@ -97,7 +97,12 @@ def open_executor(executor: Optional[str], workers: Optional[int], ray_address: 
 
     if workers is None:
         workers = 1 if executor == "local" else default_workers(jobs)
-    kind = executor or ("local" if workers == 1 and ray_address is None else "process" if ray_address is None else "ray")
+    if executor is not None:
+        kind = executor
+    elif ray_address is not None:
+        kind = "ray"
+    else:
+        kind = "local" if workers == 1 else "process"
     if kind not in EXECUTORS:
         fail(f"--executor: unknown executor {kind!r}; valid: {', '.join(EXECUTORS)}")
     if ray_address is not None and kind != "ray":
@@ -128,10 +133,10 @@ def stop_on_sigterm():
         signal.signal(signal.SIGTERM, previous)
 
 
-def stopped(done: int, total: int, where: str, command: str = "the same command") -> None:
+def stopped(done: int, total: int, where: str) -> None:
     """Report an interrupted run (what finished, where, how to resume) and exit 130."""
     err.print(
-        f"interrupted: {done} of {total} episodes finished and kept in {where}; rerun {command} to resume",
+        f"interrupted: {done} of {total} episodes finished and kept in {where}; rerun the same command to resume",
         highlight=False, soft_wrap=True,
     )
     raise typer.Exit(130)

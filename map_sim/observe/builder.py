@@ -62,7 +62,7 @@ class ObservationBuilder:
 
     def reset(self, context: ScenarioContext) -> None:
         self._context = context
-        # The episode map's packed layer raster (cached per map); the loop's off-road check reads it too.
+        # The episode map's packed layer raster (cached per map).
         self.raster = world_raster(context.road_map, self.config.grid.resolution)
         self._rng = np.random.default_rng([context.seed, 0xBE5])
 
