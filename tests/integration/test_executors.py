@@ -80,9 +80,15 @@ def _cli(*args, **kwargs):
     return subprocess.run([sys.executable, "-m", "map_sim.cli", *args], capture_output=True, text=True, timeout=600, **kwargs)
 
 
+def _default_sigint():
+    # A process started from a background job inherits SIGINT ignored, and Python then never
+    # raises KeyboardInterrupt: give the run the disposition a terminal's Ctrl-C meets.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(out, *extra):
     return subprocess.Popen([sys.executable, "-m", "map_sim.cli", *ARGS, "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
 
 
 def _lines(out):
