@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -151,6 +152,20 @@ def run_bench(
         write_summary(run.out_dir, summary)
         summaries[label] = summary
     return summaries
+
+
+def finished_episodes(runs: list[BenchRun], seeds: list[int]) -> int:
+    """Episodes of ``seeds`` on disk in the runs' directories (after an interrupt: what the
+    files hold, whether or not the progress display saw the last one)."""
+    wanted, total = set(seeds), 0
+    for run in runs:
+        path = Path(run.out_dir) / "episodes.jsonl"
+        for line in path.read_text().splitlines() if path.exists() else []:
+            try:
+                total += json.loads(line).get("seed") in wanted
+            except (json.JSONDecodeError, AttributeError, TypeError):
+                continue  # a line cut short: not finished
+    return total
 
 
 def bench_summary(

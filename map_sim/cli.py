@@ -163,7 +163,7 @@ def bench(
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
-    from map_sim.bench import CALIBRATION_POLICIES, BenchRun, run_bench
+    from map_sim.bench import CALIBRATION_POLICIES, BenchRun, finished_episodes, run_bench
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
     from map_sim.results import EpisodeFileError
@@ -196,17 +196,13 @@ def bench(
     pool = open_executor(executor, workers, ray_address, episode_timeout, episodes * len(runs))
 
     recordings: list[str] = []
-    done = 0
     with progress_bar() as progress, stop_on_sigterm():
         tasks = {run.policy.label: progress.add_task(f"{run.policy.label:>18} on {spec.id}", total=episodes) for run in runs}
 
         def episode_done(run_label: str, record_line: dict | None) -> None:
-            nonlocal done
             progress.advance(tasks[run_label])
-            if record_line is not None:
-                done += 1
-                if record_line.get("recording"):
-                    recordings.append(record_line["recording"])
+            if record_line is not None and record_line.get("recording"):
+                recordings.append(record_line["recording"])
 
         try:
             summaries = run_bench(
@@ -217,6 +213,7 @@ def bench(
             fail(f"--out: {exc}")
         except KeyboardInterrupt:
             progress.stop()
+            done = finished_episodes(runs, list(range(seed, seed + episodes)))
             stopped(done, episodes * len(runs), ", ".join(str(r.out_dir / "episodes.jsonl") for r in runs))
         finally:
             pool.close()

@@ -141,6 +141,7 @@ def test_sigint_stops_cleanly_and_the_resume_completes_the_same_run(tmp_path, cl
     assert "interrupted: " in stderr and "rerun the same command to resume" in stderr and "Traceback" not in stderr
     kept, kept_lines = _seeds(out), _lines(out)
     assert 1 <= len(kept) < 6 and kept == list(range(10, 10 + len(kept)))  # written in seed order
+    assert f"interrupted: {len(kept)} of 6 episodes finished" in stderr
     r = _cli(*ARGS, "--out", str(out), "--workers", "2")
     assert r.returncode == 0, r.stderr
     assert _seeds(out) == list(range(10, 16)) and _lines(out)[: len(kept)] == kept_lines  # kept, not rerun
