@@ -190,12 +190,11 @@ class ProcessExecutor:
 
     def submit(self, key: int, job: EpisodeJob) -> None:
         slot = next(s for s in self._slots if s.job is None)
+        if not slot.process.is_alive():  # died while idle: nothing of it to report, replace it
+            self._replace(slot)
+            slot = next(s for s in self._slots if s.job is None)
         slot.conn.send((key, job))
         slot.job = (key, job, time.monotonic())
-
-    @property
-    def worker_pids(self) -> list[int]:
-        return [s.process.pid for s in self._slots]
 
     def wait(self) -> list[tuple[int, EpisodeOutcome]]:
         busy = [s for s in self._slots if s.job is not None]
@@ -316,9 +315,6 @@ class RayExecutor:
                                                          wall_s=time.monotonic() - started)))
         return done
 
-    def actor_pids(self) -> list[int]:
-        return self.ray.get([a.pid.remote() for a in self._actors])
-
     def close(self) -> None:
         for actor in self._actors:
             self.ray.kill(actor, no_restart=True)
@@ -335,9 +331,6 @@ class _RayWorker:
 
     def run(self, job: EpisodeJob) -> EpisodeOutcome:
         return self.worker.run(job)
-
-    def pid(self) -> int:
-        return os.getpid()
 
 
 def make_executor(kind: str, workers: int = 1, timeout_s: float | None = None, threads: int | None = None,

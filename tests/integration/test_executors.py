@@ -191,3 +191,17 @@ def test_failures_are_listed_and_the_exit_code_says_so(tmp_path):
     assert "failed: expert seed 10 after 2 attempt(s): timeout: exceeded --episode-timeout 0.2 s" in " ".join(r.stderr.split())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] == 0 and [f["seed"] for f in summary["failures"]] == [10, 11]
+
+
+def test_a_worker_that_died_idle_is_replaced_before_its_next_job():
+    from map_sim.runs.executors import ProcessExecutor
+
+    executor = ProcessExecutor(1)
+    try:
+        executor._slots[0].process.kill()
+        executor._slots[0].process.join(5)
+        job = EpisodeJob("intersection-v1", 0, PolicyRecipe("expert"), RunConfig(time_limit_s=0.5))
+        (outcome,) = run_jobs([job], executor)
+        assert outcome.ok and outcome.attempts == 1 and outcome.worker == "process-1"
+    finally:
+        executor.close()
