@@ -205,3 +205,18 @@ def test_a_worker_that_died_idle_is_replaced_before_its_next_job():
         assert outcome.ok and outcome.attempts == 1 and outcome.worker == "process-1"
     finally:
         executor.close()
+
+
+def test_dagger_collection_is_the_same_on_a_process_pool(tmp_path):
+    from map_sim.dataset import SampleSet, collect
+
+    for kind, workers in (("local", 1), ("process", 2)):
+        executor = make_executor(kind, workers)
+        try:
+            collect("intersection", 2, 6, tmp_path / kind, executor, SHORT, driver="constant-velocity")
+        finally:
+            executor.close()
+    a, b = SampleSet.open(tmp_path / "local"), SampleSet.open(tmp_path / "process")
+    assert len(a) == len(b) > 0
+    batch_a, batch_b = a.batch(np.arange(len(a))), b.batch(np.arange(len(b)))
+    assert all(np.array_equal(batch_a[k], batch_b[k]) for k in batch_a)
