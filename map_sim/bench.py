@@ -37,7 +37,7 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
         "sim_time_s": float(log.times[-1]),
         "route_length_m": log.context.route.length,
         "route_command": COMMAND_NAMES[log.context.route.command],
-        "metrics": score_episode(log),
+        "metrics": score_episode(log, facts),  # the contacts below share its analysis
         "contacts": [dataclasses.asdict(c) for c in facts.contacts],
     }
 

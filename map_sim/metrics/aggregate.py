@@ -12,9 +12,10 @@ from map_sim.types import EpisodeLog
 Z95 = 1.959963984540054
 
 
-def score_episode(log: EpisodeLog) -> dict[str, float]:
-    """Every registered metric for one episode, by metric name."""
-    facts = EpisodeFacts(log)
+def score_episode(log: EpisodeLog, facts: EpisodeFacts | None = None) -> dict[str, float]:
+    """Every registered metric for one episode, by metric name (``facts``: the log's
+    EpisodeFacts, when the caller has already analysed it)."""
+    facts = facts or EpisodeFacts(log)
     return {name: float(m.fn(facts)) for name, m in METRICS.items()}
 
 

@@ -81,12 +81,13 @@ def _typed_fields(cls, data: object, where: str) -> dict:
     type (ints > 0, floats finite), so a hand-made checkpoint fails with the field named."""
     if not isinstance(data, dict):
         raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    instance = cls()
+    defaults = {f.name: getattr(instance, f.name) for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(defaults))
     if unknown:
         raise ValueError(f"{where}.{unknown[0]}: unknown field")
     for name, value in data.items():
-        default = getattr(cls(), name)
+        default = defaults[name]
         if isinstance(default, LossWeights):
             continue  # checked field by field by the caller
         if isinstance(default, int):
