@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import time
 
-from map_sim.results import comparable_summary  # noqa: F401  (registers metrics)
 from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
 
 TIMING = ("plan_latency_ms", "plan_latency_p95_ms", "plan_over_budget")

@@ -68,7 +68,7 @@ class EpisodeJob:
     seed: int
     policy: PolicyRecipe
     config: RunConfig = field(default_factory=RunConfig)
-    sinks: tuple[Any, ...] = ()
+    sinks: tuple[SinkRecipe, ...] = ()
     keep_log: bool = False
 
     @property
