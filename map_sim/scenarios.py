@@ -31,9 +31,55 @@ class RouteSpec:
     length_m: float | None = None
 
 
+SPLIT_NAMES = ("train", "dev", "test")
+
+
+@dataclass(frozen=True)
+class Split:
+    """A named set of (map id, seed) episodes: the seeds in ``seeds`` (ranges), the map of
+    seed s the ``(s - start) % len(maps)``-th of ``maps`` counted from the start of its range,
+    or the family's one fixed road where ``maps`` is None.
+
+    Used for: ``train`` collecting and training; ``dev`` choosing recipes and debugging;
+    ``test`` the reported numbers only (``../shared/spec/benchmark-protocol.md``).
+    """
+
+    name: str
+    seeds: tuple[range, ...]
+    maps: range | None = None
+
+    def __contains__(self, seed: int) -> bool:
+        return any(seed in r for r in self.seeds)
+
+    @property
+    def first_seed(self) -> int:
+        return self.seeds[0].start
+
+    @property
+    def size(self) -> int:
+        return sum(len(r) for r in self.seeds)
+
+    def map_id(self, seed: int) -> int | None:
+        if self.maps is None:
+            return None
+        start = next(r.start for r in self.seeds if seed in r)
+        return self.maps[(seed - start) % len(self.maps)]
+
+    def describe(self) -> str:
+        """E.g. ``seeds 200000–299999 on maps 2000–2099``."""
+        seeds = ", ".join(f"{r.start}–{r.stop - 1}" for r in self.seeds)
+        where = "the fixed map" if self.maps is None else f"maps {self.maps.start}–{self.maps.stop - 1}"
+        return f"seeds {seeds} on {where}"
+
+
 @dataclass(frozen=True)
 class ScenarioSpec:
-    """A scenario: backend, environment, route, time limit and backend settings."""
+    """A scenario: backend, environment, route, time limit, backend settings and splits.
+
+    ``maps``: the generator (a ``map_sim.maps.GENERATORS`` name) that draws the road for each
+    episode's map id, or None for a fixed road. ``splits``: train / dev / test, disjoint in
+    seeds and, for generated roads, in maps.
+    """
 
     name: str
     version: int
@@ -42,11 +88,48 @@ class ScenarioSpec:
     description: str
     duration_s: float
     route: RouteSpec
+    splits: tuple[Split, ...]
     env_config: Mapping[str, object] = field(default_factory=dict)
+    maps: str | None = None
 
     @property
     def id(self) -> str:
         return f"{self.name}-v{self.version}"
+
+    def split(self, name: str) -> Split:
+        """The split called ``name``; an unknown name lists the valid ones."""
+        for split in self.splits:
+            if split.name == name:
+                return split
+        raise ValueError(f"scenario {self.id} has no split {name!r}; valid: {', '.join(s.name for s in self.splits)}")
+
+    def split_of(self, seed: int) -> Split:
+        """The split seed ``seed`` belongs to; a seed in none names the splits."""
+        for split in self.splits:
+            if seed in split:
+                return split
+        ranges = "; ".join(f"{s.name}: {s.describe()}" for s in self.splits)
+        raise ValueError(f"seed {seed} is in no split of {self.id} ({ranges})")
+
+    def map_id(self, seed: int) -> int | None:
+        """The map id episode ``seed`` drives on (None: the fixed road)."""
+        return self.split_of(seed).map_id(seed) if self.maps is not None else None
+
+
+# Fixed-road families: the seeds developed on (0–999, and 10000–19999 where the issue
+# tracker debugged the expert) are dev; the recipes' collection seeds are train. Their test
+# split shares the one road with training, so only the traffic is new.
+FIXED_ROAD_SPLITS = (
+    Split("train", (range(1000, 10000),)),
+    Split("dev", (range(0, 1000), range(10000, 20000))),
+    Split("test", (range(20000, 30000),)),
+)
+# Generated families: test maps are maps no train or dev episode drives on.
+GENERATED_SPLITS = (
+    Split("train", (range(0, 100000),), range(0, 500)),
+    Split("dev", (range(100000, 200000),), range(1000, 1100)),
+    Split("test", (range(200000, 300000),), range(2000, 2100)),
+)
 
 
 INTERSECTION_V1 = ScenarioSpec(
@@ -57,6 +140,7 @@ INTERSECTION_V1 = ScenarioSpec(
     description="4-way unsignalised intersection, IDM traffic; left/straight/right by seed",
     duration_s=30.0,
     route=RouteSpec(destinations=("o1", "o2", "o3"), end_offset_m=30.0),
+    splits=FIXED_ROAD_SPLITS,
 )
 ROUNDABOUT_V1 = ScenarioSpec(
     name="roundabout",
@@ -66,6 +150,7 @@ ROUNDABOUT_V1 = ScenarioSpec(
     description="2-lane roundabout with entering and circulating traffic; exit by seed",
     duration_s=25.0,
     route=RouteSpec(destinations=("exr", "nxr", "wxr"), lane_index=1, end_offset_m=40.0),
+    splits=FIXED_ROAD_SPLITS,
 )
 MERGE_V1 = ScenarioSpec(
     name="merge",
@@ -75,6 +160,7 @@ MERGE_V1 = ScenarioSpec(
     description="2-lane road with a merging on-ramp",
     duration_s=20.0,
     route=RouteSpec(destinations=("d",), lane_index=1, end_offset_m=100.0),
+    splits=FIXED_ROAD_SPLITS,
 )
 HIGHWAY_V1 = ScenarioSpec(
     name="highway",
@@ -84,7 +170,30 @@ HIGHWAY_V1 = ScenarioSpec(
     description="4-lane highway, dense IDM/MOBIL traffic; keep the lane for 500 m",
     duration_s=30.0,
     route=RouteSpec(destinations=("1",), length_m=500.0),
+    splits=FIXED_ROAD_SPLITS,
     env_config={"vehicles_count": 30},
+)
+INTERSECTION_V2 = ScenarioSpec(
+    name="intersection",
+    version=2,
+    backend="highway",
+    env="generated-intersection",
+    description="generated 4-way unsignalised junctions (1-2 lanes, 3-4 m, skewed), IDM traffic; left/straight/right by seed",
+    duration_s=30.0,
+    route=RouteSpec(destinations=("o1", "o2", "o3"), end_offset_m=30.0),
+    splits=GENERATED_SPLITS,
+    maps="intersection",
+)
+ROUNDABOUT_V2 = ScenarioSpec(
+    name="roundabout",
+    version=2,
+    backend="highway",
+    env="generated-roundabout",
+    description="generated roundabouts (radius 14-28 m, 1-2 ring lanes, skewed legs), circulating traffic; exit by seed",
+    duration_s=25.0,
+    route=RouteSpec(destinations=("exr", "nxr", "wxr"), end_offset_m=40.0),
+    splits=GENERATED_SPLITS,
+    maps="roundabout",
 )
 
 _ID = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")

@@ -9,6 +9,7 @@ directly, plus the env's own traffic spawning where it has one.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 
@@ -21,7 +22,9 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import AbstractLane, LineType, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 
+from map_sim.backends.highway_networks import GeneratedIntersectionEnv, GeneratedRoundaboutEnv, predict_straight
 from map_sim.geometry import polyline_arclength, wrap_angle
+from map_sim.maps import GENERATORS
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import (
     COMMAND_FORWARD,
@@ -43,6 +46,7 @@ SAMPLE_STEP_M = 1.0
 CLOSING_M = 0.75  # gaps narrower than 2 × this between lanes are drivable
 SUCCESSOR_GAP_M = 1.0  # a lane continues into another only where their ends meet this closely
 CONNECT_MAX_M = 8.0  # lane ends this close to a successor's start are joined
+JUNCTION_HOLE_M2 = 100.0  # gaps between a generated junction's turn lanes are filled up to this
 _MARKED = (LineType.STRIPED, LineType.CONTINUOUS, LineType.CONTINUOUS_LINE)
 
 
@@ -61,11 +65,14 @@ ENV_CLASSES = {
     "roundabout": _quiet(RoundaboutEnv),
     "merge": _quiet(MergeEnv),
     "highway": _quiet(HighwayEnv),
+    "generated-intersection": _quiet(GeneratedIntersectionEnv),
+    "generated-roundabout": _quiet(GeneratedRoundaboutEnv),
 }
 
 
-def highway_config(spec: ScenarioSpec, sim_hz: float) -> dict:
-    """The config dict handed to highway-env (it replaces nested dicts rather than merging)."""
+def highway_config(spec: ScenarioSpec, sim_hz: float, seed: int, destination: str) -> dict:
+    """The config dict handed to highway-env for episode ``seed`` (it replaces nested dicts
+    rather than merging); a generated family's layout is drawn from the seed's map id."""
     if spec.env not in ENV_CLASSES:
         raise ValueError(f"scenario {spec.id}: unknown highway-env env {spec.env!r}; valid: {', '.join(ENV_CLASSES)}")
     hz = int(round(sim_hz))
@@ -81,9 +88,12 @@ def highway_config(spec: ScenarioSpec, sim_hz: float) -> dict:
         "duration": spec.duration_s,
         "offroad_terminal": False,
     }
-    if spec.env == "intersection":
-        # Fixed so highway-env draws nothing for it; the route's destination is drawn by us.
-        config["destination"] = "o1"
+    if spec.env.endswith("intersection"):
+        # Set so highway-env draws nothing for it (our ego has no route of its own there); the
+        # generated junction starts the ego in the lane this destination needs.
+        config["destination"] = destination
+    if spec.maps is not None:
+        config["layout"] = GENERATORS[spec.maps](spec.map_id(seed))
     config.update(spec.env_config)
     return config
 
@@ -107,20 +117,37 @@ def _lanes(network) -> list[tuple[str, str, str, AbstractLane]]:
     ]
 
 
-def build_route(env, spec: ScenarioSpec, rng: np.random.Generator) -> Route:
-    """The ego's route along the network, destination drawn from ``spec.route`` by ``rng``."""
+def draw_destination(spec: ScenarioSpec, seed: int) -> str:
+    """The route's destination node for episode ``seed`` (one of ``spec.route.destinations``)."""
+    rng = np.random.default_rng([int(seed), 0x70A7E])
+    return spec.route.destinations[int(rng.integers(len(spec.route.destinations)))]
+
+
+def build_route(env, spec: ScenarioSpec, destination: str) -> Route:
+    """The ego's route along the network to ``destination``.
+
+    On each edge it follows ``spec.route.lane_index`` where set; otherwise the ego's lane on
+    the first edge and then the lane starting nearest where the previous one ended (so a
+    route keeps to lanes that connect on multi-lane generated roads).
+    """
     network, ego = env.road.network, env.vehicle
     start, first, ego_lane_k = ego.lane_index
-    destination = spec.route.destinations[int(rng.integers(len(spec.route.destinations)))]
     nodes = [start] + (network.shortest_path(first, destination) or [first])
     if nodes[-1] != destination:
         raise RuntimeError(f"scenario {spec.id}: no path from {first!r} to {destination!r}")
     edges = list(zip(nodes[:-1], nodes[1:]))
     pieces, ids = [], []
+    previous_end = None
     for n, (a, b) in enumerate(edges):
         lanes = network.graph[a][b]
-        k = min(spec.route.lane_index if spec.route.lane_index is not None else ego_lane_k, len(lanes) - 1)
+        if spec.route.lane_index is not None:
+            k = min(spec.route.lane_index, len(lanes) - 1)
+        elif previous_end is None:
+            k = ego_lane_k
+        else:
+            k = int(np.argmin([np.linalg.norm(lane.position(0.0, 0.0) - previous_end) for lane in lanes]))
         lane = lanes[k]
+        previous_end = lane.position(lane.length, 0.0)
         s0 = lane.local_coordinates(ego.position)[0] if n == 0 else 0.0
         s1 = lane.length
         if n == len(edges) - 1 and spec.route.end_offset_m is not None:
@@ -150,8 +177,13 @@ def _turn_command(line: np.ndarray) -> int:
     return COMMAND_FORWARD
 
 
-def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
-    """Lanes, drivable area, painted dividers and boundary of ``network`` clipped to ``roi``."""
+def build_road_map(network, roi: shapely.Polygon, env_name: str, fill_holes_m2: float = 0.0) -> RoadMap:
+    """Lanes, drivable area, painted dividers and boundary of ``network`` clipped to ``roi``.
+
+    ``fill_holes_m2``: holes in the drivable area smaller than this (m²) are filled. A
+    generated junction's turn lanes enclose small gaps that belong to the junction; the
+    fixed scenes keep their road map exactly as it was (0).
+    """
     lanes: list[Lane] = []
     marked: list[shapely.LineString] = []
     ends: dict[str, list[np.ndarray]] = {}  # node -> end edges (2, 2) of lanes arriving there
@@ -189,12 +221,23 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str) -> RoadMap:
     lanes = _with_successors(lanes, nodes)
     drivable = shapely.union_all([lane.polygon for lane in lanes] + connectors)
     drivable = drivable.buffer(CLOSING_M).buffer(-CLOSING_M)
+    if fill_holes_m2 > 0:
+        drivable = _fill_holes(drivable, fill_holes_m2)
     boundary = drivable.boundary
     dividers = shapely.union_all(marked).difference(boundary.buffer(0.3)) if marked else shapely.MultiLineString()
     digest = hashlib.sha1(
         np.round(np.concatenate([lane.centreline for lane in lanes]), 2).tobytes()
     ).hexdigest()[:12]
     return RoadMap(f"{env_name}:{digest}", tuple(lanes), drivable, dividers, boundary, ())
+
+
+def _fill_holes(area, below_m2: float):
+    """``area`` (Polygon or MultiPolygon) without its interior rings smaller than ``below_m2``."""
+    def fill(polygon: shapely.Polygon) -> shapely.Polygon:
+        keep = [ring for ring in polygon.interiors if shapely.Polygon(ring).area >= below_m2]
+        return shapely.Polygon(polygon.exterior, keep)
+
+    return shapely.union_all([fill(p) for p in getattr(area, "geoms", [area])])
 
 
 def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]]) -> list[Lane]:
@@ -215,7 +258,8 @@ def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]]) -> li
 
 
 class HighwayBackend:
-    """Backend over highway-env's intersection, roundabout, merge and highway scenes."""
+    """Backend over highway-env's intersection, roundabout, merge and highway scenes, fixed
+    or generated (``highway_networks.py``)."""
 
     def __init__(self) -> None:
         self._env = None
@@ -228,11 +272,13 @@ class HighwayBackend:
         self._steps_per_second = 10
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
+        destination = draw_destination(spec, seed)
+        config = highway_config(spec, sim_hz, seed, destination)
         if self._env is None or self._spec is None or self._spec.env != spec.env:
             self.close()
-            self._env = ENV_CLASSES[spec.env](config=highway_config(spec, sim_hz))
+            self._env = ENV_CLASSES[spec.env](config=config)
         else:
-            self._env.configure(highway_config(spec, sim_hz))
+            self._env.configure(config)
         self._spec = spec
         self._env.reset(seed=int(seed))
         self._slots, self._ids = {}, itertools.count()
@@ -246,9 +292,14 @@ class HighwayBackend:
         # never intersect in the log. A non-solid ego passes through instead; collisions are
         # then decided by our own polygon test on the logged boxes (rollout and metrics).
         ego.solid = False
-        route = build_route(self._env, spec, np.random.default_rng([int(seed), 0x70A7E]))
+        # RegulatedRoad predicts every vehicle pair; the ego's default prediction deep-copies the
+        # road. Same numbers without the copy (the ego never steers in a prediction).
+        ego.predict_trajectory_constant_speed = functools.partial(predict_straight, ego)
+        route = build_route(self._env, spec, destination)
         lo, hi = route.centreline.min(0) - ROI_MARGIN_M, route.centreline.max(0) + ROI_MARGIN_M
-        road_map = build_road_map(self._env.road.network, shapely.box(*lo, *hi), spec.env)
+        road_map = build_road_map(
+            self._env.road.network, shapely.box(*lo, *hi), spec.env, JUNCTION_HOLE_M2 if spec.maps else 0.0
+        )
         context = ScenarioContext(spec.id, int(seed), road_map, route, self._dt, spec.duration_s)
         return context, self._snapshot()
 

@@ -1,0 +1,213 @@
+"""Seeded road-layout generators: a map id always gives the same layout.
+
+A layout is plain data (frozen dataclasses of parameters, metres and degrees); the highway
+backend builds a road network from it (``backends/highway_networks.py``). Geometry shared by
+the builders — approach frames and the connector curves between lane ends — is here too, so
+it can be tested without a simulator. World frame: x right, y as highway-env draws it; angles
+are counter-clockwise from +x in that frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+INTERSECTION_SALT = 0x1A7E  # generator stream of the intersection family
+ROUNDABOUT_SALT = 0x20B0
+CONNECTOR_STEP_M = 0.5
+STRAIGHT_TURN_DEG = 30.0  # connectors turning less than this are drawn without a corner point
+# highway-env's bicycle model turns about the box centre, so on a curve of radius R a 5 m car's
+# front swings 2.5 × (2.5 / R) m inward; on a 3.0 m lane that fits only from about this radius.
+KERB_TURN_MIN_RADIUS_M = 12.0
+
+
+@dataclass(frozen=True)
+class IntersectionLayout:
+    """A 4-way junction of two roads.
+
+    Road 0 carries approaches 0 and 2, road 1 approaches 1 and 3 (road 1 has priority, as in
+    highway-env's fixed intersection). ``lanes``/``lane_width_m`` per road and direction;
+    ``approach_deg``: direction of each approach's axis from the junction centre (90° + 90° · k
+    plus a skew: approach 0 lies along +y, as highway-env's ``o0``); ``corner_radius_m``: kerb radius at the corners, which with the roads' widths and
+    skew sets how far each stop line sits from the centre; ``setback_m``: extra junction size.
+    """
+
+    map_id: int
+    lanes: tuple[int, int]
+    lane_width_m: tuple[float, float]
+    approach_deg: tuple[float, float, float, float]
+    corner_radius_m: float
+    setback_m: float
+    approach_length_m: float = 100.0
+
+    def road(self, approach: int) -> int:
+        return approach % 2
+
+    def axis(self, approach: int) -> tuple[np.ndarray, np.ndarray]:
+        """(u, p): unit vector (2,) from the centre along the approach, and the unit normal
+        (2,) toward its incoming lanes (exit lanes lie on -p)."""
+        u = unit(self.approach_deg[approach])
+        return u, np.array([u[1], -u[0]])
+
+    def lane_offset_m(self, approach: int, lane: int) -> float:
+        """Distance (m) of lane ``lane``'s centreline from the approach axis."""
+        return (lane + 0.5) * self.lane_width_m[self.road(approach)]
+
+    @cached_property
+    def stop_distances_m(self) -> tuple[float, float, float, float]:
+        """Distance (m) from the centre to each approach's stop line: both roads' half-widths
+        over the sine of the narrowest angle to a neighbour (a skewed neighbour reaches further
+        along), plus the kerb radius and setback; then pushed out until every kerb-side turn
+        has a centreline radius of at least KERB_TURN_MIN_RADIUS_M."""
+        d = []
+        for c in range(4):
+            own = self.lanes[self.road(c)] * self.lane_width_m[self.road(c)]
+            cross = self.lanes[1 - self.road(c)] * self.lane_width_m[1 - self.road(c)]
+            gap = min(abs(_wrap_deg(self.approach_deg[c] - self.approach_deg[(c + k) % 4])) for k in (-1, 1))
+            d.append((own + cross) / np.sin(np.radians(gap)) + self.corner_radius_m + self.setback_m)
+        for _ in range(100):
+            tight = [c for c in range(4) if self._kerb_turn_radius(c, d) < KERB_TURN_MIN_RADIUS_M]
+            if not tight:
+                break
+            for c in tight:
+                d[c] += 0.25
+                d[(c - 1) % 4] += 0.25
+        return tuple(float(x) for x in d)  # type: ignore[return-value]
+
+    def stop_distance_m(self, approach: int) -> float:
+        return self.stop_distances_m[approach]
+
+    def _kerb_turn_radius(self, c: int, d: list[float]) -> float:
+        """Centreline radius (m) of the kerb-side turn from approach c to c-1 at stop distances d."""
+        e = (c - 1) % 4
+        (u, p), (ue, pe) = self.axis(c), self.axis(e)
+        start = u * d[c] + p * self.lane_offset_m(c, self.lanes[self.road(c)] - 1)
+        end = ue * d[e] - pe * self.lane_offset_m(e, self.lanes[self.road(e)] - 1)
+        return fillet(start, -u, end, ue)[2]
+
+
+@dataclass(frozen=True)
+class RoundaboutLayout:
+    """A 4-leg roundabout; traffic circulates with decreasing angle (as highway-env's).
+
+    ``radius_m``: inner ring lane's centreline radius; ``ring_lanes`` of ``ring_width_m``;
+    ``leg_deg``: direction of each leg (south, east, north, west order: 90, 0, -90, -180 plus a
+    skew); ``leg_width_m``: entry/exit lane width; ``entry_gap_m``: distance from the outer ring
+    lane to where each leg's straight road ends.
+    """
+
+    map_id: int
+    radius_m: float
+    ring_lanes: int
+    ring_width_m: float
+    leg_deg: tuple[float, float, float, float]
+    leg_width_m: float
+    entry_gap_m: float
+    access_length_m: float = 120.0
+
+    @property
+    def outer_radius_m(self) -> float:
+        return self.radius_m + (self.ring_lanes - 1) * self.ring_width_m
+
+    @property
+    def node_offset_deg(self) -> float:
+        """Angle between a leg's axis and the ring points its entry and exit join: ~9 m along
+        the ring, at most a third of the narrowest angle between neighbouring legs."""
+        gaps = [abs(_wrap_deg(a - b)) for a, b in zip(self.leg_deg, self.leg_deg[1:] + self.leg_deg[:1])]
+        return float(min(np.degrees(np.arcsin(min(0.7, 9.0 / self.outer_radius_m))), min(gaps) / 3))
+
+
+LEG_NAMES = ("s", "e", "n", "w")
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def draw_intersection(map_id: int) -> IntersectionLayout:
+    """The intersection layout of ``map_id`` (1–2 lanes, 3.0–4.0 m, ±15° skew, 3–9 m kerbs)."""
+    rng = np.random.default_rng([INTERSECTION_SALT, int(map_id)])
+    lanes = tuple(int(n) for n in rng.integers(1, 3, size=2))
+    widths = tuple(float(w) for w in np.round(rng.uniform(3.0, 4.0, size=2), 2))
+    skew = rng.uniform(-15.0, 15.0, size=4)
+    angles = tuple(float(np.round(_wrap_deg(a), 1)) for a in 90.0 + 90.0 * np.arange(4) + skew)
+    return IntersectionLayout(
+        int(map_id), lanes, widths, angles,  # type: ignore[arg-type]
+        corner_radius_m=float(np.round(rng.uniform(3.0, 9.0), 2)),
+        setback_m=float(np.round(rng.uniform(0.0, 3.0), 2)),
+    )
+
+
+def draw_roundabout(map_id: int) -> RoundaboutLayout:
+    """The roundabout layout of ``map_id`` (radius 14–28 m, 1–2 ring lanes, ±12° leg skew)."""
+    rng = np.random.default_rng([ROUNDABOUT_SALT, int(map_id)])
+    skew = rng.uniform(-12.0, 12.0, size=4)
+    return RoundaboutLayout(
+        int(map_id),
+        radius_m=float(np.round(rng.uniform(14.0, 28.0), 2)),
+        ring_lanes=int(rng.integers(1, 3)),
+        ring_width_m=float(np.round(rng.uniform(3.5, 4.5), 2)),
+        leg_deg=tuple(float(a) for a in np.round(np.array([90.0, 0.0, -90.0, -180.0]) + skew, 1)),  # type: ignore[arg-type]
+        leg_width_m=float(np.round(rng.uniform(3.2, 4.0), 2)),
+        entry_gap_m=float(np.round(rng.uniform(14.0, 24.0), 2)),
+    )
+
+
+GENERATORS = {"intersection": draw_intersection, "roundabout": draw_roundabout}
+
+
+def unit(deg: float) -> np.ndarray:
+    """Unit vector (2,) at ``deg`` degrees."""
+    a = np.radians(deg)
+    return np.array([np.cos(a), np.sin(a)])
+
+
+def fillet(p0: np.ndarray, h0: np.ndarray, p3: np.ndarray, h3: np.ndarray) -> tuple[float, float, float]:
+    """(turn, reach, radius) of the widest circular arc tangent to the line through ``p0``
+    along unit ``h0`` and the line through ``p3`` along unit ``h3``, between the two points:
+    signed turn (rad, counter-clockwise +), distance (m) of its tangent points from where the
+    lines meet, and its radius (m). Radius inf where the turn is under STRAIGHT_TURN_DEG or
+    the lines do not meet ahead of p0 and behind p3."""
+    turn = float(np.arctan2(np.cross(h0, h3), np.dot(h0, h3)))
+    if abs(np.degrees(turn)) < STRAIGHT_TURN_DEG:
+        return turn, 0.0, np.inf
+    a, b = np.linalg.solve(np.stack([h0, h3], axis=1), p3 - p0)  # p0 + a h0 = p3 - b h3
+    if a <= 0.5 or b <= 0.5:
+        return turn, 0.0, np.inf
+    reach = float(min(a, b))
+    return turn, reach, reach / np.tan(abs(turn) / 2)
+
+
+def connector(p0: np.ndarray, h0: np.ndarray, p3: np.ndarray, h3: np.ndarray) -> np.ndarray:
+    """Points (N, 2), ~0.5 m apart, of a curve leaving ``p0`` along unit ``h0`` and arriving
+    at ``p3`` along unit ``h3``, tangent to both.
+
+    A turn is straight, circular arc (``fillet``), straight: the widest arc that fits, as a
+    kerb-following turn is. A near-straight link, or lines that do not meet ahead of p0 and
+    behind p3, is a cubic Bézier with handles a third of the chord.
+    """
+    turn, reach, radius = fillet(p0, h0, p3, h3)
+    if np.isfinite(radius):
+        corner = p0 + h0 * float(np.linalg.solve(np.stack([h0, h3], axis=1), p3 - p0)[0])
+        t0 = corner - h0 * reach
+        centre = t0 + np.sign(turn) * radius * np.array([-h0[1], h0[0]])
+        phi = np.linspace(0.0, turn, max(3, int(np.ceil(abs(turn) * radius / 0.1))))[:, None]
+        r0 = t0 - centre
+        arc = centre + np.cos(phi) * r0 + np.sin(phi) * np.array([-r0[1], r0[0]])
+        return _resample(np.concatenate([p0[None], arc, p3[None]]))
+    chord = float(np.linalg.norm(p3 - p0))
+    t = np.linspace(0.0, 1.0, max(3, int(np.ceil(chord * 1.6 / CONNECTOR_STEP_M))))[:, None]
+    c1, c2 = p0 + h0 * chord / 3, p3 - h3 * chord / 3
+    dense = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * c1 + 3 * (1 - t) * t**2 * c2 + t**3 * p3
+    return _resample(dense)
+
+
+def _resample(points: np.ndarray) -> np.ndarray:
+    """``points`` (N, 2) resampled at ~CONNECTOR_STEP_M by arc length (Bézier parameters
+    crowd where the curve bends)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    n = max(3, int(np.ceil(s[-1] / CONNECTOR_STEP_M)) + 1)
+    target = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], -1)
