@@ -113,10 +113,10 @@ class RoundaboutLayout:
 
     @property
     def node_offset_deg(self) -> float:
-        """Angle between a leg's axis and the ring points its entry and exit join: ~9 m along
+        """Angle between a leg's axis and the ring points its entry and exit join: ~12 m along
         the ring, at most a third of the narrowest angle between neighbouring legs."""
         gaps = [abs(_wrap_deg(a - b)) for a, b in zip(self.leg_deg, self.leg_deg[1:] + self.leg_deg[:1])]
-        return float(min(np.degrees(np.arcsin(min(0.7, 9.0 / self.outer_radius_m))), min(gaps) / 3))
+        return float(min(np.degrees(np.arcsin(min(0.7, 12.0 / self.outer_radius_m))), min(gaps) / 3))
 
 
 LEG_NAMES = ("s", "e", "n", "w")

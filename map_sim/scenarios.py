@@ -190,7 +190,7 @@ ROUNDABOUT_V2 = ScenarioSpec(
     backend="highway",
     env="generated-roundabout",
     description="generated roundabouts (radius 14-28 m, 1-2 ring lanes, skewed legs), circulating traffic; exit by seed",
-    duration_s=25.0,
+    duration_s=40.0,  # the far exit is ~190 m of ring and legs at a curvature-capped ~7 m/s
     route=RouteSpec(destinations=("exr", "nxr", "wxr"), end_offset_m=40.0),
     splits=GENERATED_SPLITS,
     maps="roundabout",

@@ -29,6 +29,9 @@ SPAWN_CLEARANCE_M = 15.0  # as highway-env's intersection spawner
 # Turn lanes are widened to this, as real junctions widen them for the swept path (a 2 m car
 # crabbing round a 12 m curve needs about 3.5 m; see map_sim.maps.KERB_TURN_MIN_RADIUS_M).
 TURN_LANE_WIDTH_M = 4.0
+# Roundabout entries and exits flare to this width: they curve at 6–15 m radius, where the
+# crabbing car sweeps ~1 m more than its width.
+FLARE_WIDTH_M = 5.0
 RING_LATERAL_ACCEL = 4.0  # m/s²: circulating traffic's speed is sqrt(this × ring radius)
 
 
@@ -261,8 +264,10 @@ def roundabout_network(layout: RoundaboutLayout) -> RoadNetwork:
         while th_b >= th_a:
             th_b -= 360.0
         for k, r in enumerate(radii):
+            # The island kerb and the lines between ring lanes are painted; the outer edge is
+            # open to the legs (the drivable area's boundary draws it elsewhere).
             inner = C if k == 0 else N
-            outer = C if k == len(radii) - 1 else S
+            outer = N if k == len(radii) - 1 else S
             net.add_lane(a, b, CircularLane(
                 [0.0, 0.0], r, np.radians(th_a), np.radians(th_b), width=layout.ring_width_m, clockwise=False,
                 line_types=(inner, outer)))
@@ -274,9 +279,9 @@ def roundabout_network(layout: RoundaboutLayout) -> RoadNetwork:
         p = np.array([u[1], -u[0]])
         net.add_lane(f"{leg}er", f"{leg}es", StraightLane(u * far + p * w / 2, u * d + p * w / 2, width=w, line_types=(S, C)))
         entry = connector(u * d + p * w / 2, -u, outer_r * unit(phi - alpha), _ring_tangent(phi - alpha))
-        net.add_lane(f"{leg}es", f"{leg}e", PolylineLane(entry, width=w, line_types=(C, C)))
+        net.add_lane(f"{leg}es", f"{leg}e", PolylineLane(entry, width=max(w, FLARE_WIDTH_M), line_types=(N, N)))
         exit_ = connector(outer_r * unit(phi + alpha), _ring_tangent(phi + alpha), u * d - p * w / 2, u)
-        net.add_lane(f"{leg}x", f"{leg}xs", PolylineLane(exit_, width=w, line_types=(C, C)))
+        net.add_lane(f"{leg}x", f"{leg}xs", PolylineLane(exit_, width=max(w, FLARE_WIDTH_M), line_types=(N, N)))
         net.add_lane(f"{leg}xs", f"{leg}xr", StraightLane(u * d - p * w / 2, u * far - p * w / 2, width=w, line_types=(N, C)))
     return net
 
