@@ -32,6 +32,8 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
         "checkpoint_sha256": job.policy.checkpoint_sha256,
         "config_hash": config_hash(job.config),
         "seed": log.context.seed,
+        "split": get_scenario(log.context.scenario_id).split_of(log.context.seed).name,
+        "map_id": get_scenario(log.context.scenario_id).map_id(log.context.seed),
         "termination": log.termination,
         "steps": len(log.frames) - 1,
         "sim_time_s": float(log.times[-1]),
@@ -94,13 +96,15 @@ def run_bench(
     seed: int,
     executor: Executor,
     config: RunConfig | None = None,
+    split: str = "test",
     retries: int = 0,
     record_dir: Path | None = None,
     on_episode: Callable[[str, dict | None], None] | None = None,
     on_recovered: Callable[[str], None] | None = None,
 ) -> dict[str, dict]:
-    """Run every policy of ``runs`` on ``episodes`` seeds (``seed`` … ``seed + episodes - 1``)
-    as one list of jobs on ``executor``; returns ``{policy label: summary}``.
+    """Run every policy of ``runs`` on ``episodes`` seeds (``seed`` … ``seed + episodes - 1``,
+    all in ``split``, else ValueError) as one list of jobs on ``executor``; returns
+    ``{policy label: summary}``.
 
     Each run's ``episodes.jsonl`` gets a line the moment its episode is done (in seed order);
     episodes already there are kept, not rerun (``results.EpisodeWriter`` checks they belong
@@ -114,7 +118,7 @@ def run_bench(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     config = config or RunConfig()
     spec = get_scenario(scenario)
-    seeds = list(range(seed, seed + episodes))
+    seeds = spec.split_seeds(split, seed, episodes)
     writers = {}
     for run in runs:
         writer = EpisodeWriter(run.out_dir, run_description(spec.id, run.policy, config))
@@ -148,7 +152,9 @@ def run_bench(
     summaries = {}
     for run in runs:
         label = run.policy.label
-        summary = bench_summary(spec.id, run.policy, seeds, config, writers[label].records, failures[label], executor)
+        summary = bench_summary(
+            spec.id, run.policy, seeds, config, writers[label].records, failures[label], executor, split
+        )
         write_summary(run.out_dir, summary)
         summaries[label] = summary
     return summaries
@@ -170,7 +176,7 @@ def finished_episodes(runs: list[BenchRun], seeds: list[int]) -> int:
 
 def bench_summary(
     scenario_id: str, recipe: PolicyRecipe, seeds: list[int], config: RunConfig, records: list[dict],
-    failures: list[dict], executor: Executor,
+    failures: list[dict], executor: Executor, split: str,
 ) -> dict:
     """The summary of one policy's run over ``seeds``: every seed must be accounted for exactly
     once, as an episode record or a failure."""
@@ -185,6 +191,7 @@ def bench_summary(
         "policy": recipe.label,
         "checkpoint": recipe.checkpoint,
         "checkpoint_sha256": recipe.checkpoint_sha256,
+        "split": split,
         "episodes": len(seeds),
         "seed": seeds[0],
         "completed": len(chosen),

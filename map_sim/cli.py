@@ -146,8 +146,9 @@ def stopped(done: int, total: int, where: str) -> None:
 def bench(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name (newest version)."),
     policy: Optional[str] = typer.Option(None, help="Registered policy (default: map if installed, else expert)."),
-    episodes: int = typer.Option(20, min=1, help="Number of episodes (seeds seed … seed+N-1)."),
-    seed: int = typer.Option(0, min=0, help="First episode seed."),
+    split: str = typer.Option("test", help="Episodes from this split of the scenario: train | dev | test."),
+    episodes: int = typer.Option(20, min=1, help="Number of episodes (seeds seed … seed+N-1 of the split)."),
+    seed: Optional[int] = typer.Option(None, min=0, help="First episode seed (default: the split's first)."),
     out: Optional[Path] = typer.Option(None, help="Output directory (default runs/bench/SCENARIO/POLICY)."),
     calibrate: bool = typer.Option(True, help="Also run the expert and constant-velocity baselines on the same seeds."),
     on_collision: str = typer.Option("end", help="What a collision does to the episode: end | continue."),
@@ -181,11 +182,16 @@ def bench(
     except ValueError as exc:
         fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz")
              .replace("time_limit_s", "--time-limit"))
+    try:
+        seeds = spec.split_seeds(split, seed, episodes)
+    except ValueError as exc:
+        fail(f"{'--split' if split not in [s.name for s in spec.splits] else '--seed'}: {exc}")
+    seed = seeds[0]
     policy = policy or default_policy()
     if policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
     label = check_checkpoint(policy, checkpoint, "--checkpoint")
-    root = out or Path("runs") / "bench" / spec.id / label
+    root = out or Path("runs") / "bench" / spec.id / split / label
     runs = [BenchRun(PolicyRecipe.of(policy, checkpoint), root)]
     if calibrate:
         runs += [BenchRun(PolicyRecipe(p), root / "calibration" / p) for p in CALIBRATION_POLICIES if p != policy]
@@ -206,7 +212,7 @@ def bench(
 
         try:
             summaries = run_bench(
-                spec.id, runs, episodes, seed, pool, config, retries=retries, record_dir=record,
+                spec.id, runs, episodes, seed, pool, config, split=split, retries=retries, record_dir=record,
                 on_episode=episode_done, on_recovered=lambda line: progress.console.print(f"recovered: {line}", highlight=False, soft_wrap=True),
             )
         except EpisodeFileError as exc:
@@ -219,7 +225,7 @@ def bench(
             pool.close()
     completed = {name: s for name, s in summaries.items() if s["metrics"]}
     if completed:
-        console.print(result_table(spec.id, episodes, seed, completed))
+        console.print(result_table(spec.id, split, episodes, seed, completed))
         if any(s["by_command"] for s in completed.values()):
             console.print(command_table(completed))
     for run in runs:
@@ -235,8 +241,8 @@ def bench(
         raise typer.Exit(1)
 
 
-def result_table(scenario: str, episodes: int, seed: int, summaries: dict[str, dict]) -> Table:
-    table = Table(title=f"{scenario}: {episodes} episodes from seed {seed} (mean [95% CI])")
+def result_table(scenario: str, split: str, episodes: int, seed: int, summaries: dict[str, dict]) -> Table:
+    table = Table(title=f"{scenario}, {split} split: {episodes} episodes from seed {seed} (mean [95% CI])")
     table.add_column("metric")
     for name in summaries:
         table.add_column(name, justify="right")
@@ -271,7 +277,7 @@ def command_table(summaries: dict[str, dict]) -> Table:
 def collect(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name."),
     episodes: int = typer.Option(100, min=1, help="Number of expert episodes."),
-    seed: int = typer.Option(0, min=0, help="First episode seed."),
+    seed: Optional[int] = typer.Option(None, min=0, help="First episode seed (default: the train split's first)."),
     out: Path = typer.Option(..., help="New directory for the dataset."),
     driver: str = typer.Option("expert", help="Who drives: expert, or a policy the expert then labels (DAgger)."),
     driver_checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --driver instead of the shipped ones."),
@@ -280,17 +286,25 @@ def collect(
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
+    allow_test_split: bool = typer.Option(False, help="Collect test-split episodes anyway (recorded in meta.json)."),
 ) -> None:
-    """Record expert rollouts as training samples (see map_sim/dataset.py for the format)."""
+    """Record expert rollouts as training samples (see map_sim/dataset.py for the format).
+
+    Test-split episodes are refused unless --allow-test-split."""
     from map_sim.dataset import collect as run_collect
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
-    from map_sim.scenarios import get_scenario
+    from map_sim.scenarios import get_scenario, refuse_test_split
 
     try:
-        get_scenario(scenario)
+        spec = get_scenario(scenario)
     except UnknownNameError as exc:
         fail(f"--scenario: {exc}")
+    seed = spec.split("train").first_seed if seed is None else seed
+    try:
+        refuse_test_split(spec, list(range(seed, seed + episodes)), allow_test_split, "collect")
+    except ValueError as exc:
+        fail(f"--seed: {exc}")
     if driver not in policy_names():
         fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
     check_checkpoint(driver, driver_checkpoint, "--driver-checkpoint")
@@ -312,7 +326,7 @@ def collect(
         try:
             meta = run_collect(
                 scenario, episodes, seed, out, pool, on_episode=advance, driver=driver,
-                driver_checkpoint=driver_checkpoint, retries=retries,
+                driver_checkpoint=driver_checkpoint, retries=retries, allow_test_split=allow_test_split,
             )
         except KeyboardInterrupt:
             progress.stop()
@@ -344,6 +358,7 @@ def train(
     overwrite: bool = typer.Option(False, help="Replace an existing --out checkpoint (without it, an existing one is refused)."),
     init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
     trainer: str = typer.Option("map", help="Registered trainer (map_sim.trainers entry point)."),
+    allow_test_split: bool = typer.Option(False, help="Train on data holding test-split episodes (recorded in the checkpoint)."),
 ) -> None:
     """Train a planner on collected samples, printing validation L2 and map IoU per epoch."""
     from map_sim.registry import UnknownNameError, load_entry_point
@@ -370,7 +385,7 @@ def train(
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                 threads=threads, shift_px=shift_px, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
-                overwrite=overwrite,
+                overwrite=overwrite, allow_test_split=allow_test_split,
             )
         except FileExistsError as exc:
             fail(f"--out: {exc}")
@@ -580,10 +595,11 @@ def scenarios() -> None:
     """List registered scenarios."""
     from map_sim.scenarios import get_scenario, scenario_ids
 
-    table = Table("id", "backend", "time limit (s)", "description")
+    table = Table("id", "backend", "time limit (s)", "description", "splits (episodes: seeds on maps)")
     for sid in scenario_ids():
         s = get_scenario(sid)
-        table.add_row(sid, s.backend, f"{s.duration_s:g}", s.description)
+        splits = "\n".join(f"{sp.name}: {sp.size} ({sp.describe()})" for sp in s.splits)
+        table.add_row(sid, s.backend, f"{s.duration_s:g}", s.description, splits)
     console.print(table)
 
 

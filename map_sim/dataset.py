@@ -202,9 +202,13 @@ def collect(
     driver: str = "expert",
     driver_checkpoint: Path | None = None,
     retries: int = 0,
+    allow_test_split: bool = False,
 ) -> dict:
     """Record ``episodes`` episodes (seeds seed … seed+N-1) into ``out_dir`` on ``executor``
     (default: in this process), in seed order whatever order they finish in.
+
+    Seeds of the scenario's ``test`` split are refused (ValueError) unless
+    ``allow_test_split``; the split counts and the override are recorded in ``meta.json``.
 
     ``driver`` "expert": the expert drives and its executed future is the target. Any other
     registered policy (with ``driver_checkpoint``'s weights if given): that policy drives and
@@ -214,12 +218,13 @@ def collect(
     from map_sim.rollout import RunConfig
     from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
     from map_sim.runs.sinks import CollectSamples
-    from map_sim.scenarios import get_scenario
+    from map_sim.scenarios import get_scenario, refuse_test_split
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     config = config or RunConfig()
     spec = get_scenario(scenario)
+    splits = refuse_test_split(spec, list(range(seed, seed + episodes)), allow_test_split, "collect")
     grid = config.observation.grid
     recipe = PolicyRecipe.of(driver, driver_checkpoint)
     writer = ShardWriter(
@@ -239,6 +244,8 @@ def collect(
             "future": {"steps": PLAN_STEPS, "dt": PLAN_DT},
             "max_obstacles": MAX_OBSTACLES,
             "split": "validation if episode_seed % 10 == 9",
+            "scenario_splits": splits,
+            "allow_test_split": bool(allow_test_split),
             "failed": [],
         },
     )
@@ -260,6 +267,22 @@ def collect(
         if owned:
             executor.close()
     return writer.meta
+
+
+def test_split_datasets(roots: list[Path]) -> list[str]:
+    """``ROOT (N test episodes of SCENARIO)`` for each dataset in ``roots`` holding episodes of
+    its scenario's test split (from its seeds, so datasets collected before splits existed
+    are checked too)."""
+    from map_sim.scenarios import get_scenario
+
+    found = []
+    for root in roots:
+        meta = json.loads((Path(root) / "meta.json").read_text())
+        spec = get_scenario(meta["scenario"])
+        n = sum(1 for seed in meta["seeds"] if seed in spec.split("test"))
+        if n:
+            found.append(f"{root} ({n} test episodes of {spec.id})")
+    return found
 
 
 @dataclass

@@ -115,6 +115,40 @@ class ScenarioSpec:
         """The map id episode ``seed`` drives on (None: the fixed road)."""
         return self.split_of(seed).map_id(seed) if self.maps is not None else None
 
+    def split_seeds(self, split: str, first: int | None, count: int) -> list[int]:
+        """``count`` consecutive seeds of ``split`` from ``first`` (default: the split's first
+        seed); ValueError if any lies outside the split."""
+        chosen = self.split(split)
+        start = chosen.first_seed if first is None else first
+        seeds = list(range(start, start + count))
+        outside = [s for s in seeds if s not in chosen]
+        if outside:
+            raise ValueError(
+                f"seeds {seeds[0]}–{seeds[-1]} are not all in the {split} split of {self.id} "
+                f"({chosen.describe()}; first outside: {outside[0]})"
+            )
+        return seeds
+
+    def count_splits(self, seeds: list[int]) -> dict[str, int]:
+        """How many of ``seeds`` fall in each split (every seed must be in one)."""
+        counts = {s.name: 0 for s in self.splits}
+        for seed in seeds:
+            counts[self.split_of(seed).name] += 1
+        return {name: n for name, n in counts.items() if n}
+
+
+def refuse_test_split(spec: ScenarioSpec, seeds: list[int], allow: bool, what: str) -> dict[str, int]:
+    """Split counts of ``seeds``; ValueError if some are ``test`` episodes and ``allow`` is off
+    (``what`` says who refuses: test episodes are for the reported numbers only)."""
+    counts = spec.count_splits(seeds)
+    if counts.get("test") and not allow:
+        first = next(s for s in seeds if s in spec.split("test"))
+        raise ValueError(
+            f"{what} refuses test episodes ({counts['test']} of the seeds, first {first}, are in the test split of "
+            f"{spec.id}); use train seeds ({spec.split('train').describe()}) or pass --allow-test-split"
+        )
+    return counts
+
 
 # Fixed-road families: the seeds developed on (0–999, and 10000–19999 where the issue
 # tracker debugged the expert) are dev; the recipes' collection seeds are train. Their test

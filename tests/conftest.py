@@ -13,7 +13,7 @@ def intersection_observation():
     from map_sim.rollout import ClosedLoop
     from map_sim.scenarios import get_scenario
 
-    loop = ClosedLoop(get_scenario("intersection"))
+    loop = ClosedLoop(get_scenario("intersection-v1"))
     loop.reset(0)
     obs = loop.observe(privileged=True)
     loop.close()
@@ -26,5 +26,5 @@ def small_spd(tmp_path_factory):
     from map_sim.dair.export import export_spd
 
     root = tmp_path_factory.mktemp("small-spd") / "root"
-    export_spd("intersection", 1, 1, root)
+    export_spd("intersection-v1", 1, 1, root)
     return root

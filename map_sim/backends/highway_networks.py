@@ -85,6 +85,54 @@ class PolylineLane(AbstractLane):
         return float(self._s[k] + t[k]), float(lateral)
 
 
+class IndexedRoadNetwork(RoadNetwork):
+    """A RoadNetwork whose ``get_closest_lane_index`` skips lanes that cannot be closest.
+
+    highway-env scores every lane for every vehicle every step (most of a generated junction's
+    step). A lane's score (|lateral| + distance past its ends + heading error) is never less
+    than the distance from the position to the lane's bounding box, so lanes are scored in
+    order of that bound until the bound exceeds the best score; ties go to the earliest lane
+    in the network's order, exactly as the exhaustive search breaks them. Circular lanes
+    (whose score wraps in angle) are always scored.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._index = None
+
+    def add_lane(self, _from: str, _to: str, lane) -> None:
+        super().add_lane(_from, _to, lane)
+        self._index = None
+
+    def _build_index(self):
+        ids, boxes = [], []
+        for a, tos in self.graph.items():
+            for b, lanes in tos.items():
+                for k, lane in enumerate(lanes):
+                    ids.append((a, b, k))
+                    if isinstance(lane, CircularLane):
+                        boxes.append((-np.inf, -np.inf, np.inf, np.inf))
+                    else:
+                        pts = lane.points if isinstance(lane, PolylineLane) else np.stack([lane.start, lane.end])
+                        boxes.append((*pts.min(0), *pts.max(0)))
+        self._index = (ids, np.array(boxes))
+        return self._index
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None):
+        ids, boxes = self._index or self._build_index()
+        dx = np.maximum(np.maximum(boxes[:, 0] - position[0], position[0] - boxes[:, 2]), 0.0)
+        dy = np.maximum(np.maximum(boxes[:, 1] - position[1], position[1] - boxes[:, 3]), 0.0)
+        bound = np.where(np.isinf(boxes[:, 0]), 0.0, np.hypot(dx, dy))
+        best, best_k = np.inf, len(ids)
+        for k in np.argsort(bound, kind="stable"):
+            if bound[k] > best:
+                break
+            d = self.get_lane(ids[k]).distance_with_heading(position, heading)
+            if d < best or (d == best and k < best_k):
+                best, best_k = d, k
+        return ids[best_k]
+
+
 def _turn(approach: int, exit_: int) -> str:
     """'kerb' (the short turn, to exit k-1), 'straight' (k+2) or 'across' (the turn across
     oncoming traffic, k+1) from approach k. highway-env draws y downward and calls these
@@ -95,7 +143,7 @@ def _turn(approach: int, exit_: int) -> str:
 
 def intersection_network(layout: IntersectionLayout) -> RoadNetwork:
     """The junction of ``layout`` as highway-env lanes (see module docstring for names)."""
-    net = RoadNetwork()
+    net = IndexedRoadNetwork()
     frames = []
     for c in range(4):
         u, p = layout.axis(c)
@@ -254,7 +302,7 @@ def _ring_tangent(deg: float) -> np.ndarray:
 
 def roundabout_network(layout: RoundaboutLayout) -> RoadNetwork:
     """The roundabout of ``layout`` as highway-env lanes (see module docstring for names)."""
-    net = RoadNetwork()
+    net = IndexedRoadNetwork()
     alpha = layout.node_offset_deg
     nodes = []  # ring nodes in travel order: (name, angle)
     for leg, phi in zip(LEG_NAMES, layout.leg_deg):

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from map_sim.dataset import SampleSet
+from map_sim.dataset import SampleSet, test_split_datasets
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
 from policies.map.config import get_config
 from policies.map.losses import map_targets, total_loss
@@ -125,12 +125,21 @@ def train(
     on_epoch: Callable[[int, dict], None] | None = None,
     init_from: Path | None = None,
     overwrite: bool = False,
+    allow_test_split: bool = False,
 ) -> dict:
     """Train from scratch, from the weights of ``init_from`` (fine-tuning: same config, fresh
     optimizer and schedule), or resume from ``out``; return the final validation metrics.
 
     An existing ``out`` is never silently replaced: it is resumed with ``resume`` or
-    overwritten with ``overwrite``, else FileExistsError."""
+    overwritten with ``overwrite``, else FileExistsError. Data holding test-split episodes is
+    refused (ValueError) unless ``allow_test_split``, which the checkpoint then records."""
+    roots = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
+    for root in roots:
+        if not (Path(root) / "meta.json").exists():
+            raise FileNotFoundError(f"{Path(root) / 'meta.json'}: not a collected dataset (run map-sim collect)")
+    test_data = test_split_datasets(roots)
+    if test_data and not allow_test_split:
+        raise ValueError(f"--data: train refuses test episodes: {'; '.join(test_data)}; pass --allow-test-split to use them")
     if Path(out).exists() and not (resume or overwrite):
         raise FileExistsError(f"{out} exists: pass --resume to continue its training or --overwrite to replace it")
     torch.set_num_threads(cfg.threads)
@@ -202,6 +211,7 @@ def train(
             "train_samples": len(train_set),
             "val_samples": len(val_set),
             "train_config": dataclasses.asdict(cfg),
+            "test_split_data": test_data,  # non-empty only under --allow-test-split
             "history": history,
         }
         save_checkpoint(out, model, info)
@@ -221,7 +231,10 @@ def train(
 
 def train_command(
     data_dir: Path, config_name: str, out: Path, *, fusion: str, resume: bool, on_step=None, on_epoch=None, init_from=None,
-    overwrite: bool = False, **hyper
+    overwrite: bool = False, allow_test_split: bool = False, **hyper
 ) -> dict:
     """The ``map_sim.trainers`` entry point: plain keyword hyper-parameters (TrainConfig fields)."""
-    return train(data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch, init_from, overwrite)
+    return train(
+        data_dir, config_name, out, fusion, TrainConfig(**hyper), resume, on_step, on_epoch, init_from, overwrite,
+        allow_test_split,
+    )

@@ -12,7 +12,7 @@ def _bench(tmp_path, episodes):
     executor = make_executor("process", 2)
     try:
         runs = [BenchRun(PolicyRecipe(p), tmp_path / p) for p in ("expert", "constant-velocity")]
-        summaries = run_bench("intersection", runs, episodes, 0, executor)
+        summaries = run_bench("intersection-v1", runs, episodes, 0, executor, split="dev")
     finally:
         executor.close()
     return summaries["expert"]["metrics"], summaries["constant-velocity"]["metrics"]

@@ -16,7 +16,7 @@ from policies.map.train import TrainConfig, train
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("data") / "ds"
-    collect("intersection", 2, 8, root)  # seed 8 trains, seed 9 validates
+    collect("intersection-v1", 2, 8, root)  # seed 8 trains, seed 9 validates
     return root
 
 
@@ -42,7 +42,7 @@ def test_future_is_the_driven_path_in_the_ego_frame(dataset):
 
 
 def test_collection_is_deterministic_by_seed(dataset, tmp_path):
-    collect("intersection", 1, 8, tmp_path / "again")
+    collect("intersection-v1", 1, 8, tmp_path / "again")
     a, b = SampleSet.open(dataset, "train"), SampleSet.open(tmp_path / "again")
     idx = np.arange(len(b))
     x, y = a.batch(idx), b.batch(idx)
@@ -51,7 +51,7 @@ def test_collection_is_deterministic_by_seed(dataset, tmp_path):
 
 def test_collect_refuses_an_existing_dataset(dataset):
     with pytest.raises(FileExistsError, match="meta.json exists"):
-        collect("intersection", 1, 0, dataset)
+        collect("intersection-v1", 1, 0, dataset)
 
 
 def test_open_errors_name_the_file(tmp_path):
@@ -113,7 +113,7 @@ def test_grid_mismatch_is_a_one_line_error(dataset, tmp_path, monkeypatch):
 
 
 def test_dagger_collection_labels_the_drivers_states_with_expert_plans(tmp_path):
-    meta = collect("intersection", 1, 2, tmp_path / "dagger", driver="constant-velocity")  # seed 2 turns right
+    meta = collect("intersection-v1", 1, 2, tmp_path / "dagger", driver="constant-velocity")  # seed 2 turns right
     assert meta["driver"] == "constant-velocity" and "expert plan" in meta["labels"]
     b = SampleSet.open(tmp_path / "dagger").batch(np.arange(len(SampleSet.open(tmp_path / "dagger"))))
     assert b["future_valid"].all()

@@ -22,7 +22,7 @@ def _bench(tmp_path, kind, workers, policies=("map", "expert")):
     executor = make_executor(kind, workers)
     try:
         runs = [BenchRun(PolicyRecipe(p), tmp_path / kind / p) for p in policies]
-        return run_bench("intersection", runs, 4, 3, executor, SHORT)
+        return run_bench("intersection-v1", runs, 4, 3, executor, SHORT, split="dev")
     finally:
         executor.close()
 
@@ -213,7 +213,7 @@ def test_dagger_collection_is_the_same_on_a_process_pool(tmp_path):
     for kind, workers in (("local", 1), ("process", 2)):
         executor = make_executor(kind, workers)
         try:
-            collect("intersection", 2, 6, tmp_path / kind, executor, SHORT, driver="constant-velocity")
+            collect("intersection-v1", 2, 6, tmp_path / kind, executor, SHORT, driver="constant-velocity")
         finally:
             executor.close()
     a, b = SampleSet.open(tmp_path / "local"), SampleSet.open(tmp_path / "process")

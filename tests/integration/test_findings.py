@@ -291,7 +291,7 @@ def test_gym_actions_outside_the_action_space_are_invalid_plans():
 def test_step_before_reset_says_so():
     from map_sim.envs import MapSimEnv
 
-    env = MapSimEnv("intersection")
+    env = MapSimEnv("intersection-v1")
     with pytest.raises(gym.error.ResetNeeded, match="call reset"):
         env.step(np.zeros((10, 2), np.float32))
     env.close()

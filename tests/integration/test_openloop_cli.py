@@ -14,7 +14,7 @@ def run(*args):
 @pytest.fixture(scope="module")
 def spd(tmp_path_factory):
     root = tmp_path_factory.mktemp("spd") / "root"
-    r = run("export-spd", "--scenario", "intersection", "--episodes", "1", "--seed", "3", "--out", str(root))
+    r = run("export-spd", "--scenario", "intersection-v1", "--episodes", "1", "--seed", "3", "--out", str(root))
     assert r.returncode == 0, r.stderr
     return root
 

@@ -16,7 +16,7 @@ from map_sim.scenarios import get_scenario
 @pytest.fixture(scope="module")
 def expert_recording(tmp_path_factory):
     sink = RerunSink(tmp_path_factory.mktemp("rec"))
-    log = run_episode(get_scenario("intersection"), make_policy("expert"), 1, RunConfig(time_limit_s=4.0), sinks=(sink,))
+    log = run_episode(get_scenario("intersection-v1"), make_policy("expert"), 1, RunConfig(time_limit_s=4.0), sinks=(sink,))
     return sink.result(), log
 
 
@@ -43,7 +43,7 @@ def test_logged_ego_position_equals_the_episode_log(expert_recording):
 
 
 def test_collision_is_an_event_at_its_step(tmp_path):
-    log = run_episode(get_scenario("intersection"), make_policy("constant-velocity"), 4)
+    log = run_episode(get_scenario("intersection-v1"), make_policy("constant-velocity"), 4)
     first = int(np.flatnonzero(EpisodeFacts(log).overlap.any(1))[0])
     path = record_episode(tmp_path / "cv.rrd", log)
     times, texts = read_column(path, "/events", "text")
@@ -53,7 +53,7 @@ def test_collision_is_an_event_at_its_step(tmp_path):
 
 def test_map_recording_has_alpha_and_predicted_masks(tmp_path):
     sink = RerunSink(tmp_path)
-    log = run_episode(get_scenario("intersection"), make_policy("map"), 0, RunConfig(time_limit_s=1.5), sinks=(sink,))
+    log = run_episode(get_scenario("intersection-v1"), make_policy("map"), 0, RunConfig(time_limit_s=1.5), sinks=(sink,))
     info = summarize(sink.result())
     assert "/planner/alpha" in info["entities"] and "/map/predicted/drivable" in info["entities"]
     _, alpha = read_column(sink.result(), "/planner/alpha", "scalars")
@@ -94,7 +94,7 @@ def test_recording_off_never_imports_rerun(tmp_path):
     code = (
         "import sys; from pathlib import Path; from map_sim.bench import BenchRun, run_bench; "
         "from map_sim.runs import PolicyRecipe, make_executor; "
-        f"run_bench('intersection', [BenchRun(PolicyRecipe('constant-velocity'), Path({str(tmp_path / 'x')!r}))], 1, 0, "
+        f"run_bench('intersection-v1', [BenchRun(PolicyRecipe('constant-velocity'), Path({str(tmp_path / 'x')!r}))], 1, 0, split='dev', "
         "make_executor('local')); "
         "assert 'rerun' not in sys.modules, 'rerun imported'"
     )

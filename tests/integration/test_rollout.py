@@ -12,7 +12,7 @@ from map_sim.types import Plan
 
 @pytest.fixture(scope="module")
 def loop():
-    lp = ClosedLoop(get_scenario("intersection"))
+    lp = ClosedLoop(get_scenario("intersection-v1"))
     yield lp
     lp.close()
 

@@ -54,7 +54,7 @@ class Calls(EpisodeSink):
 
 @pytest.fixture(scope="module")
 def loop():
-    lp = ClosedLoop(get_scenario("intersection"), SHORT)
+    lp = ClosedLoop(get_scenario("intersection-v1"), SHORT)
     yield lp
     lp.close()
 
@@ -91,7 +91,7 @@ def test_sinks_are_called_in_order_with_the_pose_each_plan_was_issued_at(loop):
 
 
 def test_an_episode_ends_offroad_exactly_when_the_metric_counts_it():
-    spec = get_scenario("intersection")
+    spec = get_scenario("intersection-v1")
     lp = ClosedLoop(spec, RunConfig(on_collision="continue"))
     cv = make_policy("constant-velocity")
     ended = []

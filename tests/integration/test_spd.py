@@ -21,7 +21,7 @@ from map_sim.scenarios import get_scenario
 @pytest.fixture(scope="module")
 def spd(tmp_path_factory):
     root = tmp_path_factory.mktemp("spd") / "root"
-    export_spd("intersection", 1, 1, root)
+    export_spd("intersection-v1", 1, 1, root)
     return root
 
 
@@ -47,7 +47,7 @@ def test_layout(spd):
 def test_round_trip_ground_truth_equals_the_simulated_future(scored):
     """Waypoints read back equal the logged ego positions 0.5 s … 5 s ahead, in the ego frame."""
     replays, infos, targets = scored
-    log = run_episode(get_scenario("intersection"), make_policy("expert"), 1)
+    log = run_episode(get_scenario("intersection-v1"), make_policy("expert"), 1)
     frames = replays.frames["0000"]
     ids = [int(f.frame_id) for f in frames]
     step_of = {fid: k for k, fid in enumerate(ids)}  # frame id = log step (ids start at 0)
@@ -72,7 +72,7 @@ def test_two_hz_sampling_keeps_the_first_frame_of_each_bin(scored):
 
 def test_heading_comes_from_the_composite_lidar_pose(scored):
     replays, infos, _ = scored
-    log = run_episode(get_scenario("intersection"), make_policy("expert"), 1)
+    log = run_episode(get_scenario("intersection-v1"), make_policy("expert"), 1)
     f = replays.frames["0000"][0]
     assert f.yaw == pytest.approx(log.ego[0, 2], abs=1e-6)  # not the NovAtel's, rotated by 90°
     assert f.world_lidar[:2, 3] == pytest.approx(log.ego[0, :2] + WORLD_OFFSET, abs=1e-6)

@@ -8,7 +8,7 @@ from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
 
 
 def test_highway_config_key_by_key():
-    spec = get_scenario("intersection")
+    spec = get_scenario("intersection-v1")
     cfg = highway_config(spec, 10)
     assert cfg["action"] == {"type": "ContinuousAction", "longitudinal": True, "lateral": True}
     assert cfg["observation"] == {"type": "Kinematics", "vehicles_count": 1}
@@ -28,7 +28,7 @@ def backend():
 
 
 def test_reset_gives_a_map_a_route_and_a_snapshot(backend):
-    spec = get_scenario("intersection")
+    spec = get_scenario("intersection-v1")
     ctx, world = backend.reset(spec, 3, 10)
     assert ctx.scenario_id == "intersection-v1" and ctx.sim_dt == pytest.approx(0.1)
     geoms = map_layer_geometries(ctx.road_map)
@@ -40,13 +40,13 @@ def test_reset_gives_a_map_a_route_and_a_snapshot(backend):
 
 
 def test_destination_by_seed_covers_all_three_turns(backend):
-    spec = get_scenario("intersection")
+    spec = get_scenario("intersection-v1")
     commands = {backend.reset(spec, s, 10)[0].route.command for s in range(12)}
     assert commands == {COMMAND_LEFT, COMMAND_RIGHT, COMMAND_FORWARD}
 
 
 def test_same_seed_same_world(backend):
-    spec = get_scenario("intersection")
+    spec = get_scenario("intersection-v1")
 
     def roll(seed):
         _, w = backend.reset(spec, seed, 10)
@@ -87,7 +87,7 @@ def test_other_scenarios_reset_and_step(backend, name):
 def test_lane_successors_continue_where_the_lane_ends(backend):
     """Successors start at the node the lane ends at, within a metre of its end; the route's
     consecutive lanes are linked that way."""
-    ctx, _ = backend.reset(get_scenario("intersection"), 3, 10)
+    ctx, _ = backend.reset(get_scenario("intersection-v1"), 3, 10)
     lanes = {lane.id: lane for lane in ctx.road_map.lanes}
     linked = 0
     for lane in lanes.values():

@@ -14,7 +14,7 @@ from policies.map.policy import MapNoEpPolicy, MapPolicy, shipped_checkpoint
 
 @pytest.fixture(scope="module")
 def observations():
-    loop = ClosedLoop(get_scenario("intersection"))
+    loop = ClosedLoop(get_scenario("intersection-v1"))
     loop.reset(2)
     obs = [loop.observe(False)]
     for _ in range(2):

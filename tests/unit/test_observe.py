@@ -12,7 +12,7 @@ from map_sim.types import Control
 @pytest.fixture(scope="module")
 def episode():
     b = HighwayBackend()
-    ctx, w = b.reset(get_scenario("intersection"), 2, 10)
+    ctx, w = b.reset(get_scenario("intersection-v1"), 2, 10)
     history = [w]
     for _ in range(15):
         history.append(b.step(Control(0.0, 0.0)))
