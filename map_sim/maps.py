@@ -170,7 +170,7 @@ def fillet(p0: np.ndarray, h0: np.ndarray, p3: np.ndarray, h3: np.ndarray) -> tu
     signed turn (rad, counter-clockwise +), distance (m) of its tangent points from where the
     lines meet, and its radius (m). Radius inf where the turn is under STRAIGHT_TURN_DEG or
     the lines do not meet ahead of p0 and behind p3."""
-    turn = float(np.arctan2(np.cross(h0, h3), np.dot(h0, h3)))
+    turn = float(np.arctan2(h0[0] * h3[1] - h0[1] * h3[0], np.dot(h0, h3)))
     if abs(np.degrees(turn)) < STRAIGHT_TURN_DEG:
         return turn, 0.0, np.inf
     a, b = np.linalg.solve(np.stack([h0, h3], axis=1), p3 - p0)  # p0 + a h0 = p3 - b h3

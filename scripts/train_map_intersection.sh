@@ -4,7 +4,10 @@
 # the expert labels every state it visits with its own plan, and the model is retrained (rounds
 # 1-2) or fine-tuned (rounds 3-8) on everything collected so far. The last round's weights,
 # WORKDIR/round8.safetensors, are the shipped file.
-# Usage: [FUSION=adaptive|no_pom|no_ep|univ2x] scripts/train_map_intersection.sh [WORKDIR]
+# Usage: [FUSION=adaptive|no_pom|no_ep|univ2x] [SCENARIO=intersection-v2] [WORKERS=2] scripts/train_map_intersection.sh [WORKDIR]
+# Every seed below is in SCENARIO's train split (collect refuses test episodes); on the generated
+# intersection-v2 the train seeds drive train maps only, so no test map is ever seen in training.
+# Collection runs on WORKERS processes; the data is identical on any executor and worker count.
 # Measured here for FUSION=adaptive (2 threads, nothing else running): training 9.1 + 5.5 + 13.0
 # + 5.0 + 2.7 + 3.2 + 3.7 + 4.6 + 4.7 = 51.5 min, collection 33.2 min. The other heads drive their
 # own chains (--driver is the head's policy): the shipped univ2x-head is FUSION=univ2x (model card);
@@ -15,7 +18,9 @@ FUSION=${FUSION:-adaptive}
 declare -A DRIVER=([adaptive]=map [no_pom]=map-no-pom [no_ep]=map-no-ep [univ2x]=univ2x-head)
 D=$W/data
 mkdir -p "$W"
-collect() { map-sim collect --scenario intersection "$@"; }
+SCENARIO=${SCENARIO:-intersection-v2}
+WORKERS=${WORKERS:-2}
+collect() { map-sim collect --scenario "$SCENARIO" --workers "$WORKERS" "$@"; }
 train() { map-sim train --config small --fusion "$FUSION" --seed 0 --threads 2 "$@"; }
 drive() { collect --episodes "$1" --seed "$2" --driver "${DRIVER[$FUSION]}" --driver-checkpoint "$3" --out "$4"; }
 
