@@ -595,12 +595,17 @@ def scenarios() -> None:
     """List registered scenarios."""
     from map_sim.scenarios import get_scenario, scenario_ids
 
-    table = Table("id", "backend", "time limit (s)", "description", "splits (episodes: seeds on maps)")
+    table = Table("id", "backend", "time limit (s)", "description")
+    splits = Table("id", "split", "episodes", "seeds", "maps", title="splits: (map, seed) episodes; test maps are never trained on")
     for sid in scenario_ids():
         s = get_scenario(sid)
-        splits = "\n".join(f"{sp.name}: {sp.size} ({sp.describe()})" for sp in s.splits)
-        table.add_row(sid, s.backend, f"{s.duration_s:g}", s.description, splits)
+        table.add_row(sid, s.backend, f"{s.duration_s:g}", s.description)
+        for sp in s.splits:
+            seeds = ", ".join(f"{r.start}–{r.stop - 1}" for r in sp.seeds)
+            maps = "the fixed road" if sp.maps is None else f"{sp.maps.start}–{sp.maps.stop - 1}"
+            splits.add_row(sid, sp.name, str(sp.size), seeds, maps)
     console.print(table)
+    console.print(splits)
 
 
 @app.command()
