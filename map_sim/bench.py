@@ -93,7 +93,7 @@ def run_bench(
     scenario: str,
     runs: list[BenchRun],
     episodes: int,
-    seed: int,
+    seed: int | None,
     executor: Executor,
     config: RunConfig | None = None,
     split: str = "test",
@@ -103,7 +103,7 @@ def run_bench(
     on_recovered: Callable[[str], None] | None = None,
 ) -> dict[str, dict]:
     """Run every policy of ``runs`` on ``episodes`` seeds (``seed`` … ``seed + episodes - 1``,
-    all in ``split``, else ValueError) as one list of jobs on ``executor``; returns
+    all in ``split``, else ValueError; ``seed`` None starts at the split's first) as one list of jobs on ``executor``; returns
     ``{policy label: summary}``.
 
     Each run's ``episodes.jsonl`` gets a line the moment its episode is done (in seed order);

@@ -614,11 +614,12 @@ def policies() -> None:
     from map_sim.policy import GROUP, policy_names
     from map_sim.registry import load_entry_point
 
-    table = Table("name", "privileged", "class")
+    table = Table("name", "privileged", "class", "shipped weights")
     for name in policy_names():
         cls = load_entry_point(GROUP, name)  # the class only: listing loads no checkpoint
         privileged = getattr(cls, "needs_privileged", None)
-        table.add_row(name, {True: "yes", False: "no"}.get(privileged, "?"), f"{cls.__module__}.{cls.__qualname__}")
+        table.add_row(name, {True: "yes", False: "no"}.get(privileged, "?"), f"{cls.__module__}.{cls.__qualname__}",
+                      getattr(cls, "shipped_recipe", "-"))
     console.print(table)
 
 

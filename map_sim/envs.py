@@ -10,6 +10,11 @@ raster, the ego status vector and the driving command (what a non-privileged pla
 Reward: route progress in this step as a fraction of the route length, minus 1 on a
 collision or leaving the road; episodes terminate on route end, collision or off-road and
 truncate at the time limit.
+
+Episodes are drawn from one split of the scenario (``split="train"`` by default, as an env is
+for training; ``gym.make(..., split="dev")`` for evaluation): ``reset(seed=k)`` runs the
+split's k-th episode, and ``info["seed"]`` is its episode seed, the one ``map-sim bench``
+would name.
 """
 
 from __future__ import annotations
@@ -41,8 +46,9 @@ class MapSimEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, scenario: str = "intersection", config: RunConfig | None = None) -> None:
+    def __init__(self, scenario: str = "intersection", config: RunConfig | None = None, split: str = "train") -> None:
         self.scenario = get_scenario(scenario)
+        self.split = self.scenario.split(split)
         self.run_config = config or RunConfig()
         self.loop = ClosedLoop(self.scenario, self.run_config)
         grid = self.run_config.observation.grid
@@ -59,13 +65,15 @@ class MapSimEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        # The episode seed comes from the env's generator, so reset(seed=s) fixes the episode
-        # and later reset() calls continue a reproducible sequence.
-        episode_seed = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else int(seed)
+        # The episode comes from the env's generator, so reset(seed=s) fixes the episode and
+        # later reset() calls continue a reproducible sequence; either way it is an episode of
+        # the env's split (reset(seed=k) is the split's k-th episode).
+        k = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else int(seed)
+        episode_seed = self.split.nth_seed(k)
         self.loop.reset(episode_seed)
         self._progress = self._route_progress()
         obs = self.loop.observe(privileged=False)
-        return self._to_gym(obs), {"seed": episode_seed, "scenario": self.scenario.id}
+        return self._to_gym(obs), {"seed": episode_seed, "split": self.split.name, "scenario": self.scenario.id}
 
     def step(self, action):
         if self.loop.context is None:

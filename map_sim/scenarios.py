@@ -59,6 +59,15 @@ class Split:
     def size(self) -> int:
         return sum(len(r) for r in self.seeds)
 
+    def nth_seed(self, k: int) -> int:
+        """The split's ``k``-th seed, counting on from the start once past the end."""
+        k %= self.size
+        for r in self.seeds:
+            if k < len(r):
+                return r[k]
+            k -= len(r)
+        raise AssertionError("unreachable")
+
     def map_id(self, seed: int) -> int | None:
         if self.maps is None:
             return None

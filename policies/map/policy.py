@@ -35,6 +35,8 @@ class MapPolicy:
     name = "map"
     fusion = "adaptive"
     needs_privileged = False
+    # How the shipped weights were made (``map-sim policies``, the model card).
+    shipped_recipe = "DAgger chain, 8 rounds, intersection-v1 seeds 1000-2599 (before splits)"
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
         """``threads``: torch intra-op threads; None leaves the process's setting (an executor's
@@ -90,12 +92,14 @@ class MapNoPomPolicy(MapPolicy):
     """Ablation: without Plan-enhancing Online Mapping (alpha = 1)."""
 
     name, fusion = "map-no-pom", "no_pom"
+    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v1 (before splits)"
 
 
 class MapNoEpPolicy(MapPolicy):
     """Ablation: without Ego-status-guided Planning (alpha = 0)."""
 
     name, fusion = "map-no-ep", "no_ep"
+    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v1 (before splits)"
 
 
 class Univ2xHeadPolicy(MapPolicy):

@@ -133,6 +133,8 @@ def train(
     An existing ``out`` is never silently replaced: it is resumed with ``resume`` or
     overwritten with ``overwrite``, else FileExistsError. Data holding test-split episodes is
     refused (ValueError) unless ``allow_test_split``, which the checkpoint then records."""
+    if Path(out).exists() and not (resume or overwrite):
+        raise FileExistsError(f"{out} exists: pass --resume to continue its training or --overwrite to replace it")
     roots = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
     for root in roots:
         if not (Path(root) / "meta.json").exists():
@@ -140,8 +142,6 @@ def train(
     test_data = test_split_datasets(roots)
     if test_data and not allow_test_split:
         raise ValueError(f"--data: train refuses test episodes: {'; '.join(test_data)}; pass --allow-test-split to use them")
-    if Path(out).exists() and not (resume or overwrite):
-        raise FileExistsError(f"{out} exists: pass --resume to continue its training or --overwrite to replace it")
     torch.set_num_threads(cfg.threads)
     train_set, val_set = SampleSet.open(data_dir, "train"), SampleSet.open(data_dir, "val")
     if len(train_set) == 0 or len(val_set) == 0:

@@ -15,7 +15,7 @@ def run(*args, cwd=None):
 
 def test_bench_writes_summary_and_episode_lines(tmp_path):
     out = tmp_path / "run"
-    r = run("bench", "--scenario", "intersection-v1", "--policy", "constant-velocity", "--episodes", "2",
+    r = run("bench", "--scenario", "intersection-v1", "--split", "dev", "--policy", "constant-velocity", "--episodes", "2",
             "--seed", "4", "--out", str(out), "--no-calibrate")
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())

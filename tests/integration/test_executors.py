@@ -73,7 +73,8 @@ def test_a_timed_out_episode_is_stopped_retried_and_reported(tmp_path):
 
 # --- the command line, interrupted and killed --------------------------------------------------
 
-ARGS = ("bench", "--policy", "expert", "--episodes", "6", "--seed", "10", "--time-limit", "6", "--no-calibrate")
+ARGS = ("bench", "--policy", "expert", "--episodes", "6", "--seed", "10", "--time-limit", "6", "--no-calibrate",
+        "--scenario", "intersection-v1", "--split", "dev")
 
 
 def _cli(*args, **kwargs):
