@@ -68,7 +68,7 @@ def test_bench_and_openloop_record_and_play_summary(tmp_path):
     r = _cli("bench", "--policy", "constant-velocity", "--episodes", "1", "--no-calibrate", "--time-limit", "2",
              "--out", str(tmp_path / "b"), "--record", str(tmp_path / "rec"))
     assert r.returncode == 0, r.stderr
-    rrd = tmp_path / "rec" / "intersection-v1-constant-velocity-seed0.rrd"
+    rrd = tmp_path / "rec" / "intersection-v2-constant-velocity-seed200000.rrd"  # the default: test split
     assert rrd.exists() and "recording:" in r.stdout
     s = _cli("play", "--summary", str(rrd))
     assert s.returncode == 0 and "/world/ego/position" in s.stdout and "21 frames" in s.stdout
@@ -94,8 +94,8 @@ def test_recording_off_never_imports_rerun(tmp_path):
     code = (
         "import sys; from pathlib import Path; from map_sim.bench import BenchRun, run_bench; "
         "from map_sim.runs import PolicyRecipe, make_executor; "
-        f"run_bench('intersection-v1', [BenchRun(PolicyRecipe('constant-velocity'), Path({str(tmp_path / 'x')!r}))], 1, 0, split='dev', "
-        "make_executor('local')); "
+        f"run_bench('intersection-v1', [BenchRun(PolicyRecipe('constant-velocity'), Path({str(tmp_path / 'x')!r}))], 1, 0, "
+        "make_executor('local'), split='dev'); "
         "assert 'rerun' not in sys.modules, 'rerun imported'"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

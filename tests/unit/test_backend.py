@@ -9,15 +9,17 @@ from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
 
 def test_highway_config_key_by_key():
     spec = get_scenario("intersection-v1")
-    cfg = highway_config(spec, 10)
+    cfg = highway_config(spec, 10, 3, "o1")
     assert cfg["action"] == {"type": "ContinuousAction", "longitudinal": True, "lateral": True}
     assert cfg["observation"] == {"type": "Kinematics", "vehicles_count": 1}
     assert cfg["simulation_frequency"] == 10 and cfg["policy_frequency"] == 10
     assert cfg["duration"] == spec.duration_s and cfg["offroad_terminal"] is False
-    assert cfg["destination"] == "o1"
-    assert highway_config(get_scenario("highway"), 10)["vehicles_count"] == 30
+    assert cfg["destination"] == "o1" and "layout" not in cfg
+    assert highway_config(get_scenario("highway"), 10, 3, "1")["vehicles_count"] == 30
+    generated = highway_config(get_scenario("intersection-v2"), 10, 200001, "o3")
+    assert generated["layout"].map_id == 2001 and generated["destination"] == "o3"
     with pytest.raises(ValueError, match="sim_hz"):
-        highway_config(spec, 7.5)
+        highway_config(spec, 7.5, 3, "o1")
 
 
 @pytest.fixture(scope="module")
