@@ -26,14 +26,15 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
     """The JSON line written for one finished episode of ``job``; its checkpoint and config
     hashes are how a resumed run recognises it."""
     facts = EpisodeFacts(log)
+    spec = get_scenario(log.context.scenario_id)
     return {
         "scenario": log.context.scenario_id,
         "policy": log.policy,
         "checkpoint_sha256": job.policy.checkpoint_sha256,
         "config_hash": config_hash(job.config),
         "seed": log.context.seed,
-        "split": get_scenario(log.context.scenario_id).split_of(log.context.seed).name,
-        "map_id": get_scenario(log.context.scenario_id).map_id(log.context.seed),
+        "split": spec.split_of(log.context.seed).name,
+        "map_id": spec.map_id(log.context.seed),
         "termination": log.termination,
         "steps": len(log.frames) - 1,
         "sim_time_s": float(log.times[-1]),
