@@ -20,6 +20,7 @@ from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
 from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import AbstractLane, LineType, StraightLane
+from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from map_sim.backends.highway_networks import GeneratedIntersectionEnv, GeneratedRoundaboutEnv, predict_straight
@@ -60,6 +61,16 @@ def _quiet(cls: type) -> type:
     )
 
 
+class JunctionIDMVehicle(IDMVehicle):
+    """highway-env's IDM traffic for its intersection scenes. IntersectionEnv sets
+    DISTANCE_WANTED, COMFORT_ACC_MAX and COMFORT_ACC_MIN on the *class* of its traffic at every
+    reset; on IDMVehicle itself that leaked into every later roundabout, merge or highway
+    episode in the same process, so an episode's outcome depended on which jobs its worker had
+    run before. On this subclass the change stays with the intersection scenes."""
+
+
+JUNCTION_TRAFFIC = f"{__name__}.{JunctionIDMVehicle.__qualname__}"
+
 ENV_CLASSES = {
     "intersection": _quiet(IntersectionEnv),
     "roundabout": _quiet(RoundaboutEnv),
@@ -92,6 +103,7 @@ def highway_config(spec: ScenarioSpec, sim_hz: float, seed: int, destination: st
         # Set so highway-env draws nothing for it (our ego has no route of its own there); the
         # generated junction starts the ego in the lane this destination needs.
         config["destination"] = destination
+        config["other_vehicles_type"] = JUNCTION_TRAFFIC
     if spec.maps is not None:
         config["layout"] = GENERATORS[spec.maps](spec.map_id(seed))
     config.update(spec.env_config)

@@ -100,3 +100,25 @@ def test_lane_successors_continue_where_the_lane_ends(backend):
     assert linked > 10
     route = [i for i in ctx.route.lane_ids if i in lanes]
     assert all(b in lanes[a].successors for a, b in zip(route, route[1:]))
+
+
+def _roundabout_track(backend, steps: int = 30) -> np.ndarray:
+    """Agent positions (steps, A, 2) over the first seconds of one roundabout episode."""
+    backend.reset(get_scenario("roundabout-v1"), 4, 10)
+    return np.stack([backend.step(Control(0.0, 0.0)).agents.xy for _ in range(steps)])
+
+
+def test_an_intersection_episode_leaves_later_episodes_of_other_scenes_unchanged():
+    # highway-env's IntersectionEnv sets IDM parameters on its traffic's class at reset; they
+    # once leaked into every later roundabout of the process (outcome depended on job order).
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    defaults = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
+    fresh_backend = HighwayBackend()
+    try:
+        fresh = _roundabout_track(fresh_backend)
+        fresh_backend.reset(get_scenario("intersection-v2"), 100000, 10)
+        assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == defaults
+        np.testing.assert_array_equal(_roundabout_track(fresh_backend), fresh)
+    finally:
+        fresh_backend.close()
