@@ -12,6 +12,7 @@ with its map, command and how it ended, for diagnosis on ``dev`` (never tune on 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from map_sim.bench import BenchRun, run_bench
@@ -33,7 +34,7 @@ def main() -> None:
         for scenario in FAMILIES:
             run = BenchRun(PolicyRecipe("expert"), args.out / scenario / args.split)
             summary = run_bench(scenario, [run], args.episodes, None, executor, split=args.split)["expert"]
-            records = [__import__("json").loads(line) for line in (run.out_dir / "episodes.jsonl").read_text().splitlines()]
+            records = [json.loads(line) for line in (run.out_dir / "episodes.jsonl").read_text().splitlines()]
             n = summary["completed"]
             rates = {
                 "success_rate": summary["metrics"]["success_rate"]["mean"],

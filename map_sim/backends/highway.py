@@ -23,7 +23,12 @@ from highway_env.road.lane import AbstractLane, LineType, StraightLane
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from map_sim.backends.highway_networks import GeneratedIntersectionEnv, GeneratedRoundaboutEnv, predict_straight
+from map_sim.backends.highway_networks import (
+    GeneratedIntersectionEnv,
+    GeneratedRoundaboutEnv,
+    next_lane_index,
+    predict_straight,
+)
 from map_sim.geometry import polyline_arclength, wrap_angle
 from map_sim.maps import GENERATORS
 from map_sim.scenarios import ScenarioSpec
@@ -149,17 +154,16 @@ def build_route(env, spec: ScenarioSpec, destination: str) -> Route:
         raise RuntimeError(f"scenario {spec.id}: no path from {first!r} to {destination!r}")
     edges = list(zip(nodes[:-1], nodes[1:]))
     pieces, ids = [], []
-    previous_end = None
+    lane = None
     for n, (a, b) in enumerate(edges):
         lanes = network.graph[a][b]
         if spec.route.lane_index is not None:
             k = min(spec.route.lane_index, len(lanes) - 1)
-        elif previous_end is None:
+        elif lane is None:
             k = ego_lane_k
         else:
-            k = int(np.argmin([np.linalg.norm(lane.position(0.0, 0.0) - previous_end) for lane in lanes]))
+            k = next_lane_index(lanes, lane)
         lane = lanes[k]
-        previous_end = lane.position(lane.length, 0.0)
         s0 = lane.local_coordinates(ego.position)[0] if n == 0 else 0.0
         s1 = lane.length
         if n == len(edges) - 1 and spec.route.end_offset_m is not None:

@@ -20,6 +20,7 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
 from map_sim.maps import LEG_NAMES, IntersectionLayout, RoundaboutLayout, connector, unit
 
@@ -211,12 +212,15 @@ def plan_route(vehicle, destination: str) -> None:
     net = vehicle.road.network
     pinned = [vehicle.route[0]]
     for a, b, k in vehicle.route[1:]:
-        if k is None:
-            end = net.get_lane(pinned[-1]).position(net.get_lane(pinned[-1]).length, 0.0)
-            lanes = net.graph[a][b]
-            k = int(np.argmin([np.linalg.norm(lane.position(0.0, 0.0) - end) for lane in lanes]))
-        pinned.append((a, b, k))
+        pinned.append((a, b, next_lane_index(net.graph[a][b], net.get_lane(pinned[-1])) if k is None else k))
     vehicle.route = pinned
+
+
+def next_lane_index(lanes: list[AbstractLane], previous: AbstractLane) -> int:
+    """Which of an edge's ``lanes`` a car on ``previous`` drives on into: the one starting
+    nearest where ``previous`` ends (lanes that connect, on multi-lane generated roads)."""
+    end = previous.position(previous.length, 0.0)
+    return int(np.argmin([np.linalg.norm(lane.position(0.0, 0.0) - end) for lane in lanes]))
 
 
 def approach_lane(layout: IntersectionLayout, approach: int, exit_: int, rng: np.random.Generator) -> int:
@@ -231,6 +235,35 @@ def approach_lane(layout: IntersectionLayout, approach: int, exit_: int, rng: np
     return int(rng.integers(n))
 
 
+class CommittedJunctionRoad(RegulatedRoad):
+    """highway-env's right-of-way rule (the lower-priority lane yields; on equal priority the
+    car behind), except that a car already inside the junction never yields: it clears the
+    junction, and the car still outside yields instead. highway-env stops a yielding car
+    wherever it is, so two cars yielding to each other mid-junction — or to an ego waiting at
+    its stop line — stood there for good, gridlocking every route through it."""
+
+    def enforce_road_rules(self) -> None:
+        for v in self.vehicles:
+            if getattr(v, "is_yielding", False):
+                v.target_speed, v.is_yielding = v.lane.speed_limit, False
+        for i, a in enumerate(self.vehicles[:-1]):
+            for b in self.vehicles[i + 1 :]:
+                if not self.is_conflict_possible(a, b):
+                    continue
+                yielding = self.respect_priorities(a, b)
+                if in_junction(yielding):
+                    yielding = a if yielding is b else b
+                    if in_junction(yielding):
+                        continue
+                if isinstance(yielding, ControlledVehicle) and not isinstance(yielding, MDPVehicle):
+                    yielding.target_speed, yielding.is_yielding = 0.0, True
+
+
+def in_junction(vehicle) -> bool:
+    """On one of the junction's connector lanes (highway-env's nodes ``ir*`` -> ``il*``)."""
+    return str(vehicle.lane_index[0]).startswith("ir")
+
+
 class GeneratedIntersectionEnv(IntersectionEnv):
     """highway-env's intersection on the layout in ``config["layout"]``; traffic drives in the
     lane its turn needs and never changes lane (highway-env's MOBIL would swerve across the
@@ -242,7 +275,7 @@ class GeneratedIntersectionEnv(IntersectionEnv):
         return self.config["layout"]
 
     def _make_road(self) -> None:
-        self.road = RegulatedRoad(
+        self.road = CommittedJunctionRoad(
             network=intersection_network(self.layout),
             np_random=self.np_random,
             record_history=self.config["show_trajectories"],

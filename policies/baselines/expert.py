@@ -26,6 +26,9 @@ from policies.baselines.prediction import LaneGraph, conflict_zones, predict_box
 from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan, Route, ScenarioContext
 
 
+HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
+
+
 @dataclass(frozen=True)
 class ExpertConfig:
     """accels: candidate accelerations m/s²; lateral_accel_max and brake_comfort (m/s²) shape
@@ -135,8 +138,14 @@ class ExpertPolicy:
             best = int(np.lexsort((accels_arr, -first_conflict))[0])
 
         t_idx = np.arange(1, PLAN_STEPS + 1) * int(round(PLAN_DT / cfg.step_s))
-        pts = interpolate_polyline(route.centreline, route.s, s[best, t_idx])
-        waypoints = to_local(pts, ego.xy, ego.heading)
+        if s[best, t_idx[-1]] - s0 < HOLD_M:
+            # Stopping where it stands. Centreline points would sit off the ego by its lateral
+            # offset, and the tracker would creep towards them at every replan (0.3 m/s seen:
+            # a car "waiting" at a roundabout entry rolled into the ring).
+            waypoints = np.zeros((PLAN_STEPS, 2))
+        else:
+            pts = interpolate_polyline(route.centreline, route.s, s[best, t_idx])
+            waypoints = to_local(pts, ego.xy, ego.heading)
         return Plan(
             waypoints,
             info={
