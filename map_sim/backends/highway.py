@@ -104,7 +104,7 @@ def highway_config(spec: ScenarioSpec, sim_hz: float, seed: int, destination: st
         "duration": spec.duration_s,
         "offroad_terminal": False,
     }
-    if spec.env.endswith("intersection"):
+    if issubclass(ENV_CLASSES[spec.env], IntersectionEnv):
         # Set so highway-env draws nothing for it (our ego has no route of its own there); the
         # generated junction starts the ego in the lane this destination needs.
         config["destination"] = destination
