@@ -20,7 +20,6 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
-from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
 from map_sim.maps import LEG_NAMES, IntersectionLayout, RoundaboutLayout, connector, unit
 
@@ -242,21 +241,13 @@ class CommittedJunctionRoad(RegulatedRoad):
     wherever it is, so two cars yielding to each other mid-junction — or to an ego waiting at
     its stop line — stood there for good, gridlocking every route through it."""
 
-    def enforce_road_rules(self) -> None:
-        for v in self.vehicles:
-            if getattr(v, "is_yielding", False):
-                v.target_speed, v.is_yielding = v.lane.speed_limit, False
-        for i, a in enumerate(self.vehicles[:-1]):
-            for b in self.vehicles[i + 1 :]:
-                if not self.is_conflict_possible(a, b):
-                    continue
-                yielding = self.respect_priorities(a, b)
-                if in_junction(yielding):
-                    yielding = a if yielding is b else b
-                    if in_junction(yielding):
-                        continue
-                if isinstance(yielding, ControlledVehicle) and not isinstance(yielding, MDPVehicle):
-                    yielding.target_speed, yielding.is_yielding = 0.0, True
+    @staticmethod
+    def respect_priorities(v1, v2):
+        yielding = RegulatedRoad.respect_priorities(v1, v2)
+        if not in_junction(yielding):
+            return yielding
+        other = v2 if yielding is v1 else v1
+        return None if in_junction(other) else other
 
 
 def in_junction(vehicle) -> bool:
