@@ -27,7 +27,7 @@ from map_sim.backends.highway_networks import (
     GeneratedIntersectionEnv,
     GeneratedRoundaboutEnv,
     next_lane_index,
-    predict_straight,
+    predict_constant_steering,
 )
 from map_sim.geometry import polyline_arclength, wrap_angle
 from map_sim.maps import GENERATORS
@@ -310,7 +310,7 @@ class HighwayBackend:
         ego.solid = False
         # RegulatedRoad predicts every vehicle pair; the ego's default prediction deep-copies the
         # road. Same numbers without the copy (the ego never steers in a prediction).
-        ego.predict_trajectory_constant_speed = functools.partial(predict_straight, ego)
+        ego.predict_trajectory_constant_speed = functools.partial(predict_constant_steering, ego)
         route = build_route(self._env, spec, destination)
         lo, hi = route.centreline.min(0) - ROI_MARGIN_M, route.centreline.max(0) + ROI_MARGIN_M
         road_map = build_road_map(

@@ -181,25 +181,29 @@ def intersection_network(layout: IntersectionLayout) -> RoadNetwork:
     return net
 
 
-def predict_straight(vehicle, times: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
-    """``Vehicle.predict_trajectory_constant_speed`` for a kinematic vehicle under its default
-    zero-steering, zero-acceleration prediction, with the same floating-point steps but no
-    ``deepcopy`` of the vehicle — which copies the whole road and every vehicle on it, once
-    per pair of vehicles per regulation step (most of a junction step's time).
+def predict_constant_steering(vehicle, times: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+    """``Vehicle.predict_trajectory_constant_speed`` for a kinematic vehicle (highway-env's
+    default ``constant_steering`` prediction: zero acceleration, its current steering held),
+    with the same floating-point steps as ``Vehicle.step`` but no ``deepcopy`` of the vehicle —
+    which copies the whole road and every vehicle on it, once per pair of vehicles per
+    regulation step (most of a junction step's time).
 
-    Installed on the ego (``HighwayBackend.reset``); identical results, bit for bit.
+    Installed on the ego (``HighwayBackend.reset``). Positions (m, world frame) and headings
+    (rad) at each of ``times`` (s), identical to highway-env's bit for bit.
     """
-    if vehicle.crashed or vehicle.prediction_type != "zero_steering" or not (
+    if vehicle.crashed or vehicle.impact is not None or vehicle.prediction_type != "constant_steering" or not (
         vehicle.MIN_SPEED <= vehicle.speed <= vehicle.MAX_SPEED
-    ):  # the cases where Vehicle.step would change the speed or steer
+    ):  # the cases where Vehicle.step would change the speed, the steering or the position
         return type(vehicle).predict_trajectory_constant_speed(vehicle, times)
-    velocity = vehicle.speed * np.array([np.cos(vehicle.heading + 0.0), np.sin(vehicle.heading + 0.0)])
-    position = vehicle.position.copy()
-    positions = []
+    beta = np.arctan(1 / 2 * np.tan(float(vehicle.action["steering"])))
+    speed, heading, position = vehicle.speed, vehicle.heading, vehicle.position.copy()
+    positions, headings = [], []
     for dt in np.diff(np.concatenate(([0.0], times))):
-        position += velocity * dt
+        position += speed * np.array([np.cos(heading + beta), np.sin(heading + beta)]) * dt
+        heading += speed * np.sin(beta) / (vehicle.LENGTH / 2) * dt
         positions.append(position.copy())
-    return positions, [vehicle.heading] * len(positions)
+        headings.append(heading)
+    return positions, headings
 
 
 def plan_route(vehicle, destination: str) -> None:

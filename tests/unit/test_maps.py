@@ -7,7 +7,7 @@ from highway_env.road.road import RoadNetwork
 from map_sim.backends.highway_networks import (
     PolylineLane,
     intersection_network,
-    predict_straight,
+    predict_constant_steering,
     roundabout_network,
 )
 from map_sim.maps import KERB_TURN_MIN_RADIUS_M, connector, draw_intersection, draw_roundabout, fillet
@@ -88,16 +88,23 @@ def test_indexed_network_finds_the_same_lane_as_highway_env():
             assert net.get_closest_lane_index(p, h) == RoadNetwork.get_closest_lane_index(net, p, h)
 
 
-def test_straight_prediction_equals_highway_env_bit_for_bit():
+@pytest.mark.parametrize("steering", [0.0, 0.21, -0.6])
+def test_constant_steering_prediction_equals_highway_env_bit_for_bit_without_a_copy(steering, monkeypatch):
+    import copy
+
     from highway_env.road.road import Road
     from highway_env.vehicle.kinematics import Vehicle
 
     road = Road(intersection_network(draw_intersection(1)))
     v = Vehicle(road, np.array([1.7, 40.3]), heading=-1.3, speed=7.9)
+    v.action = {"steering": steering, "acceleration": 1.5}
     road.vehicles.append(v)
     times = np.arange(0.25, 3, 0.25)
-    ours, theirs = predict_straight(v, times), Vehicle.predict_trajectory_constant_speed(v, times)
-    assert all(np.array_equal(a, b) for a, b in zip(ours[0], theirs[0])) and list(ours[1]) == list(theirs[1])
+    theirs = Vehicle.predict_trajectory_constant_speed(v, times)
+    monkeypatch.setattr(copy, "deepcopy", lambda *_: pytest.fail("the fast path deep-copied the vehicle"))
+    ours = predict_constant_steering(v, times)
+    assert all(np.array_equal(a, b) for a, b in zip(ours[0], theirs[0], strict=True))
+    assert list(ours[1]) == list(theirs[1])
 
 
 def test_splits_are_disjoint_in_seeds_and_generated_maps():
