@@ -16,6 +16,7 @@ import numpy as np
 
 INTERSECTION_SALT = 0x1A7E  # generator stream of the intersection family
 ROUNDABOUT_SALT = 0x20B0
+SIGNALISED_SALT = 0x5160
 CONNECTOR_STEP_M = 0.5
 STRAIGHT_TURN_DEG = 30.0  # connectors turning less than this are drawn without a corner point
 # highway-env's bicycle model turns about the box centre, so on a curve of radius R a 5 m car's
@@ -155,7 +156,61 @@ def draw_roundabout(map_id: int) -> RoundaboutLayout:
     )
 
 
-GENERATORS = {"intersection": draw_intersection, "roundabout": draw_roundabout}
+@dataclass(frozen=True)
+class SignalisedJunctionLayout:
+    """A signalised 3- or 4-way junction for SUMO, in SUMO's frame (x east, y north, metres).
+
+    One entry per leg, in counter-clockwise order: ``leg_deg`` direction of the leg from the
+    junction centre; ``lanes_in``/``lanes_out`` driving lanes towards / away from the centre
+    (the rightmost incoming lane turns right, the leftmost left); ``lane_width_m``;
+    ``crosswalk`` whether the leg has a pedestrian crossing (every leg has sidewalks).
+    ``cycle_s``/``yellow_s``/``left_green_s``: the signal plan netconvert builds.
+    """
+
+    map_id: int
+    leg_deg: tuple[float, ...]
+    lanes_in: tuple[int, ...]
+    lanes_out: tuple[int, ...]
+    lane_width_m: tuple[float, ...]
+    crosswalk: tuple[bool, ...]
+    cycle_s: int
+    yellow_s: int
+    left_green_s: int
+    speed_limit_m_s: float = 13.89
+    leg_length_m: float = 120.0
+    sidewalk_width_m: float = 2.0
+
+    @property
+    def legs(self) -> int:
+        return len(self.leg_deg)
+
+
+def draw_signalised_junction(map_id: int) -> SignalisedJunctionLayout:
+    """The signalised junction of ``map_id``: 3 legs (a T) in a quarter of maps, else 4; legs
+    at 90° steps plus a skew of up to ±15°; 1–3 lanes in, 1–2 out, 3.0–3.8 m wide; a crosswalk
+    on each leg with probability 0.8; a 60–100 s cycle."""
+    rng = np.random.default_rng([SIGNALISED_SALT, int(map_id)])
+    legs = 3 if rng.random() < 0.25 else 4
+    base = np.array([-90.0, 0.0, 90.0, 180.0])[:legs]
+    skew = rng.uniform(-15.0, 15.0, size=legs)
+    return SignalisedJunctionLayout(
+        int(map_id),
+        leg_deg=tuple(float(a) for a in np.round(base + skew, 1)),
+        lanes_in=tuple(int(n) for n in rng.integers(1, 4, size=legs)),
+        lanes_out=tuple(int(n) for n in rng.integers(1, 3, size=legs)),
+        lane_width_m=tuple(float(w) for w in np.round(rng.uniform(3.0, 3.8, size=legs), 2)),
+        crosswalk=tuple(bool(c) for c in rng.random(legs) < 0.8),
+        cycle_s=int(rng.integers(60, 101)),
+        yellow_s=int(rng.integers(3, 5)),
+        left_green_s=int(rng.integers(6, 13)),
+    )
+
+
+GENERATORS = {
+    "intersection": draw_intersection,
+    "roundabout": draw_roundabout,
+    "signalised-junction": draw_signalised_junction,
+}
 
 
 def unit(deg: float) -> np.ndarray:
