@@ -78,6 +78,15 @@ def polyline_arclength(points: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
 
 
+def resample_polyline(points: np.ndarray, step: float, min_points: int = 2) -> np.ndarray:
+    """``points`` (N, 2) resampled evenly by arc length, at most ``step`` m apart (and at
+    least ``min_points`` points)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    n = max(min_points, int(np.ceil(s[-1] / step)) + 1)
+    target = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], -1)
+
+
 def project_to_polyline(
     points: np.ndarray, line: np.ndarray, s: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,8 @@ from functools import cached_property
 
 import numpy as np
 
+from map_sim.geometry import resample_polyline
+
 INTERSECTION_SALT = 0x1A7E  # generator stream of the intersection family
 ROUNDABOUT_SALT = 0x20B0
 SIGNALISED_SALT = 0x5160
@@ -163,8 +165,10 @@ class SignalisedJunctionLayout:
     One entry per leg, in counter-clockwise order: ``leg_deg`` direction of the leg from the
     junction centre; ``lanes_in``/``lanes_out`` driving lanes towards / away from the centre
     (the rightmost incoming lane turns right, the leftmost left); ``lane_width_m``;
-    ``crosswalk`` whether the leg has a pedestrian crossing (every leg has sidewalks).
-    ``cycle_s``/``yellow_s``/``left_green_s``: the signal plan netconvert builds.
+    ``crosswalk`` whether the leg has a pedestrian crossing (every leg has sidewalks);
+    ``corner_radius_m`` the kerb radius netconvert rounds the corners with (it sets the right
+    turns' radius and the junction's size). ``cycle_s``/``yellow_s``/``left_green_s``: the
+    signal plan netconvert builds.
     """
 
     map_id: int
@@ -173,6 +177,7 @@ class SignalisedJunctionLayout:
     lanes_out: tuple[int, ...]
     lane_width_m: tuple[float, ...]
     crosswalk: tuple[bool, ...]
+    corner_radius_m: float
     cycle_s: int
     yellow_s: int
     left_green_s: int
@@ -188,7 +193,9 @@ class SignalisedJunctionLayout:
 def draw_signalised_junction(map_id: int) -> SignalisedJunctionLayout:
     """The signalised junction of ``map_id``: 3 legs (a T) in a quarter of maps, else 4; legs
     at 90° steps plus a skew of up to ±15°; 1–3 lanes in, 1–2 out, 3.0–3.8 m wide; a crosswalk
-    on each leg with probability 0.8; a 60–100 s cycle."""
+    on each leg with probability 0.8; corners of 10–16 m radius (a 5 m car turning about its
+    centre needs about 10 m, as ``KERB_TURN_MIN_RADIUS_M`` says for highway-env); a 60–100 s
+    cycle."""
     rng = np.random.default_rng([SIGNALISED_SALT, int(map_id)])
     legs = 3 if rng.random() < 0.25 else 4
     base = np.array([-90.0, 0.0, 90.0, 180.0])[:legs]
@@ -200,6 +207,7 @@ def draw_signalised_junction(map_id: int) -> SignalisedJunctionLayout:
         lanes_out=tuple(int(n) for n in rng.integers(1, 3, size=legs)),
         lane_width_m=tuple(float(w) for w in np.round(rng.uniform(3.0, 3.8, size=legs), 2)),
         crosswalk=tuple(bool(c) for c in rng.random(legs) < 0.8),
+        corner_radius_m=float(np.round(rng.uniform(10.0, 16.0), 1)),
         cycle_s=int(rng.integers(60, 101)),
         yellow_s=int(rng.integers(3, 5)),
         left_green_s=int(rng.integers(6, 13)),
@@ -262,7 +270,4 @@ def connector(p0: np.ndarray, h0: np.ndarray, p3: np.ndarray, h3: np.ndarray) ->
 def _resample(points: np.ndarray) -> np.ndarray:
     """``points`` (N, 2) resampled at ~CONNECTOR_STEP_M by arc length (Bézier parameters
     crowd where the curve bends)."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    n = max(3, int(np.ceil(s[-1] / CONNECTOR_STEP_M)) + 1)
-    target = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], -1)
+    return resample_polyline(points, CONNECTOR_STEP_M, min_points=3)

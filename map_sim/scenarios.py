@@ -239,6 +239,18 @@ ROUNDABOUT_V2 = ScenarioSpec(
     maps="roundabout",
 )
 
+SUMO_INTERSECTION_V1 = ScenarioSpec(
+    name="sumo-intersection",
+    version=1,
+    backend="sumo",
+    env="signalised-junction",
+    description="generated signalised 3-/4-way junctions in SUMO (1-3 lanes, turn lanes, skew, crosswalks); right/straight/left by seed",
+    duration_s=90.0,  # a red wait of up to one 100 s cycle's share, plus the drive
+    route=RouteSpec(destinations=("r", "s", "l")),
+    splits=GENERATED_SPLITS,
+    maps="signalised-junction",
+)
+
 _ID = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")
 
 

@@ -149,13 +149,20 @@ class Route:
 
 @dataclass(frozen=True)
 class WorldState:
-    """A snapshot of the simulation at ``time`` (s) after ``step`` simulator steps."""
+    """A snapshot of the simulation at ``time`` (s) after ``step`` simulator steps.
+
+    ``signals``: (junction lane id, state) for every signal-controlled lane through a
+    junction, the state in SUMO's letters (``r`` red, ``y`` amber, ``g``/``G`` green, ``o``
+    off); empty on backends without signals. ``ego_entered_red``: the ego's front crossed its
+    stop line on red during the step that led here.
+    """
 
     time: float
     step: int
     ego: EgoState
     agents: Agents
     ego_entered_red: bool = False
+    signals: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from map_sim.registry import UnknownNameError, load_entry_point
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import Control, ScenarioContext, WorldState
 
@@ -23,10 +24,14 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
-def make_backend(spec: ScenarioSpec) -> Backend:
-    """The backend named by ``spec.backend``, imported on demand."""
-    if spec.backend == "highway":
-        from map_sim.backends.highway import HighwayBackend
+GROUP = "map_sim.backends"
 
-        return HighwayBackend()
-    raise ValueError(f"scenario {spec.id}: unknown backend {spec.backend!r}; valid: highway")
+
+def make_backend(spec: ScenarioSpec) -> Backend:
+    """The backend registered (entry point group ``map_sim.backends``) under ``spec.backend``,
+    imported on demand: a simulator is imported only by scenarios that use it."""
+    try:
+        factory = load_entry_point(GROUP, spec.backend)
+    except UnknownNameError as error:
+        raise ValueError(f"scenario {spec.id}: {error}") from None
+    return factory()

@@ -46,7 +46,7 @@ def _attrs(values: dict[str, object]) -> str:
 def plain_xml(layout: SignalisedJunctionLayout) -> dict[str, str]:
     """netconvert's inputs for ``layout``: file name -> text (deterministic: a layout always
     gives the same bytes)."""
-    nodes = ['<node id="C" x="0.00" y="0.00" type="traffic_light"/>']
+    nodes = [f'<node id="C" x="0.00" y="0.00" type="traffic_light" radius="{layout.corner_radius_m:.1f}"/>']
     edges, crossings = [], []
     for i, deg in enumerate(layout.leg_deg):
         x, y = unit(deg) * layout.leg_length_m

@@ -27,6 +27,7 @@ from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan, Route, Scenari
 
 
 HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
+STOP_LIGHTS = "rRyYu"  # signal states the expert stops for (amber only where it comfortably can)
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,9 @@ class ExpertConfig:
     """accels: candidate accelerations m/s²; lateral_accel_max and brake_comfort (m/s²) shape
     the speed cap; check_horizon_s the conflict horizon; margins in m (front grows with speed);
     stop_gap_m: where to stop before a conflict zone; zone_tolerance_m: how far the front may
-    reach into a zone (which starts CONFLICT_DISTANCE_M before the crossing lane) and still stop."""
+    reach into a zone (which starts CONFLICT_DISTANCE_M before the crossing lane) and still stop;
+    signal_gap_m: where the front stops before a stop line for a signal (the tracker overshoots
+    a stop by ~1.4 m; the line itself must not be crossed)."""
 
     accels: tuple[float, ...] = (2.0, 1.0, 0.0, -1.0, -2.0, -3.5, -5.0, -8.0)
     lateral_accel_max: float = 2.5
@@ -43,11 +46,22 @@ class ExpertConfig:
     check_horizon_s: float = 5.0
     stop_gap_m: float = 1.0
     zone_tolerance_m: float = 2.0
+    signal_gap_m: float = 2.0
     step_s: float = 0.1
     front_margin_m: float = 1.5
     front_margin_s: float = 0.8
     side_margin_m: float = 0.4
     agent_margin_m: float = 0.5
+
+
+def lane_starts(road_map, route: Route) -> dict[str, float]:
+    """Route arc length (m) at which each of the route's lanes after the first begins."""
+    lanes = {lane.id: lane for lane in road_map.lanes}
+    ids = [i for i in route.lane_ids[1:] if i in lanes]
+    if not ids:
+        return {}
+    starts = np.array([lanes[i].centreline[0] for i in ids])
+    return dict(zip(ids, project_to_polyline(starts, route.centreline, route.s)[0].tolist()))
 
 
 def speed_cap(route: Route, speed_limit: float, lateral_accel_max: float, brake: float) -> np.ndarray:
@@ -77,6 +91,7 @@ class ExpertPolicy:
 
     def reset(self, seed: int) -> None:
         self._route_for: tuple[str, int] | None = None
+        self._signal_decisions: dict[str, str] = {}  # route lane -> "stop" | "go" this phase
         self._graph_for = ""
         self._graph: LaneGraph | None = None
 
@@ -90,6 +105,7 @@ class ExpertPolicy:
             cfg = self.config
             self._cap = speed_cap(ctx.route, limit, cfg.lateral_accel_max, cfg.brake_comfort)
             self._zones = conflict_zones(ctx.road_map, ctx.route)
+            self._lane_starts = lane_starts(ctx.road_map, ctx.route)
             self._route_for = key
         return self._cap, self._zones
 
@@ -112,6 +128,9 @@ class ExpertPolicy:
             accels.append(cfg.accels[1])
             envelopes.append(max(s0, ahead[0][0] - half - cfg.stop_gap_m))
         accels_arr, stop_at = np.array(accels), np.array(envelopes)
+        light = self._signal_stop(world, s0 + half, ego.speed)
+        if light is not None:  # every candidate stops short of the line
+            stop_at = np.minimum(stop_at, max(s0, light - half - cfg.signal_gap_m))
         n_steps = int(round(PLAN_STEPS * PLAN_DT / cfg.step_s))
         s = np.zeros((len(accels_arr), n_steps + 1))
         v = np.full(len(accels_arr), ego.speed)
@@ -154,6 +173,31 @@ class ExpertPolicy:
                 "first_conflict_s": float(first_conflict[best]),
             },
         )
+
+    def _signal_stop(self, world, front_s: float, speed: float) -> float | None:
+        """Route arc length (m) of the stop line the ego must stop at for a signal, or None.
+
+        Decided once per red or amber phase of a route lane, then kept (a decision revised
+        every replan flips between braking and going and ends in the junction on red): stop
+        for red where braking at ``brake_max`` ends at most ``zone_tolerance_m`` past the line,
+        for amber where ``brake_comfort`` does; otherwise go on and clear the junction."""
+        cfg = self.config
+        for lane, light in world.signals:
+            line = self._lane_starts.get(lane)
+            if line is None:
+                continue
+            if light not in STOP_LIGHTS:  # green (or off): any earlier decision lapses
+                self._signal_decisions.pop(lane, None)
+                continue
+            decision = self._signal_decisions.get(lane)
+            if decision is None or (decision == "go" and light in "rRu" and front_s < line):
+                room = line - front_s + cfg.zone_tolerance_m
+                brake = cfg.brake_comfort if light in "yY" else cfg.brake_max
+                decision = "stop" if room >= 0 and speed**2 / (2 * brake) <= room else "go"
+                self._signal_decisions[lane] = decision
+            if decision == "stop":
+                return line
+        return None
 
     def _first_conflict(self, s: np.ndarray, route: Route, world, road_map) -> np.ndarray:
         """(C,) time (s) of the first predicted overlap of each candidate; inf if none."""

@@ -1,0 +1,35 @@
+"""Stable agent slots shared by the backends: ``Agents`` arrays keep an agent in one slot."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Hashable, Sequence
+
+import numpy as np
+
+
+class AgentSlots:
+    """Ids and slots for one episode's agents, keyed by whatever the simulator names them by.
+
+    An agent's id (int) is given in order of first sight and kept for the episode, even if it
+    drops out of view and comes back; its slot is kept while it is in view, and the lowest
+    free slot goes to a newcomer.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._ids: dict[Hashable, int] = {}
+        self._slots: dict[int, int] = {}  # agent id -> slot, for agents in view
+        self._counter = itertools.count()
+
+    def place(self, keys: Sequence[Hashable]) -> tuple[np.ndarray, np.ndarray]:
+        """(ids, slots), each (N,) int, for the agents ``keys`` in view now (N ≤ capacity)."""
+        if len(keys) > self.capacity:
+            raise ValueError(f"{len(keys)} agents for {self.capacity} slots")
+        uid = [self._ids[k] if k in self._ids else self._ids.setdefault(k, next(self._counter)) for k in keys]
+        live = set(uid)
+        for gone in [u for u in self._slots if u not in live]:
+            del self._slots[gone]
+        free = iter(sorted(set(range(self.capacity)) - set(self._slots.values())))
+        slots = [self._slots.setdefault(u, next(free)) if u not in self._slots else self._slots[u] for u in uid]
+        return np.array(uid, dtype=np.int64), np.array(slots, dtype=int)

@@ -1,0 +1,359 @@
+"""SUMO adapter through libsumo: the only module that imports libsumo.
+
+Each episode builds (or reuses) the network of its map id (``sumo_networks.py``), starts SUMO
+in this process, lets seeded traffic warm up, and inserts the ego on its route. From then on
+the ego is ours: every step its kinematic bicycle state (the same equations as highway-env's
+``Vehicle.step``, so the tracker behaves alike on both backends) is integrated from the
+tracker's control and placed into SUMO with ``moveToXY``, where SUMO's own vehicles see it
+and react to it through their car-following. SUMO never decides a collision for us: it is
+told to only warn (``--collision.action warn``), and never to teleport.
+
+Frames: SUMO's x east, y north is our world frame as it is. SUMO reports a vehicle's front
+bumper (``getPosition``) and its angle in degrees clockwise from north; our states hold the box
+centre and the heading counter-clockwise from +x: ``heading = radians(90 - angle)``.
+
+libsumo runs one simulation per process (a second ``start`` silently replaces the first), so
+one backend at a time may hold it; the executors run SUMO episodes in worker processes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from map_sim.backends.slots import AgentSlots
+from map_sim.backends.sumo_networks import build_network
+from map_sim.geometry import polyline_arclength, project_to_polyline, resample_polyline
+from map_sim.maps import GENERATORS, SignalisedJunctionLayout
+from map_sim.scenarios import ScenarioSpec
+from map_sim.types import (
+    COMMAND_FORWARD,
+    COMMAND_LEFT,
+    COMMAND_RIGHT,
+    Agents,
+    Control,
+    EgoState,
+    Lane,
+    RoadMap,
+    Route,
+    ScenarioContext,
+    WorldState,
+)
+
+AGENT_CAPACITY = 64
+SAMPLE_STEP_M = 1.0  # lane centrelines are resampled this finely (SUMO's shapes are sparse)
+EGO_ID = "ego"
+EGO_LENGTH_M, EGO_WIDTH_M = 5.0, 2.0
+EGO_START_M = 70.0  # the ego starts this far before its stop line
+EGO_SPEED_M_S = 8.0
+EGO_CLEARANCE_M = 15.0  # traffic this close to the ego's start is removed when it appears
+ROUTE_END_M = 40.0  # the route ends this far into the exit leg
+WARM_UP_S = 20.0  # traffic runs this long before the ego is inserted
+DEMAND_VEH_S = (0.06, 0.16)  # per approach, drawn per episode
+MIN_SPEED, MAX_SPEED = -40.0, 40.0  # highway-env's Vehicle speed clip, the same tracker
+TURNS = {"r": COMMAND_RIGHT, "s": COMMAND_FORWARD, "l": COMMAND_LEFT}
+
+_holder: SumoBackend | None = None  # the backend whose simulation libsumo runs now
+
+
+@lru_cache(maxsize=1)
+def _libsumo():
+    """libsumo, imported with stdout sent to stderr: its import prints a pyarrow-version
+    warning there otherwise, and stdout carries machine-readable output."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            import libsumo
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+    return libsumo
+
+
+# (approach lane, junction lanes in order, exit lane, SUMO direction r / s / l)
+Turn = tuple[str, tuple[str, ...], str, str]
+
+
+@dataclass(frozen=True)
+class SumoNetwork:
+    """A built network as the backend uses it: the road map and, per (approach, exit) leg
+    pair, the lanes of the connection through the junction with the SUMO edge ids."""
+
+    path: Path
+    road_map: RoadMap
+    turns: dict[tuple[int, int], Turn]
+
+
+@lru_cache(maxsize=16)
+def load_network(layout: SignalisedJunctionLayout) -> SumoNetwork:
+    """The network of ``layout``, built on first use, read with sumolib into our road map."""
+    import sumolib
+
+    path = build_network(layout)
+    net = sumolib.net.readNet(str(path), withInternal=True, withPedestrianConnections=True)
+    lanes, crosswalks, dividers = [], [], []
+    turns: dict[tuple[int, int], Turn] = {}
+    for edge in net.getEdges(withInternal=True):
+        if edge.getFunction() == "crossing":
+            crosswalks += [_lane_polygon(lane) for lane in edge.getLanes()]
+            continue
+        driving = [lane for lane in edge.getLanes() if lane.allows("passenger")]
+        for lane in driving:
+            successors = []
+            for conn in lane.getOutgoing():
+                successors.append(conn.getViaLaneID() or conn.getToLane().getID())
+            if edge.getFunction() == "internal":  # an internal lane continues into its exit lane
+                successors = [c.getToLane().getID() for c in lane.getOutgoing()]
+            centre = resample_polyline(np.array(lane.getShape(), float), SAMPLE_STEP_M)
+            lanes.append(Lane(lane.getID(), centre, float(lane.getWidth()), float(lane.getSpeed()), _lane_polygon(lane), tuple(successors)))
+        if edge.getFunction() != "internal":
+            # painted lines between neighbouring driving lanes of one edge
+            for a, b in zip(driving[:-1], driving[1:]):
+                dividers.append(shapely.LineString(_offset(np.array(a.getShape(), float), a.getWidth() / 2)))
+            for lane in driving if edge.getID().startswith("in") else ():
+                for conn in lane.getOutgoing():
+                    i, j = int(edge.getID()[2:]), int(conn.getTo().getID()[3:])
+                    turns.setdefault((i, j), (lane.getID(), _via_lanes(net, conn), conn.getToLane().getID(), conn.getDirection()))
+    junction = shapely.Polygon(net.getNode("C").getShape())
+    drivable = shapely.union_all([lane.polygon for lane in lanes] + [junction])
+    boundary = drivable.boundary
+    divider_lines = shapely.union_all(dividers).difference(boundary.buffer(0.3)) if dividers else shapely.MultiLineString()
+    digest = hashlib.sha1(path.parent.name.encode()).hexdigest()[:12]
+    road_map = RoadMap(f"sumo:{digest}", tuple(lanes), drivable, divider_lines, boundary, tuple(crosswalks))
+    return SumoNetwork(path, road_map, turns)
+
+
+def _via_lanes(net, conn) -> tuple[str, ...]:
+    """The internal lanes a connection drives through (a left turn may wait half-way, on a
+    second internal lane)."""
+    vias = [conn.getViaLaneID()]
+    while True:
+        onward = [c for c in net.getLane(vias[-1]).getOutgoing() if c.getToLane().getID().startswith(":")]
+        if not onward:
+            return tuple(vias)
+        vias.append(onward[0].getToLane().getID())
+
+
+def _lane_polygon(lane) -> shapely.Polygon:
+    return shapely.LineString(lane.getShape()).buffer(lane.getWidth() / 2, cap_style="flat")
+
+
+def _offset(line: np.ndarray, d: float) -> np.ndarray:
+    """``line`` (N, 2) shifted ``d`` m to its left (SUMO lanes are numbered right to left)."""
+    tangent = np.gradient(line, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    return line + d * np.stack([-tangent[:, 1], tangent[:, 0]], -1)
+
+
+def draw_turn(layout: SignalisedJunctionLayout, network: SumoNetwork, spec: ScenarioSpec, seed: int) -> tuple[int, int]:
+    """(approach leg, exit leg) of episode ``seed``: from leg 0, a turn drawn among
+    ``spec.route.destinations`` (``r``/``s``/``l``) that this junction has."""
+    rng = np.random.default_rng([int(seed), 0x5E90])
+    options = [(0, j) for (i, j), turn in network.turns.items() if i == 0 and turn[3] in spec.route.destinations]
+    if not options:
+        raise RuntimeError(f"scenario {spec.id}: map {layout.map_id} has no turn in {spec.route.destinations} from leg 0")
+    return sorted(options)[int(rng.integers(len(options)))]
+
+
+def _route(network: SumoNetwork, turn: Turn) -> Route:
+    """The ego's route: the approach lane from EGO_START_M before the stop line, the
+    junction lane, and the exit lane up to ROUTE_END_M."""
+    lanes = {lane.id: lane for lane in network.road_map.lanes}
+    approach, vias, exit_, direction = turn
+    a = lanes[approach].centreline
+    sa = polyline_arclength(a)
+    keep = sa >= sa[-1] - EGO_START_M
+    start = np.interp(sa[-1] - EGO_START_M, sa, a[:, 0]), np.interp(sa[-1] - EGO_START_M, sa, a[:, 1])
+    pieces = [np.vstack([start, a[keep]])] + [lanes[v].centreline for v in vias]
+    e = lanes[exit_].centreline
+    se = polyline_arclength(e)
+    end = np.array([np.interp(ROUTE_END_M, se, e[:, 0]), np.interp(ROUTE_END_M, se, e[:, 1])])
+    pieces.append(np.vstack([e[1:][se[1:] < ROUTE_END_M], end]))
+    centreline = np.concatenate(pieces)
+    step = np.linalg.norm(np.diff(centreline, axis=0), axis=1) > 1e-6
+    centreline = centreline[np.concatenate([[True], step])]
+    return Route((approach, *vias, exit_), centreline, polyline_arclength(centreline), TURNS[direction])
+
+
+class SumoBackend:
+    """Backend over generated signalised junctions in SUMO (see module docstring)."""
+
+    def __init__(self) -> None:
+        self._running = False
+        self._slots = AgentSlots(AGENT_CAPACITY)
+        self._ego = EgoState(0.0, 0.0, 0.0, 0.0, EGO_LENGTH_M, EGO_WIDTH_M)
+        self._steering = 0.0
+        self._dt, self._time, self._step = 0.1, 0.0, 0
+        self._stop_s = 0.0
+        self._route: Route | None = None
+        self._signal_link = -1
+        self._signal_lanes: tuple[str, ...] = ()
+        self._driving: set[str] = set()
+        self._entered_red = False
+
+    def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
+        global _holder
+        if _holder is not None and _holder is not self:
+            raise RuntimeError(
+                "libsumo runs one simulation per process and another SumoBackend holds it: "
+                "close() that one first, or run SUMO episodes in worker processes (--executor process)"
+            )
+        if spec.maps is None:
+            raise ValueError(f"scenario {spec.id}: the SUMO backend needs a generated map family")
+        self.close()
+        ts = _libsumo()
+        layout = GENERATORS[spec.maps](spec.map_id(seed))
+        network = load_network(layout)
+        leg_in, leg_out = draw_turn(layout, network, spec, seed)
+        turn = network.turns[(leg_in, leg_out)]
+        self._dt = 1.0 / sim_hz
+        ts.start([
+            "sumo", "-n", str(network.path), "--step-length", f"{self._dt}", "--seed", str(int(seed) % (2**31)),
+            "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+            "--collision.action", "warn", "--collision.check-junctions", "true", "--time-to-teleport", "-1",
+        ])
+        _holder, self._running = self, True
+        self._spawn_traffic(ts, layout, spec, seed)
+        for _ in range(int(round(WARM_UP_S / self._dt))):
+            ts.simulationStep()
+        route = _route(network, turn)
+        self._driving = {lane.id for lane in network.road_map.lanes}
+        self._insert_ego(ts, route, turn)
+        self._route = route
+        self._stop_s = EGO_START_M  # the route starts this far before the approach lane's end
+        self._signal_lanes = self._signal_lanes_of(ts)
+        self._signal_link = self._signal_lanes.index(turn[1][0])
+        self._entered_red = False
+        self._slots = AgentSlots(AGENT_CAPACITY)
+        self._time, self._step = 0.0, 0
+        context = ScenarioContext(spec.id, int(seed), network.road_map, route, self._dt, spec.duration_s)
+        return context, self._snapshot(ts)
+
+    def _spawn_traffic(self, ts, layout: SignalisedJunctionLayout, spec: ScenarioSpec, seed: int) -> None:
+        """Seeded demand: per approach a Poisson stream over warm-up and episode, each car
+        to a uniformly drawn other leg."""
+        rng = np.random.default_rng([int(seed), 0x7AFF])
+        horizon = WARM_UP_S + spec.duration_s
+        for i in range(layout.legs):
+            rate = rng.uniform(*DEMAND_VEH_S)
+            t = rng.exponential(1 / rate)
+            k = 0
+            while t < horizon:
+                j = int(rng.choice([j for j in range(layout.legs) if j != i]))
+                route_id = f"r{i}_{j}"
+                if route_id not in ts.route.getIDList():
+                    ts.route.add(route_id, [f"in{i}", f"out{j}"])
+                ts.vehicle.add(f"v{i}.{k}", route_id, depart=f"{t:.1f}", departLane="best", departSpeed="max")
+                t += rng.exponential(1 / rate)
+                k += 1
+
+    def _insert_ego(self, ts, route: Route, turn: Turn) -> None:
+        approach, _, exit_, _ = turn
+        ts.route.add("r_ego", [approach.rsplit("_", 1)[0], exit_.rsplit("_", 1)[0]])
+        ts.vehicletype.copy("DEFAULT_VEHTYPE", "ego_type")
+        ts.vehicletype.setLength("ego_type", EGO_LENGTH_M)
+        ts.vehicletype.setWidth("ego_type", EGO_WIDTH_M)
+        ts.vehicle.add(EGO_ID, "r_ego", typeID="ego_type", depart="now", departLane=approach.rsplit("_", 1)[1], departSpeed=f"{EGO_SPEED_M_S}")
+        ts.vehicle.setSpeedMode(EGO_ID, 0)
+        ts.vehicle.setLaneChangeMode(EGO_ID, 0)
+        # Traffic standing where the ego appears would be a collision at t = 0 that nobody
+        # caused: cars on the approach within EGO_CLEARANCE_M of the start are taken out.
+        for v in ts.vehicle.getIDList():
+            if v != EGO_ID and np.hypot(*(np.array(ts.vehicle.getPosition(v)) - route.centreline[0])) < EGO_CLEARANCE_M:
+                ts.vehicle.remove(v)
+        d = route.centreline[1] - route.centreline[0]
+        self._ego = EgoState(float(route.centreline[0, 0]), float(route.centreline[0, 1]), float(np.arctan2(d[1], d[0])), EGO_SPEED_M_S, EGO_LENGTH_M, EGO_WIDTH_M)
+        self._steering = 0.0
+        self._place_ego(ts)
+        ts.simulationStep()
+
+    def _place_ego(self, ts) -> None:
+        e = self._ego
+        front = e.xy + e.length / 2 * np.array([np.cos(e.heading), np.sin(e.heading)])
+        ts.vehicle.moveToXY(EGO_ID, "", -1, float(front[0]), float(front[1]), angle=float(90.0 - np.degrees(e.heading)), keepRoute=2)
+        ts.vehicle.setSpeed(EGO_ID, max(e.speed, 0.0))
+
+    def _signal_lanes_of(self, ts) -> tuple[str, ...]:
+        """The junction lane of each index of the signal's state string (crossings included)."""
+        return tuple(links[0][2] if links else "" for links in ts.trafficlight.getControlledLinks("C"))
+
+    def step(self, control: Control) -> WorldState:
+        if not self._running:
+            raise RuntimeError("step() before reset()")
+        ts = _libsumo()
+        e, dt = self._ego, self._dt
+        # highway-env's Vehicle.step: kinematic bicycle about the box centre.
+        steering = float(control.steering)
+        beta = np.arctan(0.5 * np.tan(steering))
+        speed = e.speed
+        acceleration = float(control.acceleration)
+        if speed > MAX_SPEED:
+            acceleration = min(acceleration, MAX_SPEED - speed)
+        elif speed < MIN_SPEED:
+            acceleration = max(acceleration, MIN_SPEED - speed)
+        x = e.x + speed * np.cos(e.heading + beta) * dt
+        y = e.y + speed * np.sin(e.heading + beta) * dt
+        heading = e.heading + speed * np.sin(beta) / (e.length / 2) * dt
+        before = self._front_s()
+        self._ego = EgoState(float(x), float(y), float(heading), float(speed + acceleration * dt), e.length, e.width)
+        self._place_ego(ts)
+        ts.simulationStep()
+        self._step += 1
+        self._time = self._step * dt
+        if before <= self._stop_s < self._front_s():
+            state = ts.trafficlight.getRedYellowGreenState("C")[self._signal_link]
+            self._entered_red = state in "rR"
+        else:
+            self._entered_red = False
+        return self._snapshot(ts)
+
+    def _front_s(self) -> float:
+        """Arc length (m) of the ego's front bumper along its route."""
+        e, route = self._ego, self._route
+        s = project_to_polyline(e.xy[None], route.centreline, route.s)[0][0]
+        return float(s) + e.length / 2
+
+    def _snapshot(self, ts) -> WorldState:
+        ids = [v for v in ts.vehicle.getIDList() if v != EGO_ID]
+        states = []
+        for v in ids:
+            fx, fy = ts.vehicle.getPosition(v)
+            heading = np.radians(90.0 - ts.vehicle.getAngle(v))
+            length = ts.vehicle.getLength(v)
+            centre = np.array([fx, fy]) - length / 2 * np.array([np.cos(heading), np.sin(heading)])
+            states.append((v, centre, heading, ts.vehicle.getSpeed(v), length, ts.vehicle.getWidth(v)))
+        if len(states) > AGENT_CAPACITY:
+            states.sort(key=lambda s: float(np.hypot(*(s[1] - self._ego.xy))))
+            states = states[:AGENT_CAPACITY]
+        agents = Agents.empty(AGENT_CAPACITY)
+        uid, slots = self._slots.place([s[0] for s in states])
+        if states:
+            agents.ids[slots] = uid
+            agents.xy[slots] = [s[1] for s in states]
+            agents.heading[slots] = [s[2] for s in states]
+            agents.speed[slots] = [s[3] for s in states]
+            agents.length[slots] = [s[4] for s in states]
+            agents.width[slots] = [s[5] for s in states]
+            agents.valid[slots] = True
+        state = ts.trafficlight.getRedYellowGreenState("C")
+        signals = tuple((lane, light) for lane, light in zip(self._signal_lanes, state) if lane.startswith(":C_") and lane in self._driving)
+        return WorldState(self._time, self._step, self._ego, agents, ego_entered_red=self._entered_red, signals=signals)
+
+    def close(self) -> None:
+        global _holder
+        if self._running:
+            _libsumo().close()
+            self._running = False
+        if _holder is self:
+            _holder = None

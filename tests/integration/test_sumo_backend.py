@@ -1,0 +1,102 @@
+"""The SUMO backend with real SUMO: scenes, determinism, one simulation per process, signals."""
+
+import numpy as np
+import pytest
+import shapely
+
+from map_sim.backends.sumo import SumoBackend, load_network
+from map_sim.geometry import project_to_polyline
+from map_sim.maps import draw_signalised_junction
+from map_sim.rollout import ClosedLoop, RunConfig, run_episode
+from map_sim.scenarios import get_scenario
+from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
+
+SPEC = get_scenario("sumo-intersection-v1")
+DEV = 100000  # dev seeds: 100000 right, 100003 left, 100004 straight (drawn by seed)
+
+
+@pytest.fixture
+def backend():
+    b = SumoBackend()
+    yield b
+    b.close()
+
+
+def test_a_scene_has_the_layouts_junction_a_route_through_it_and_traffic(backend):
+    ctx, world = backend.reset(SPEC, DEV, 10)
+    layout = draw_signalised_junction(SPEC.map_id(DEV))
+    road_map = ctx.road_map
+    assert len(road_map.crosswalks) == sum(layout.crosswalk)
+    assert road_map.map_id == load_network(layout).road_map.map_id
+    route_line = shapely.LineString(ctx.route.centreline)
+    assert road_map.drivable.buffer(0.05).contains(route_line)  # the route is drivable end to end
+    lanes = {lane.id: lane for lane in road_map.lanes}
+    assert all(i in lanes for i in ctx.route.lane_ids) and ctx.route.lane_ids[1].startswith(":C_")
+    assert ctx.route.command == COMMAND_RIGHT
+    assert world.ego.speed == 8.0 and np.hypot(*(world.ego.xy - ctx.route.centreline[0])) < 1e-6
+    assert world.agents.valid.sum() > 3  # the warm-up left traffic on the roads
+    assert {light for _, light in world.signals} <= set("rRyYgGou") and world.signals
+
+
+def test_the_same_seed_gives_the_same_episode(backend):
+    def run(seed):
+        _, first = backend.reset(SPEC, seed, 10)
+        worlds = [first] + [backend.step(Control(0.5, 0.0)) for _ in range(30)]
+        return np.array([[w.ego.x, w.ego.y] for w in worlds]), [w.agents.xy[w.agents.valid] for w in worlds]
+
+    ego_a, agents_a = run(DEV + 1)
+    ego_b, agents_b = run(DEV + 1)
+    assert np.array_equal(ego_a, ego_b)
+    assert all(np.array_equal(a, b) for a, b in zip(agents_a, agents_b))
+    _, agents_c = run(DEV + 2)
+    assert not all(len(a) == len(c) and np.array_equal(a, c) for a, c in zip(agents_a, agents_c))
+
+
+def test_a_second_simulation_in_the_process_is_refused(backend):
+    backend.reset(SPEC, DEV, 10)
+    other = SumoBackend()
+    with pytest.raises(RuntimeError, match="one simulation per process"):
+        other.reset(SPEC, DEV, 10)
+    backend.close()
+    other.reset(SPEC, DEV, 10)  # free again once the first is closed
+    other.close()
+
+
+def test_the_red_light_flag_is_the_signal_where_the_front_crosses_the_stop_line(backend):
+    # Driven at constant speed, the ego crosses its stop line on whatever the signal shows;
+    # the flag must be set exactly on the crossing step, and exactly when that was red.
+    seen = set()
+    for seed in range(DEV, DEV + 12):
+        ctx, previous = backend.reset(SPEC, seed, 10)
+        junction_lane = ctx.route.lane_ids[1]
+        start = next(lane for lane in ctx.road_map.lanes if lane.id == junction_lane).centreline[0]
+        stop_s = float(project_to_polyline(start[None], ctx.route.centreline, ctx.route.s)[0][0])
+        for _ in range(150):
+            world = backend.step(Control(0.0, 0.0))
+            crossed = _front_s(ctx, previous) <= stop_s < _front_s(ctx, world)
+            assert world.ego_entered_red == (crossed and dict(world.signals)[junction_lane] in "rR")
+            if crossed:
+                seen.add(world.ego_entered_red)
+                break
+            previous = world
+    assert seen == {True, False}  # both cases happened
+
+
+def _front_s(ctx, world) -> float:
+    """Route arc length (m) of the ego's front bumper."""
+    s = project_to_polyline(world.ego.xy[None], ctx.route.centreline, ctx.route.s)[0][0]
+    return float(s) + world.ego.length / 2
+
+
+@pytest.mark.parametrize("seed, command", [(DEV, COMMAND_RIGHT), (DEV + 3, COMMAND_LEFT), (DEV + 4, COMMAND_FORWARD)])
+def test_the_expert_drives_right_left_and_straight_without_running_a_red(seed, command):
+    from policies.baselines.expert import ExpertPolicy
+
+    loop = ClosedLoop(SPEC, RunConfig())
+    try:
+        log = run_episode(SPEC, ExpertPolicy(), seed, loop=loop)
+    finally:
+        loop.backend.close()
+    assert loop.context.route.command == command
+    assert log.termination == "route_end"
+    assert not any(frame.world.ego_entered_red for frame in log.frames)
