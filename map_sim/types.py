@@ -18,6 +18,8 @@ import shapely
 from map_sim.geometry import box_corners, to_local
 
 COMMAND_RIGHT, COMMAND_LEFT, COMMAND_FORWARD = 0, 1, 2
+AGENT_VEHICLE, AGENT_PEDESTRIAN = 0, 1  # Agents.kind
+AGENT_KINDS = {AGENT_VEHICLE: "vehicle", AGENT_PEDESTRIAN: "pedestrian"}
 COMMAND_NAMES = {COMMAND_RIGHT: "right", COMMAND_LEFT: "left", COMMAND_FORWARD: "forward"}
 
 
@@ -42,7 +44,8 @@ class Agents:
     """Other road users as fixed-capacity arrays; slot ``k`` holds the same agent while it lives.
 
     ids (A,) int64 (-1 in empty slots), xy (A, 2) m world, heading (A,) rad, speed (A,) m/s
-    along the heading, length/width (A,) m, valid (A,) bool.
+    along the heading, length/width (A,) m, valid (A,) bool, kind (A,) int8 (AGENT_VEHICLE or
+    AGENT_PEDESTRIAN).
     """
 
     ids: np.ndarray
@@ -52,6 +55,7 @@ class Agents:
     length: np.ndarray
     width: np.ndarray
     valid: np.ndarray
+    kind: np.ndarray
 
     @classmethod
     def empty(cls, capacity: int) -> Agents:
@@ -63,6 +67,7 @@ class Agents:
             length=np.zeros(capacity),
             width=np.zeros(capacity),
             valid=np.zeros(capacity, dtype=bool),
+            kind=np.zeros(capacity, dtype=np.int8),
         )
 
     @property

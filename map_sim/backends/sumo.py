@@ -35,6 +35,8 @@ from map_sim.geometry import polyline_arclength, project_to_polyline, resample_p
 from map_sim.maps import GENERATORS, SignalisedJunctionLayout
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import (
+    AGENT_PEDESTRIAN,
+    AGENT_VEHICLE,
     COMMAND_FORWARD,
     COMMAND_LEFT,
     COMMAND_RIGHT,
@@ -58,6 +60,9 @@ EGO_CLEARANCE_M = 15.0  # traffic this close to the ego's start is removed when 
 ROUTE_END_M = 40.0  # the route ends this far into the exit leg
 WARM_UP_S = 20.0  # traffic runs this long before the ego is inserted
 DEMAND_VEH_S = (0.06, 0.16)  # per approach, drawn per episode
+DEMAND_PED_S = (0.02, 0.06)  # per crosswalk, drawn per episode
+PED_START_M = (5.0, 30.0)  # pedestrians appear this far from the junction along a sidewalk
+PEDESTRIAN_BOX_M = 0.5  # a pedestrian's box (m, square): SUMO's 0.215 × 0.478 m is a torso
 MIN_SPEED, MAX_SPEED = -40.0, 40.0  # highway-env's Vehicle speed clip, the same tracker
 TURNS = {"r": COMMAND_RIGHT, "s": COMMAND_FORWARD, "l": COMMAND_LEFT}
 
@@ -225,6 +230,7 @@ class SumoBackend:
         ])
         _holder, self._running = self, True
         self._spawn_traffic(ts, layout, spec, seed)
+        self._spawn_pedestrians(ts, layout, spec, seed)
         for _ in range(int(round(WARM_UP_S / self._dt))):
             ts.simulationStep()
         route = _route(network, turn)
@@ -255,6 +261,28 @@ class SumoBackend:
                 if route_id not in ts.route.getIDList():
                     ts.route.add(route_id, [f"in{i}", f"out{j}"])
                 ts.vehicle.add(f"v{i}.{k}", route_id, depart=f"{t:.1f}", departLane="best", departSpeed="max")
+                t += rng.exponential(1 / rate)
+                k += 1
+
+    def _spawn_pedestrians(self, ts, layout: SignalisedJunctionLayout, spec: ScenarioSpec, seed: int) -> None:
+        """Seeded pedestrians: per leg with a crosswalk a Poisson stream, each appearing on
+        the sidewalk of one side of the leg and walking across to the other (SUMO routes them
+        over the crossing and they wait for its signal)."""
+        rng = np.random.default_rng([int(seed), 0x9ED5])
+        horizon = WARM_UP_S + spec.duration_s
+        for i in range(layout.legs):
+            if not layout.crosswalk[i]:
+                continue
+            rate = rng.uniform(*DEMAND_PED_S)
+            t, k = rng.exponential(1 / rate), 0
+            while t < horizon:
+                near = rng.uniform(*PED_START_M)
+                sides = (f"in{i}", f"out{i}") if rng.random() < 0.5 else (f"out{i}", f"in{i}")
+                # along-edge position: in-edges run towards the junction, out-edges away from it
+                at = {f"in{i}": ts.lane.getLength(f"in{i}_0") - near, f"out{i}": near}
+                pid = f"p{i}.{k}"
+                ts.person.add(pid, sides[0], pos=at[sides[0]], depart=round(t, 1))
+                ts.person.appendWalkingStage(pid, list(sides), arrivalPos=at[sides[1]])
                 t += rng.exponential(1 / rate)
                 k += 1
 
@@ -325,14 +353,19 @@ class SumoBackend:
         return float(s) + e.length / 2
 
     def _snapshot(self, ts) -> WorldState:
-        ids = [v for v in ts.vehicle.getIDList() if v != EGO_ID]
-        states = []
-        for v in ids:
-            fx, fy = ts.vehicle.getPosition(v)
+        states = []  # (key, centre (2,), heading, speed, length, width, kind)
+        for v in ts.vehicle.getIDList():
+            if v == EGO_ID:
+                continue
             heading = np.radians(90.0 - ts.vehicle.getAngle(v))
             length = ts.vehicle.getLength(v)
-            centre = np.array([fx, fy]) - length / 2 * np.array([np.cos(heading), np.sin(heading)])
-            states.append((v, centre, heading, ts.vehicle.getSpeed(v), length, ts.vehicle.getWidth(v)))
+            front = np.array(ts.vehicle.getPosition(v))
+            centre = front - length / 2 * np.array([np.cos(heading), np.sin(heading)])
+            states.append((v, centre, heading, ts.vehicle.getSpeed(v), length, ts.vehicle.getWidth(v), AGENT_VEHICLE))
+        for p in ts.person.getIDList():
+            heading = np.radians(90.0 - ts.person.getAngle(p))
+            box = PEDESTRIAN_BOX_M
+            states.append((p, np.array(ts.person.getPosition(p)), heading, ts.person.getSpeed(p), box, box, AGENT_PEDESTRIAN))
         if len(states) > AGENT_CAPACITY:
             states.sort(key=lambda s: float(np.hypot(*(s[1] - self._ego.xy))))
             states = states[:AGENT_CAPACITY]
@@ -345,6 +378,7 @@ class SumoBackend:
             agents.speed[slots] = [s[3] for s in states]
             agents.length[slots] = [s[4] for s in states]
             agents.width[slots] = [s[5] for s in states]
+            agents.kind[slots] = [s[6] for s in states]
             agents.valid[slots] = True
         state = ts.trafficlight.getRedYellowGreenState("C")
         signals = tuple((lane, light) for lane, light in zip(self._signal_lanes, state) if lane.startswith(":C_") and lane in self._driving)

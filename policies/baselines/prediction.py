@@ -1,8 +1,8 @@
 """Map-based multi-hypothesis prediction for the privileged expert.
 
-Each agent is matched to the lane it drives on; it is then predicted at constant speed along
+Each vehicle is matched to the lane it drives on; it is then predicted at constant speed along
 every lane sequence that leaves it (a car approaching a junction may go any way), or at
-constant velocity when no lane matches.
+constant velocity when no lane matches. Pedestrians are predicted at constant velocity.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 import shapely
 
 from map_sim.geometry import box_corners, interpolate_polyline, polyline_arclength, polyline_heading, project_to_polyline
-from map_sim.types import Agents, RoadMap
+from map_sim.types import AGENT_VEHICLE, Agents, RoadMap
 
 MATCH_DISTANCE_M = 2.5
 MATCH_MIN_COS = 0.7
@@ -87,6 +87,7 @@ def predict_boxes(
     (M,) each hypothesis belongs to. Boxes are grown by ``margin`` m in length and width."""
     valid = np.flatnonzero(agents.valid)
     lanes = match_lanes(road_map, agents.xy[valid], agents.heading[valid])
+    lanes[agents.kind[valid] != AGENT_VEHICLE] = -1  # pedestrians walk where they like: constant velocity
     xy_all, h_all, owner = [], [], []
     for a, lane in zip(valid, lanes):
         dist = agents.speed[a] * times  # (K,)

@@ -100,3 +100,18 @@ def test_the_expert_drives_right_left_and_straight_without_running_a_red(seed, c
     assert loop.context.route.command == command
     assert log.termination == "route_end"
     assert not any(frame.world.ego_entered_red for frame in log.frames)
+
+
+def test_pedestrians_are_agents_that_walk_over_the_crosswalks(backend):
+    from map_sim.types import AGENT_PEDESTRIAN
+
+    ctx, world = backend.reset(SPEC, DEV + 6, 10)
+    crosswalks = shapely.union_all(ctx.road_map.crosswalks)
+    on_crosswalk = False
+    for _ in range(300):
+        a = world.agents
+        walkers = a.valid & (a.kind == AGENT_PEDESTRIAN)
+        assert np.all(a.length[walkers] == 0.5) and np.all(a.width[walkers] == 0.5)
+        on_crosswalk |= bool(shapely.contains_xy(crosswalks, a.xy[walkers, 0], a.xy[walkers, 1]).any())
+        world = backend.step(Control(0.0, 0.0))
+    assert on_crosswalk
