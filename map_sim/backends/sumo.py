@@ -19,7 +19,6 @@ one backend at a time may hold it; the executors run SUMO episodes in worker pro
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import os
 import sys
 from dataclasses import dataclass
@@ -115,11 +114,9 @@ def load_network(layout: SignalisedJunctionLayout) -> SumoNetwork:
             continue
         driving = [lane for lane in edge.getLanes() if lane.allows("passenger")]
         for lane in driving:
-            successors = []
-            for conn in lane.getOutgoing():
-                successors.append(conn.getViaLaneID() or conn.getToLane().getID())
-            if edge.getFunction() == "internal":  # an internal lane continues into its exit lane
-                successors = [c.getToLane().getID() for c in lane.getOutgoing()]
+            # an approach lane leads into its junction lanes, a junction lane into its exit
+            internal = edge.getFunction() == "internal"
+            successors = [c.getToLane().getID() if internal else c.getViaLaneID() or c.getToLane().getID() for c in lane.getOutgoing()]
             centre = resample_polyline(np.array(lane.getShape(), float), SAMPLE_STEP_M)
             lanes.append(Lane(lane.getID(), centre, float(lane.getWidth()), float(lane.getSpeed()), _lane_polygon(lane), tuple(successors)))
         if edge.getFunction() != "internal":
@@ -134,8 +131,7 @@ def load_network(layout: SignalisedJunctionLayout) -> SumoNetwork:
     drivable = shapely.union_all([lane.polygon for lane in lanes] + [junction])
     boundary = drivable.boundary
     divider_lines = shapely.union_all(dividers).difference(boundary.buffer(0.3)) if dividers else shapely.MultiLineString()
-    digest = hashlib.sha1(path.parent.name.encode()).hexdigest()[:12]
-    road_map = RoadMap(f"sumo:{digest}", tuple(lanes), drivable, divider_lines, boundary, tuple(crosswalks))
+    road_map = RoadMap(f"sumo:{path.parent.name}", tuple(lanes), drivable, divider_lines, boundary, tuple(crosswalks))
     return SumoNetwork(path, road_map, turns)
 
 

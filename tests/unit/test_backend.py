@@ -122,3 +122,15 @@ def test_an_intersection_episode_leaves_later_episodes_of_other_scenes_unchanged
         np.testing.assert_array_equal(_roundabout_track(fresh_backend), fresh)
     finally:
         fresh_backend.close()
+
+
+def test_backends_come_from_the_registry_and_an_unknown_one_is_named():
+    import dataclasses
+
+    from map_sim.backends import make_backend
+
+    assert type(make_backend(get_scenario("intersection-v2"))).__name__ == "HighwayBackend"
+    assert type(make_backend(get_scenario("sumo-intersection-v1"))).__name__ == "SumoBackend"
+    bad = dataclasses.replace(get_scenario("intersection-v2"), backend="carla")
+    with pytest.raises(ValueError, match=r"scenario intersection-v2: unknown backend 'carla'; valid: highway, sumo"):
+        make_backend(bad)
