@@ -1,4 +1,11 @@
-"""Stable agent slots shared by the backends: ``Agents`` arrays keep an agent in one slot."""
+"""Stable agent slots: ``Agents`` arrays keep an agent in one slot (the SUMO backend).
+
+highway.py still assigns slots its own older way: a newcomer takes the free slot at its
+position in the list, not the lowest one, because ``setdefault`` draws a free slot for every
+agent. The BEV's position noise is drawn per slot, so moving highway-env onto this class would
+change every collected dataset and the recipe's weights. Do that together with the next
+retraining.
+"""
 
 from __future__ import annotations
 
