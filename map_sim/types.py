@@ -19,7 +19,6 @@ from map_sim.geometry import box_corners, to_local
 
 COMMAND_RIGHT, COMMAND_LEFT, COMMAND_FORWARD = 0, 1, 2
 AGENT_VEHICLE, AGENT_PEDESTRIAN = 0, 1  # Agents.kind
-AGENT_KINDS = {AGENT_VEHICLE: "vehicle", AGENT_PEDESTRIAN: "pedestrian"}
 COMMAND_NAMES = {COMMAND_RIGHT: "right", COMMAND_LEFT: "left", COMMAND_FORWARD: "forward"}
 
 
