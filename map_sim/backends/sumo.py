@@ -247,6 +247,7 @@ class SumoBackend:
         to a uniformly drawn other leg."""
         rng = np.random.default_rng([int(seed), 0x7AFF])
         horizon = WARM_UP_S + spec.duration_s
+        routes: set[str] = set()
         for i in range(layout.legs):
             rate = rng.uniform(*DEMAND_VEH_S)
             t = rng.exponential(1 / rate)
@@ -254,8 +255,9 @@ class SumoBackend:
             while t < horizon:
                 j = int(rng.choice([j for j in range(layout.legs) if j != i]))
                 route_id = f"r{i}_{j}"
-                if route_id not in ts.route.getIDList():
+                if route_id not in routes:
                     ts.route.add(route_id, [f"in{i}", f"out{j}"])
+                    routes.add(route_id)
                 ts.vehicle.add(f"v{i}.{k}", route_id, depart=f"{t:.1f}", departLane="best", departSpeed="max")
                 t += rng.exponential(1 / rate)
                 k += 1
