@@ -197,6 +197,7 @@ class SumoBackend:
         self._steering = 0.0
         self._dt, self._time, self._step = 0.1, 0.0, 0
         self._stop_s = 0.0
+        self._front = 0.0
         self._route: Route | None = None
         self._signal_link = -1
         self._signal_lanes: tuple[str, ...] = ()
@@ -234,6 +235,7 @@ class SumoBackend:
         self._insert_ego(ts, route, turn)
         self._route = route
         self._stop_s = EGO_START_M  # the route starts this far before the approach lane's end
+        self._front = self._front_s()  # the front's arc length, kept from step to step
         self._signal_lanes = self._signal_lanes_of(ts)
         self._signal_link = self._signal_lanes.index(turn[1][0])
         self._entered_red = False
@@ -331,13 +333,13 @@ class SumoBackend:
         x = e.x + speed * np.cos(e.heading + beta) * dt
         y = e.y + speed * np.sin(e.heading + beta) * dt
         heading = e.heading + speed * np.sin(beta) / (e.length / 2) * dt
-        before = self._front_s()
         self._ego = EgoState(float(x), float(y), float(heading), float(speed + acceleration * dt), e.length, e.width)
         self._place_ego(ts)
         ts.simulationStep()
         self._step += 1
         self._time = self._step * dt
-        if before <= self._stop_s < self._front_s():
+        before, self._front = self._front, self._front_s()
+        if before <= self._stop_s < self._front:
             state = ts.trafficlight.getRedYellowGreenState("C")[self._signal_link]
             self._entered_red = state in "rR"
         else:
