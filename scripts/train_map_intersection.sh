@@ -12,6 +12,9 @@
 # + 5.0 + 2.7 + 3.2 + 3.7 + 4.6 + 4.7 = 51.5 min, collection 33.2 min. The other heads drive their
 # own chains (--driver is the head's policy): the shipped univ2x-head is FUSION=univ2x (model card);
 # no_pom and no_ep have not been run yet.
+# Rerunning the script resumes it: a collection marked COMPLETE is kept (an unfinished one is
+# collected again from scratch; collection is deterministic), and every training resumes from its
+# last finished epoch (map-sim train --resume; a finished one is left as it is).
 set -euo pipefail
 W=${1:-runs/train-map}
 FUSION=${FUSION:-adaptive}
@@ -21,11 +24,18 @@ mkdir -p "$W"
 SCENARIO=${SCENARIO:-intersection-v2}
 WORKERS=${WORKERS:-2}
 collect() { map-sim collect --scenario "$SCENARIO" --workers "$WORKERS" "$@"; }
-train() { map-sim train --config small --fusion "$FUSION" --seed 0 --threads 2 "$@"; }
-drive() { collect --episodes "$1" --seed "$2" --driver "${DRIVER[$FUSION]}" --driver-checkpoint "$3" --out "$4"; }
+collect_to() {  # collect_to OUT ARGS...: collect ARGS into OUT unless OUT is already complete
+  local out=$1; shift
+  if [ -e "$out/COMPLETE" ]; then echo "kept $out (complete)"; return; fi
+  rm -rf "$out"
+  collect "$@" --out "$out"
+  touch "$out/COMPLETE"
+}
+train() { map-sim train --config small --fusion "$FUSION" --seed 0 --threads 2 --resume "$@"; }
+drive() { collect_to "$4" --episodes "$1" --seed "$2" --driver "${DRIVER[$FUSION]}" --driver-checkpoint "$3"; }
 
 # Round 0: 200 expert episodes; a model trained on them alone.
-collect --episodes 200 --seed 1000 --out "$D/expert"
+collect_to "$D/expert" --episodes 200 --seed 1000
 train --data "$D/expert" --epochs 8 --lr 1e-3 --out "$W/round0.safetensors"
 ALL=(--data "$D/expert")
 
