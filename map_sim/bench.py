@@ -36,12 +36,29 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
         "split": spec.split_of(log.context.seed).name,
         "map_id": spec.map_id(log.context.seed),
         "termination": log.termination,
+        **({"error": log.error} if log.error else {}),
         "steps": len(log.frames) - 1,
         "sim_time_s": float(log.times[-1]),
         "route_length_m": log.context.route.length,
         "route_command": COMMAND_NAMES[log.context.route.command],
         "metrics": score_episode(log, facts),  # the contacts below share its analysis
         "contacts": [dataclasses.asdict(c) for c in facts.contacts],
+        **simulator_contacts(log),
+    }
+
+
+def simulator_contacts(log: EpisodeLog) -> dict:
+    """``{"simulator_contacts": [{"step", "agent_id", "type"}]}``: the simulator's own collision
+    report beside our ``contacts`` (SUMO's list, debounced to onsets); ``{}`` on a simulator
+    that reports none."""
+    if all(f.world.simulator_contacts is None for f in log.frames):
+        return {}
+    return {
+        "simulator_contacts": [
+            {"step": step, "agent_id": agent, "type": kind}
+            for step, frame in enumerate(log.frames)
+            for agent, kind in frame.world.simulator_contacts or ()
+        ]
     }
 
 

@@ -89,8 +89,10 @@ class MapSimEnv(gym.Env):
         obs = self.loop.observe(privileged=False)
         call = self.loop.last_plan_call
         info = {"termination": termination, "plan_invalid": call.invalid, "plan_problem": call.reason}
+        if self.loop.error:
+            info["error"] = self.loop.error
         ended = Termination(termination) if termination else None
-        return self._to_gym(obs), float(reward), bool(ended and ended.terminates), ended is Termination.TIME_LIMIT, info
+        return self._to_gym(obs), float(reward), bool(ended and ended.terminates), bool(ended and not ended.terminates), info
 
     def close(self) -> None:
         self.loop.close()

@@ -31,11 +31,13 @@ class Termination(StrEnum):
     COLLISION = "collision"
     OFFROAD = "offroad"
     TIME_LIMIT = "time_limit"
+    BACKEND_ERROR = "backend_error"  # the simulator failed; decided by the closed loop, not here
 
     @property
     def terminates(self) -> bool:
-        """Gymnasium's ``terminated`` (a terminal state) as opposed to ``truncated``."""
-        return self is not Termination.TIME_LIMIT
+        """Gymnasium's ``terminated`` (a terminal state) as opposed to ``truncated`` (cut
+        short by the time limit or by a simulator failure)."""
+        return self not in (Termination.TIME_LIMIT, Termination.BACKEND_ERROR)
 
 
 def overlaps(ego_corners: np.ndarray, agent_corners: np.ndarray, valid: np.ndarray) -> np.ndarray:

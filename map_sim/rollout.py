@@ -12,7 +12,7 @@ import time as _time
 from dataclasses import dataclass, field, replace
 
 from map_sim import events
-from map_sim.backends import Backend, make_backend
+from map_sim.backends import Backend, BackendError, make_backend
 from map_sim.control import TrackerConfig, WorldPlan, track
 from map_sim.observe.builder import ObservationBuilder, ObservationConfig
 from map_sim.policy import Policy, fallback_plan, plan_problem
@@ -65,6 +65,7 @@ class ClosedLoop:
         self.context: ScenarioContext | None = None
         self.history: list[WorldState] = []
         self.termination = ""
+        self.error = ""  # the simulator's message when the episode ended with backend_error
 
     def reset(self, seed: int) -> None:
         context, world = self.backend.reset(self.spec, seed, self.config.sim_hz)
@@ -75,6 +76,7 @@ class ClosedLoop:
         self.history: list[WorldState] = [world]
         self.frames: list[Frame] = [Frame(world, None)]
         self.termination = ""
+        self.error = ""
 
     def observe(self, privileged: bool) -> Observation:
         if not self.history:
@@ -85,7 +87,9 @@ class ClosedLoop:
         """Track ``plan`` for one planner interval; returns the termination reason or "".
 
         A plan that cannot be tracked (``plan_problem``) is replaced by the braking fallback
-        and the call marked invalid. ``sinks`` see the plan call and every frame."""
+        and the call marked invalid. ``sinks`` see the plan call and every frame. A simulator
+        failure (``BackendError``) ends the episode as ``backend_error`` with its message in
+        ``error``; the frames before it are kept."""
         if not self.history:
             raise RuntimeError("advance() before reset()")
         if self.termination:
@@ -101,7 +105,11 @@ class ClosedLoop:
         ctx, collisions_end = self.context, self.config.on_collision == "end"
         for _ in range(self.config.steps_per_plan):
             control = track(anchored, self.history[-1].ego, self.history[-1].time, self.config.tracker)
-            world = self.backend.step(control)
+            try:
+                world = self.backend.step(control)
+            except BackendError as error:
+                self.termination, self.error = events.Termination.BACKEND_ERROR.value, str(error)
+                break
             frame = Frame(world, control, call)
             self.history.append(world)
             self.frames.append(frame)
@@ -116,7 +124,7 @@ class ClosedLoop:
 
     def log(self, policy: str) -> EpisodeLog:
         return EpisodeLog(
-            self.context, policy, tuple(self.frames), self.termination or "running", self.config.plan_budget_ms
+            self.context, policy, tuple(self.frames), self.termination or "running", self.config.plan_budget_ms, self.error
         )
 
     def close(self) -> None:

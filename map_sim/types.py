@@ -158,7 +158,11 @@ class WorldState:
     ``signals``: (junction lane id, state) for every signal-controlled lane through a
     junction, the state in SUMO's letters (``r`` red, ``y`` amber, ``g``/``G`` green, ``o``
     off); empty on backends without signals. ``ego_entered_red``: the ego's front crossed its
-    stop line on red during the step that led here.
+    stop line on red during the step that led here. ``simulator_contacts``: the simulator's own
+    collision report, for comparison with our geometric check (which alone decides
+    collisions): (agent id, the simulator's collision type) for each agent whose contact with
+    the ego began in this step (-1 for an agent never in view); None where the simulator
+    reports none (highway-env).
     """
 
     time: float
@@ -167,6 +171,7 @@ class WorldState:
     agents: Agents
     ego_entered_red: bool = False
     signals: tuple[tuple[str, str], ...] = ()
+    simulator_contacts: tuple[tuple[int, str], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -289,6 +294,7 @@ class EpisodeLog:
     frames: tuple[Frame, ...]
     termination: str
     plan_budget_ms: float = 100.0
+    error: str = ""  # the simulator's message when termination is "backend_error"
 
     @property
     def dt(self) -> float:

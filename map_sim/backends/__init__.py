@@ -9,12 +9,19 @@ from map_sim.scenarios import ScenarioSpec
 from map_sim.types import Control, ScenarioContext, WorldState
 
 
+class BackendError(RuntimeError):
+    """The simulator failed mid-episode (raised by ``Backend.step``). The closed loop ends the
+    episode with termination ``backend_error`` and this message, keeping every frame so far;
+    any other exception is a bug in our code and propagates."""
+
+
 class Backend(Protocol):
     """A stateful simulator behind a snapshot interface.
 
     ``reset`` builds the scene for ``seed`` and returns the fixed context and the first state;
     ``step`` applies ``control`` to the ego for one simulator step (``context.sim_dt``) and
-    returns the new state. Returned objects never alias simulator state.
+    returns the new state, or raises ``BackendError`` if the simulator failed. Returned
+    objects never alias simulator state.
     """
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]: ...

@@ -40,3 +40,7 @@ class AgentSlots:
         free = iter(sorted(set(range(self.capacity)) - set(self._slots.values())))
         slots = [self._slots.setdefault(u, next(free)) if u not in self._slots else self._slots[u] for u in uid]
         return np.array(uid, dtype=np.int64), np.array(slots, dtype=int)
+
+    def id_of(self, key: Hashable) -> int:
+        """The id given to ``key``, or -1 for an agent never placed (never in view)."""
+        return self._ids.get(key, -1)

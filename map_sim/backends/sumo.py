@@ -6,7 +6,10 @@ the ego is ours: every step its kinematic bicycle state (the same equations as h
 ``Vehicle.step``, so the tracker behaves alike on both backends) is integrated from the
 tracker's control and placed into SUMO with ``moveToXY``, where SUMO's own vehicles see it
 and react to it through their car-following. SUMO never decides a collision for us: it is
-told to only warn (``--collision.action warn``), and never to teleport.
+told to only warn (``--collision.action warn``), and never to teleport. Its collision list
+(which repeats a pair every step while the boxes overlap) is reduced to onsets and logged
+beside ours (``WorldState.simulator_contacts``). An error raised by libsumo during a step
+becomes ``BackendError``: the episode ends as ``backend_error``.
 
 Frames: SUMO's x east, y north is our world frame as it is. SUMO reports a vehicle's front
 bumper (``getPosition``) and its angle in degrees clockwise from north; our states hold the box
@@ -28,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from map_sim.backends import BackendError
 from map_sim.backends.slots import AgentSlots
 from map_sim.backends.sumo_networks import build_network
 from map_sim.geometry import polyline_arclength, project_to_polyline, resample_polyline
@@ -203,6 +207,7 @@ class SumoBackend:
         self._signal_lanes: tuple[str, ...] = ()
         self._driving: set[str] = set()
         self._entered_red = False
+        self._in_contact: set[str] = set()  # SUMO ids SUMO reported touching the ego last step
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
         global _holder
@@ -223,7 +228,7 @@ class SumoBackend:
         ts.start([
             "sumo", "-n", str(network.path), "--step-length", f"{self._dt}", "--seed", str(int(seed) % (2**31)),
             "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
-            "--collision.action", "warn", "--collision.check-junctions", "true", "--time-to-teleport", "-1",
+            "--collision.action", "warn", "--collision.check-junctions", "true", "--collision.mingap-factor", "0", "--time-to-teleport", "-1",
         ])
         _holder, self._running = self, True
         self._spawn_traffic(ts, layout, spec, seed)
@@ -239,10 +244,11 @@ class SumoBackend:
         self._signal_lanes = self._signal_lanes_of(ts)
         self._signal_link = self._signal_lanes.index(turn[1][0])
         self._entered_red = False
+        self._in_contact = set()
         self._slots = AgentSlots(AGENT_CAPACITY)
         self._time, self._step = 0.0, 0
         context = ScenarioContext(spec.id, int(seed), network.road_map, route, self._dt, spec.duration_s)
-        return context, self._snapshot(ts)
+        return context, self._snapshot(ts, ())
 
     def _spawn_traffic(self, ts, layout: SignalisedJunctionLayout, spec: ScenarioSpec, seed: int) -> None:
         """Seeded demand: per approach a Poisson stream over warm-up and episode, each car
@@ -320,6 +326,12 @@ class SumoBackend:
         if not self._running:
             raise RuntimeError("step() before reset()")
         ts = _libsumo()
+        try:
+            return self._step_sumo(ts, control)
+        except (ts.TraCIException, ts.FatalTraCIError) as error:
+            raise BackendError(f"SUMO failed in step {self._step + 1}: {type(error).__name__}: {error}") from error
+
+    def _step_sumo(self, ts, control: Control) -> WorldState:
         e, dt = self._ego, self._dt
         # highway-env's Vehicle.step: kinematic bicycle about the box centre.
         steering = float(control.steering)
@@ -344,7 +356,18 @@ class SumoBackend:
             self._entered_red = state in "rR"
         else:
             self._entered_red = False
-        return self._snapshot(ts)
+        return self._snapshot(ts, self._contact_onsets(ts))
+
+    def _contact_onsets(self, ts) -> tuple[tuple[str, str], ...]:
+        """(SUMO id, collision type) of each agent SUMO reports touching the ego now and did
+        not the step before."""
+        now = {}
+        for c in ts.simulation.getCollisions():
+            if EGO_ID in (c.collider, c.victim):
+                now[c.victim if c.collider == EGO_ID else c.collider] = c.type
+        onsets = tuple((key, kind) for key, kind in sorted(now.items()) if key not in self._in_contact)
+        self._in_contact = set(now)
+        return onsets
 
     def _front_s(self) -> float:
         """Arc length (m) of the ego's front bumper along its route."""
@@ -352,7 +375,7 @@ class SumoBackend:
         s = project_to_polyline(e.xy[None], route.centreline, route.s)[0][0]
         return float(s) + e.length / 2
 
-    def _snapshot(self, ts) -> WorldState:
+    def _snapshot(self, ts, onsets: tuple[tuple[str, str], ...]) -> WorldState:
         states = []  # (key, centre (2,), heading, speed, length, width, kind)
         for v in ts.vehicle.getIDList():
             if v == EGO_ID:
@@ -382,12 +405,17 @@ class SumoBackend:
             agents.valid[slots] = True
         state = ts.trafficlight.getRedYellowGreenState("C")
         signals = tuple((lane, light) for lane, light in zip(self._signal_lanes, state) if lane.startswith(":C_") and lane in self._driving)
-        return WorldState(self._time, self._step, self._ego, agents, ego_entered_red=self._entered_red, signals=signals)
+        contacts = tuple((self._slots.id_of(key), kind) for key, kind in onsets)
+        return WorldState(self._time, self._step, self._ego, agents, self._entered_red, signals, contacts)
 
     def close(self) -> None:
         global _holder
         if self._running:
-            _libsumo().close()
+            ts = _libsumo()
             self._running = False
+            try:
+                ts.close()
+            except (ts.TraCIException, ts.FatalTraCIError):
+                pass  # a simulation that failed may fail to close too; it is gone either way
         if _holder is self:
             _holder = None

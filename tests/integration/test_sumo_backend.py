@@ -4,12 +4,15 @@ import numpy as np
 import pytest
 import shapely
 
+from map_sim import events
 from map_sim.backends.sumo import SumoBackend, load_network
-from map_sim.geometry import project_to_polyline
+from map_sim.backends.sumo import _libsumo as libsumo  # the module the backend drives
+from map_sim.geometry import box_corners, project_to_polyline
 from map_sim.maps import draw_signalised_junction
+from map_sim.policy import fallback_plan
 from map_sim.rollout import ClosedLoop, RunConfig, run_episode
 from map_sim.scenarios import get_scenario
-from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
+from map_sim.types import AGENT_PEDESTRIAN, AGENT_VEHICLE, COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
 
 SPEC = get_scenario("sumo-intersection-v1")
 DEV = 100000  # dev seeds: 100000 right, 100003 left, 100004 straight (drawn by seed)
@@ -103,8 +106,6 @@ def test_the_expert_drives_right_left_and_straight_without_running_a_red(seed, c
 
 
 def test_pedestrians_are_agents_that_walk_over_the_crosswalks(backend):
-    from map_sim.types import AGENT_PEDESTRIAN
-
     ctx, world = backend.reset(SPEC, DEV + 6, 10)
     crosswalks = shapely.union_all(ctx.road_map.crosswalks)
     on_crosswalk = False
@@ -115,3 +116,39 @@ def test_pedestrians_are_agents_that_walk_over_the_crosswalks(backend):
         on_crosswalk |= bool(shapely.contains_xy(crosswalks, a.xy[walkers, 0], a.xy[walkers, 1]).any())
         world = backend.step(Control(0.0, 0.0))
     assert on_crosswalk
+
+
+@pytest.mark.parametrize("seed, kind", [(DEV + 2, AGENT_VEHICLE), (DEV, AGENT_PEDESTRIAN)])
+def test_driving_blind_into_a_car_or_a_pedestrian_is_a_collision_that_sumo_reports_too(backend, seed, kind):
+    # At constant speed the ego runs into a car (DEV + 2) or a pedestrian on a crossing (DEV):
+    # our box check finds the contact, and SUMO's own list reports the same agent on the same
+    # step, once, however long the boxes keep overlapping.
+    backend.reset(SPEC, seed, 10)
+    for _ in range(200):
+        world = backend.step(Control(0.0, 0.0))
+        assert world.simulator_contacts is not None
+        if events.ego_collides(world):
+            break
+    else:
+        pytest.fail("no collision")
+    a, e = world.agents, world.ego
+    hit = events.overlaps(box_corners(e.xy, e.heading, e.length, e.width)[None], a.corners(), a.valid)
+    assert set(a.kind[hit]) == {kind}
+    assert {agent for agent, _ in world.simulator_contacts} & set(a.ids[hit])
+    later = [backend.step(Control(0.0, 0.0)).simulator_contacts for _ in range(3)]
+    assert not {agent for contacts in later for agent, _ in contacts} & set(a.ids[hit])
+
+
+def test_a_sumo_failure_ends_the_episode_as_backend_error_and_the_next_episode_runs():
+    loop = ClosedLoop(SPEC, RunConfig())
+    try:
+        loop.reset(DEV)
+        loop.advance(fallback_plan(8.0))
+        libsumo().vehicle.remove("ego")  # SUMO loses the ego: the next moveToXY raises
+        assert loop.advance(fallback_plan(8.0)) == "backend_error"
+        log = loop.log("test")
+        assert "SUMO failed in step 6" in log.error and "ego" in log.error and len(log.frames) == 6
+        loop.reset(DEV + 1)
+        assert loop.advance(fallback_plan(8.0)) == ""
+    finally:
+        loop.close()
