@@ -162,9 +162,11 @@ def bench(
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
+    bev_signals: bool = typer.Option(False, "--bev-signals", help="Add the BEV's signals channel (stop bars of red and amber lights; SUMO scenarios)."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, BenchRun, finished_episodes, run_bench
+    from map_sim.observe.builder import ObservationConfig
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
     from map_sim.results import EpisodeFileError
@@ -175,7 +177,8 @@ def bench(
     try:
         spec = get_scenario(scenario)
         config = RunConfig(
-            sim_hz=sim_hz, plan_hz=plan_hz, on_collision=on_collision, time_limit_s=time_limit
+            sim_hz=sim_hz, plan_hz=plan_hz, on_collision=on_collision, time_limit_s=time_limit,
+            observation=ObservationConfig(signals=bev_signals),
         )
     except UnknownNameError as exc:
         fail(f"--scenario: {exc}")
@@ -287,11 +290,14 @@ def collect(
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
     allow_test_split: bool = typer.Option(False, help="Collect test-split episodes anyway (recorded in meta.json)."),
+    bev_signals: bool = typer.Option(False, "--bev-signals", help="Add the BEV's signals channel (stop bars of red and amber lights; SUMO scenarios)."),
 ) -> None:
     """Record expert rollouts as training samples (see map_sim/dataset.py for the format).
 
     Test-split episodes are refused unless --allow-test-split."""
     from map_sim.dataset import collect as run_collect
+    from map_sim.observe.builder import ObservationConfig
+    from map_sim.rollout import RunConfig
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
     from map_sim.scenarios import get_scenario, refuse_test_split
@@ -327,6 +333,7 @@ def collect(
             meta = run_collect(
                 scenario, episodes, seed, out, pool, on_episode=advance, driver=driver,
                 driver_checkpoint=driver_checkpoint, retries=retries, allow_test_split=allow_test_split,
+                config=RunConfig(observation=ObservationConfig(signals=bev_signals)),
             )
         except KeyboardInterrupt:
             progress.stop()

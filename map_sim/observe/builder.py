@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-from map_sim.geometry import Grid, to_local
+from map_sim.geometry import Grid, rasterize_boxes, to_local
 from map_sim.observe.bev import (
     BEARING_BINS,
     PerceptionConfig,
@@ -19,6 +19,7 @@ from map_sim.observe.bev import (
 )
 from map_sim.observe.can_bus import can_bus_from_poses, route_command
 from map_sim.observe.map_mask import MAP_LAYERS, crop_bits, unpack, world_raster
+from map_sim.observe.signals import stop_bar_corners, stopped_lanes
 from map_sim.types import Observation, Privileged, ScenarioContext, WorldState
 
 CAN_DT_MODES = ("actual", "fixed")
@@ -29,13 +30,17 @@ class ObservationConfig:
     """Grid, BEV layers and CAN-bus convention.
 
     agent_history_s: ages (s) of the agent frames drawn, newest first; can_bus_dt: "actual"
-    differences poses over their real intervals, "fixed" over the nominal simulator step.
+    differences poses over their real intervals, "fixed" over the nominal simulator step;
+    signals: add a last channel, ``signals``, with a stop bar where a junction lane's light is
+    red or amber (``observe.signals``; empty on backends without signals). Off by default: the
+    shipped checkpoints were trained without it, and the other channels are the same either way.
     """
 
     grid: Grid = field(default_factory=Grid)
     agent_history_s: tuple[float, ...] = (0.0, 0.5, 1.0)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     can_bus_dt: str = "actual"
+    signals: bool = False
 
     def __post_init__(self) -> None:
         if self.can_bus_dt not in CAN_DT_MODES:
@@ -45,7 +50,8 @@ class ObservationConfig:
 
     @property
     def channels(self) -> tuple[str, ...]:
-        return tuple(f"agents@-{a:.1f}s" for a in self.agent_history_s) + ("road_surface", "lane_markings")
+        signals = ("signals",) if self.signals else ()
+        return tuple(f"agents@-{a:.1f}s" for a in self.agent_history_s) + ("road_surface", "lane_markings") + signals
 
 
 class ObservationBuilder:
@@ -96,7 +102,13 @@ class ObservationBuilder:
             keep &= dropout_mask(grid, per.dropout, per.dropout_block_px, self._rng)
         seen_map &= keep[None]
 
-        bev = np.concatenate([agent_bev, seen_map]).astype(np.uint8) * np.uint8(255)
+        layers = [agent_bev, seen_map]
+        if cfg.signals:
+            bars = stop_bar_corners(ctx.road_map, stopped_lanes(world.signals))
+            local = to_local(bars, np.array([ego.x + dx, ego.y + dy]), ego.heading + dh)
+            r, _ = grid.polar
+            layers.append((rasterize_boxes(grid, local) & (r <= per.range_m))[None])
+        bev = np.concatenate(layers).astype(np.uint8) * np.uint8(255)
 
         recent = history[-3:]
         can_bus = can_bus_from_poses(

@@ -19,12 +19,15 @@ import shapely
 
 from map_sim import events
 from map_sim.geometry import box_corners, to_parent
+from map_sim.observe.signals import stop_bar_corners
 from map_sim.sinks import EpisodeSink
 from map_sim.types import EpisodeLog, Observation, Plan, RoadMap
 
 TIMELINE = "sim_time"
 MASK_NAMES = ("drivable", "divider", "crosswalk", "boundary")
 EGO_COLOUR, AGENT_COLOUR, PLAN_COLOUR, GT_COLOUR = (230, 60, 60), (60, 120, 230), (40, 200, 90), (240, 200, 40)
+LIGHT_COLOURS = {"r": (230, 30, 30), "R": (230, 30, 30), "y": (250, 180, 0), "Y": (250, 180, 0), "u": (250, 120, 0),
+                 "g": (40, 200, 60), "G": (40, 200, 60)}  # SUMO's letters; any other is grey
 
 
 @dataclass
@@ -126,6 +129,11 @@ def record_episode(
         rec.log("world/ego/box", rr.LineStrips2D(_closed(log.ego_corners[t : t + 1]), colors=EGO_COLOUR))
         rec.log("world/ego/position", rr.Points2D(ego[t : t + 1, :2], colors=EGO_COLOUR))
         rec.log("world/ego/path", rr.LineStrips2D([ego[: t + 1, :2]], colors=EGO_COLOUR))
+        if frame.world.signals:
+            lanes, lights = zip(*frame.world.signals)
+            rec.log("world/signals", rr.LineStrips2D(_closed(stop_bar_corners(ctx.road_map, lanes)),
+                                                     colors=[LIGHT_COLOURS.get(c, (128, 128, 128)) for c in lights],
+                                                     labels=list(lights)))
         rec.log("status/speed", rr.Scalars(float(ego[t, 3])))
         rec.log("metrics/ttc_s", rr.Scalars(float(facts.ttc_s[t])))
         if len(kin["accel_lon"]):

@@ -69,9 +69,10 @@ class MapPolicy:
         cfg = self.model.cfg
         bev = np.stack([o.bev for o in observations])
         if bev.shape[1:] != (cfg.bev_channels, cfg.bev_size, cfg.bev_size):
+            hint = "; a model trained with the signals channel needs --bev-signals" if bev.shape[1] != cfg.bev_channels else ""
             raise ValueError(
                 f"{self.name}: BEV shape {bev.shape[1:]}, model expects "
-                f"{(cfg.bev_channels, cfg.bev_size, cfg.bev_size)}"
+                f"{(cfg.bev_channels, cfg.bev_size, cfg.bev_size)}{hint}"
             )
         out: MapOutput = self.model(
             torch.from_numpy(bev > 0).float(),

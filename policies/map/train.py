@@ -148,6 +148,8 @@ def train(
         raise ValueError(f"{_names(data_dir)}: need training and validation episodes (seed % 10 == 9 is validation)")
     model_cfg = get_config(config_name, fusion)
     meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
+    if meta_channels[-1:] == ["signals"]:  # collected with --bev-signals: one input channel more
+        model_cfg = dataclasses.replace(model_cfg, bev_channels=model_cfg.bev_channels + 1)
     if meta_grid["size"] != model_cfg.bev_size or len(meta_channels) != model_cfg.bev_channels:
         raise ValueError(
             f"{_names(data_dir)}/meta.json: grid {meta_grid['size']} px with {len(meta_channels)} channels, "

@@ -133,3 +133,33 @@ def test_fine_tuning_starts_from_the_given_weights(dataset, tmp_path):
     assert all(torch.allclose(x, y, atol=1e-5) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
     with pytest.raises(ValueError, match="base.safetensors: trained with another config"):
         train(dataset, "small", tmp_path / "x.safetensors", fusion="no_pom", cfg=TrainConfig(epochs=1, threads=1), init_from=base)
+
+
+def test_a_signals_channel_dataset_trains_a_model_that_asks_for_it(tmp_path):
+    from map_sim.backends.sumo import SumoBackend
+    from map_sim.observe.builder import ObservationBuilder, ObservationConfig
+    from map_sim.rollout import RunConfig
+    from map_sim.scenarios import get_scenario
+    from policies.map.policy import MapPolicy
+
+    root = tmp_path / "sumo"
+    config = RunConfig(time_limit_s=5.0, observation=ObservationConfig(signals=True))
+    collect("sumo-intersection-v1", 2, 8, root, config=config)  # seed 8 trains, seed 9 validates
+    meta = json.loads((root / "meta.json").read_text())
+    assert meta["channels"][-1] == "signals"
+    everything = SampleSet.open(root)
+    b = everything.batch(np.arange(len(everything)))
+    assert b["bev"].shape[1:] == (6, 200, 200) and b["bev"][:, 5].any()  # red or amber bars were seen
+    out = tmp_path / "m.safetensors"
+    train(root, "small", out, cfg=TrainConfig(epochs=1, batch_size=8, threads=1))
+    model, _ = load_checkpoint(out)
+    assert model.cfg.bev_channels == 6
+    backend = SumoBackend()
+    try:
+        ctx, world = backend.reset(get_scenario("sumo-intersection-v1"), 8, 10)
+    finally:
+        backend.close()
+    builder = ObservationBuilder()  # no signals channel
+    builder.reset(ctx)
+    with pytest.raises(ValueError, match="needs --bev-signals"):
+        MapPolicy(checkpoint=out).act(builder.build([world]))

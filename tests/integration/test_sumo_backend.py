@@ -152,3 +152,18 @@ def test_a_sumo_failure_ends_the_episode_as_backend_error_and_the_next_episode_r
         assert loop.advance(fallback_plan(8.0)) == ""
     finally:
         loop.close()
+
+
+def test_a_recording_draws_each_signal_in_its_state_at_every_step(tmp_path):
+    from map_sim.policy import make_policy
+    from map_sim.record.rerun import RerunSink, read_column
+
+    sink = RerunSink(tmp_path)
+    loop = ClosedLoop(SPEC, RunConfig(time_limit_s=2.0))
+    try:
+        log = run_episode(SPEC, make_policy("constant-velocity"), DEV, loop=loop, sinks=(sink,))
+    finally:
+        loop.close()
+    times, labels = read_column(sink.result(), "/world/signals", "labels")
+    assert np.allclose(times, log.times)
+    assert labels == [[light for _, light in frame.world.signals] for frame in log.frames]
