@@ -68,6 +68,10 @@ PED_START_M = (5.0, 30.0)  # pedestrians appear this far from the junction along
 PEDESTRIAN_BOX_M = 0.5  # a pedestrian's box (m, square): SUMO's 0.215 × 0.478 m is a torso
 MIN_SPEED, MAX_SPEED = -40.0, 40.0  # highway-env's Vehicle speed clip, the same tracker
 TURNS = {"r": COMMAND_RIGHT, "s": COMMAND_FORWARD, "l": COMMAND_LEFT}
+# libsumo's variable ids (the values of libsumo.VAR_*, fixed by the TraCI protocol), read by subscription
+POSITION, ANGLE, SPEED, LENGTH, WIDTH = 0x42, 0x43, 0x40, 0x44, 0x4D
+VEHICLE_VARS = (POSITION, ANGLE, SPEED, LENGTH, WIDTH)
+PERSON_VARS = (POSITION, ANGLE, SPEED)
 
 _holder: SumoBackend | None = None  # the backend whose simulation libsumo runs now
 
@@ -191,10 +195,26 @@ def _route(network: SumoNetwork, turn: Turn) -> Route:
     return Route((approach, *vias, exit_), centreline, polyline_arclength(centreline), TURNS[direction])
 
 
+def sumo_command(network: Path, dt: float, seed: int) -> list[str]:
+    """SUMO's command line for one episode: collisions are only reported (we decide them, and
+    SUMO must never remove the ego), checked on junctions too, and only for real overlaps
+    (``mingap-factor 0``: by default a car closer than its minGap already counts); nothing is
+    ever teleported."""
+    return [
+        "sumo", "-n", str(network), "--step-length", f"{dt}", "--seed", str(int(seed) % (2**31)),
+        "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+        "--collision.action", "warn", "--collision.check-junctions", "true", "--collision.mingap-factor", "0",
+        "--time-to-teleport", "-1",
+    ]
+
+
 class SumoBackend:
     """Backend over generated signalised junctions in SUMO (see module docstring)."""
 
-    def __init__(self) -> None:
+    def __init__(self, demand_veh_s: tuple[float, float] = DEMAND_VEH_S) -> None:
+        """``demand_veh_s``: the range each approach's vehicle rate (1/s) is drawn from per
+        episode (a benchmark raises it to fill the roads)."""
+        self.demand_veh_s = demand_veh_s
         self._running = False
         self._slots = AgentSlots(AGENT_CAPACITY)
         self._ego = EgoState(0.0, 0.0, 0.0, 0.0, EGO_LENGTH_M, EGO_WIDTH_M)
@@ -225,11 +245,7 @@ class SumoBackend:
         leg_in, leg_out = draw_turn(layout, network, spec, seed)
         turn = network.turns[(leg_in, leg_out)]
         self._dt = 1.0 / sim_hz
-        ts.start([
-            "sumo", "-n", str(network.path), "--step-length", f"{self._dt}", "--seed", str(int(seed) % (2**31)),
-            "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
-            "--collision.action", "warn", "--collision.check-junctions", "true", "--collision.mingap-factor", "0", "--time-to-teleport", "-1",
-        ])
+        ts.start(sumo_command(network.path, self._dt, seed))
         _holder, self._running = self, True
         self._spawn_traffic(ts, layout, spec, seed)
         self._spawn_pedestrians(ts, layout, spec, seed)
@@ -238,6 +254,7 @@ class SumoBackend:
         route = _route(network, turn)
         self._driving = {lane.id for lane in network.road_map.lanes}
         self._insert_ego(ts, route, turn)
+        self._subscribe(ts, ts.vehicle.getIDList(), ts.person.getIDList())
         self._route = route
         self._stop_s = EGO_START_M  # the route starts this far before the approach lane's end
         self._front = self._front_s()  # the front's arc length, kept from step to step
@@ -257,7 +274,7 @@ class SumoBackend:
         horizon = WARM_UP_S + spec.duration_s
         routes: set[str] = set()
         for i in range(layout.legs):
-            rate = rng.uniform(*DEMAND_VEH_S)
+            rate = rng.uniform(*self.demand_veh_s)
             t = rng.exponential(1 / rate)
             k = 0
             while t < horizon:
@@ -348,6 +365,7 @@ class SumoBackend:
         self._ego = EgoState(float(x), float(y), float(heading), float(speed + acceleration * dt), e.length, e.width)
         self._place_ego(ts)
         ts.simulationStep()
+        self._subscribe(ts, ts.simulation.getDepartedIDList(), ts.simulation.getDepartedPersonIDList())
         self._step += 1
         self._time = self._step * dt
         before, self._front = self._front, self._front_s()
@@ -375,33 +393,42 @@ class SumoBackend:
         s = project_to_polyline(e.xy[None], route.centreline, route.s)[0][0]
         return float(s) + e.length / 2
 
+    def _subscribe(self, ts, vehicles, persons) -> None:
+        """Subscribe to the variables the snapshot reads: one call per step then returns them
+        for every agent (per-agent getters cost ~5x more with 100 vehicles)."""
+        for v in vehicles:
+            if v != EGO_ID:
+                ts.vehicle.subscribe(v, VEHICLE_VARS)
+        for p in persons:
+            ts.person.subscribe(p, PERSON_VARS)
+
     def _snapshot(self, ts, onsets: tuple[tuple[str, str], ...]) -> WorldState:
-        states = []  # (key, centre (2,), heading, speed, length, width, kind)
-        for v in ts.vehicle.getIDList():
-            if v == EGO_ID:
-                continue
-            heading = np.radians(90.0 - ts.vehicle.getAngle(v))
-            length = ts.vehicle.getLength(v)
-            front = np.array(ts.vehicle.getPosition(v))
-            centre = front - length / 2 * np.array([np.cos(heading), np.sin(heading)])
-            states.append((v, centre, heading, ts.vehicle.getSpeed(v), length, ts.vehicle.getWidth(v), AGENT_VEHICLE))
-        for p in ts.person.getIDList():
-            heading = np.radians(90.0 - ts.person.getAngle(p))
-            box = PEDESTRIAN_BOX_M
-            states.append((p, np.array(ts.person.getPosition(p)), heading, ts.person.getSpeed(p), box, box, AGENT_PEDESTRIAN))
-        if len(states) > AGENT_CAPACITY:
-            states.sort(key=lambda s: float(np.hypot(*(s[1] - self._ego.xy))))
-            states = states[:AGENT_CAPACITY]
+        vehicles = ts.vehicle.getAllSubscriptionResults()  # {id: {var: value}}, departed ones gone
+        persons = ts.person.getAllSubscriptionResults()
+        keys = list(vehicles) + list(persons)
+        rows = [vehicles[v] for v in vehicles] + [persons[p] for p in persons]
+        n_vehicles = len(vehicles)
+        front = np.array([r[POSITION] for r in rows], float).reshape(-1, 2)
+        heading = np.radians(90.0 - np.array([r[ANGLE] for r in rows], float))
+        speed = np.array([r[SPEED] for r in rows], float)
+        length = np.array([r[LENGTH] for r in rows[:n_vehicles]] + [PEDESTRIAN_BOX_M] * len(persons), float)
+        width = np.array([r[WIDTH] for r in rows[:n_vehicles]] + [PEDESTRIAN_BOX_M] * len(persons), float)
+        kind = np.array([AGENT_VEHICLE] * n_vehicles + [AGENT_PEDESTRIAN] * len(persons))
+        # SUMO gives a vehicle's front bumper and a person's centre
+        centre = front - (kind == AGENT_VEHICLE)[:, None] * length[:, None] / 2 * np.stack([np.cos(heading), np.sin(heading)], -1)
+        keep = np.arange(len(keys))
+        if len(keys) > AGENT_CAPACITY:  # the nearest, in SUMO's order among equals
+            keep = np.sort(np.argsort(np.hypot(*(centre - self._ego.xy).T), kind="stable")[:AGENT_CAPACITY])
         agents = Agents.empty(AGENT_CAPACITY)
-        uid, slots = self._slots.place([s[0] for s in states])
-        if states:
+        uid, slots = self._slots.place([keys[k] for k in keep])
+        if len(keep):
             agents.ids[slots] = uid
-            agents.xy[slots] = [s[1] for s in states]
-            agents.heading[slots] = [s[2] for s in states]
-            agents.speed[slots] = [s[3] for s in states]
-            agents.length[slots] = [s[4] for s in states]
-            agents.width[slots] = [s[5] for s in states]
-            agents.kind[slots] = [s[6] for s in states]
+            agents.xy[slots] = centre[keep]
+            agents.heading[slots] = heading[keep]
+            agents.speed[slots] = speed[keep]
+            agents.length[slots] = length[keep]
+            agents.width[slots] = width[keep]
+            agents.kind[slots] = kind[keep]
             agents.valid[slots] = True
         state = ts.trafficlight.getRedYellowGreenState("C")
         signals = tuple((lane, light) for lane, light in zip(self._signal_lanes, state) if lane.startswith(":C_") and lane in self._driving)
