@@ -19,6 +19,7 @@ from map_sim.geometry import resample_polyline
 INTERSECTION_SALT = 0x1A7E  # generator stream of the intersection family
 ROUNDABOUT_SALT = 0x20B0
 SIGNALISED_SALT = 0x5160
+ARTERIAL_SALT = 0xA7E1
 CONNECTOR_STEP_M = 0.5
 STRAIGHT_TURN_DEG = 30.0  # connectors turning less than this are drawn without a corner point
 # highway-env's bicycle model turns about the box centre, so on a curve of radius R a 5 m car's
@@ -214,10 +215,88 @@ def draw_signalised_junction(map_id: int) -> SignalisedJunctionLayout:
     )
 
 
+@dataclass(frozen=True)
+class SignalisedNetworkLayout:
+    """Signalised junctions in a row along an east-west road, for SUMO (a single junction is a
+    row of one). Junction k is centred at (x_k, 0): x_0 = 0, x_{k+1} - x_k = ``spacing_m[k]``.
+    In a row of several, every junction has legs at exactly 0° and 180°, and the east leg of
+    junction k is the west leg of junction k + 1: one road, whose lanes and width both
+    layouts give alike. ``entry_leg``: the leg of junction 0 the ego drives in on. The signal
+    plan (cycle, amber, left-turn green) is junction 0's for all; ``offset``: each junction's
+    offset, "" (none), "quarter" or "half" of the cycle (netconvert's tls.quarter-offset /
+    tls.half-offset), so that neighbours are not all green at once.
+    """
+
+    map_id: int
+    junctions: tuple[SignalisedJunctionLayout, ...]
+    spacing_m: tuple[float, ...] = ()
+    entry_leg: int = 0
+    offset: tuple[str, ...] = ("",)
+
+    def __post_init__(self) -> None:
+        if len(self.spacing_m) != len(self.junctions) - 1 or len(self.offset) != len(self.junctions):
+            raise ValueError(f"map {self.map_id}: {len(self.junctions)} junctions need one spacing fewer and one offset each")
+
+    @property
+    def centres_x(self) -> np.ndarray:
+        return np.concatenate([[0.0], np.cumsum(self.spacing_m)])
+
+
+def single_junction(layout: SignalisedJunctionLayout) -> SignalisedNetworkLayout:
+    """A signalised junction as a network of one, entered on its leg 0."""
+    return SignalisedNetworkLayout(layout.map_id, (layout,))
+
+
+def draw_signalised_arterial(map_id: int) -> SignalisedNetworkLayout:
+    """The arterial of ``map_id``: 2 or 3 signalised junctions 90–150 m apart on an east-west
+    road, entered from the west. Each junction has side legs north and south (skewed by up to
+    ±15°), or, in a third of them, only one (a T); 1–3 lanes each way between junctions, 1–3
+    in and 1–2 out on the end legs, 3.0–3.8 m wide; crosswalks with probability 0.8; one
+    60–100 s cycle, each junction's offset 0, a quarter or half of it."""
+    rng = np.random.default_rng([ARTERIAL_SALT, int(map_id)])
+    n = int(rng.integers(2, 4))
+    cycle, yellow, left_green = int(rng.integers(60, 101)), int(rng.integers(3, 5)), int(rng.integers(6, 13))
+    # the road between junction k and k + 1: lanes eastbound, westbound, width
+    links = [(int(rng.integers(1, 4)), int(rng.integers(1, 4)), float(np.round(rng.uniform(3.0, 3.8), 2))) for _ in range(n - 1)]
+    junctions = []
+    for k in range(n):
+        sides = [-90.0, 90.0]
+        if rng.random() < 1 / 3:
+            sides.pop(int(rng.integers(2)))
+        legs = sorted([(deg + float(np.round(rng.uniform(-15.0, 15.0), 1)), "side") for deg in sides] + [(0.0, "east"), (180.0, "west")])
+        spec = []  # (deg, lanes in, lanes out, width) per leg, counter-clockwise from south
+        for deg, role in legs:
+            if role == "east" and k < n - 1:
+                east, west, width = links[k]
+                spec.append((deg, west, east, width))
+            elif role == "west" and k > 0:
+                east, west, width = links[k - 1]
+                spec.append((deg, east, west, width))
+            else:
+                spec.append((deg, int(rng.integers(1, 4)), int(rng.integers(1, 3)), float(np.round(rng.uniform(3.0, 3.8), 2))))
+        junctions.append(SignalisedJunctionLayout(
+            int(map_id),
+            leg_deg=tuple(s[0] for s in spec),
+            lanes_in=tuple(s[1] for s in spec),
+            lanes_out=tuple(s[2] for s in spec),
+            lane_width_m=tuple(s[3] for s in spec),
+            crosswalk=tuple(bool(c) for c in rng.random(len(spec)) < 0.8),
+            corner_radius_m=float(np.round(rng.uniform(10.0, 16.0), 1)),
+            cycle_s=cycle,
+            yellow_s=yellow,
+            left_green_s=left_green,
+        ))
+    spacing = tuple(float(s) for s in np.round(rng.uniform(90.0, 150.0, size=n - 1), 1))
+    offsets = tuple(["", "quarter", "half"][int(i)] for i in rng.integers(0, 3, size=n))
+    entry = junctions[0].leg_deg.index(180.0)
+    return SignalisedNetworkLayout(int(map_id), tuple(junctions), spacing, entry, ("",) + offsets[1:])
+
+
 GENERATORS = {
     "intersection": draw_intersection,
     "roundabout": draw_roundabout,
     "signalised-junction": draw_signalised_junction,
+    "signalised-arterial": draw_signalised_arterial,
 }
 
 

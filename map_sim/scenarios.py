@@ -251,6 +251,18 @@ SUMO_INTERSECTION_V1 = ScenarioSpec(
     maps="signalised-junction",
 )
 
+SUMO_ARTERIAL_V1 = ScenarioSpec(
+    name="sumo-arterial",
+    version=1,
+    backend="sumo",
+    env="signalised-arterial",
+    description="generated arterials of 2-3 signalised junctions in SUMO, entered from the west; straight through, then right/straight/left at the last",
+    duration_s=150.0,  # up to ~400 m with a red wait at each junction
+    route=RouteSpec(destinations=("r", "s", "l")),
+    splits=GENERATED_SPLITS,
+    maps="signalised-arterial",
+)
+
 _ID = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")
 
 

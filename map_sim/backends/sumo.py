@@ -33,9 +33,9 @@ import shapely
 
 from map_sim.backends import BackendError
 from map_sim.backends.slots import AgentSlots
-from map_sim.backends.sumo_networks import build_network
+from map_sim.backends.sumo_networks import as_network, build_network, leg_edges, leg_nodes
 from map_sim.geometry import polyline_arclength, project_to_polyline, resample_polyline
-from map_sim.maps import GENERATORS, SignalisedJunctionLayout
+from map_sim.maps import GENERATORS, SignalisedJunctionLayout, SignalisedNetworkLayout
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import (
     AGENT_PEDESTRIAN,
@@ -93,29 +93,41 @@ def _libsumo():
     return libsumo
 
 
-# (approach lane, junction lanes in order, exit lane, SUMO direction r / s / l)
-Turn = tuple[str, tuple[str, ...], str, str]
+@dataclass(frozen=True)
+class Passage:
+    """A route the ego can drive without changing lanes: in on the network's entry leg, through
+    every junction (straight through all but the last), out on an end leg of the last. ``lanes``: the approach lane,
+    then every junction lane and road lane in order, then the exit lane; ``stops``: per
+    junction passed, (traffic light id, link index, its first junction lane), whose start is
+    the stop line; ``direction``: SUMO's letter (r / s / l) for the turn at the last junction."""
+
+    exit: tuple[int, int]  # (junction, leg) the passage leaves the network on
+    lanes: tuple[str, ...]
+    stops: tuple[tuple[str, int, str], ...]
+    direction: str
 
 
 @dataclass(frozen=True)
 class SumoNetwork:
-    """A built network as the backend uses it: the road map and, per (approach, exit) leg
-    pair, the lanes of the connection through the junction with the SUMO edge ids."""
+    """A built network as the backend uses it: the road map, the passages from the entry leg,
+    and the edges (in, out) of every leg."""
 
     path: Path
     road_map: RoadMap
-    turns: dict[tuple[int, int], Turn]
+    passages: tuple[Passage, ...]
+    legs: dict[tuple[int, int], tuple[str, str]]
+    ends: tuple[tuple[int, int], ...]  # the legs that end the network, in order
 
 
 @lru_cache(maxsize=16)
-def load_network(layout: SignalisedJunctionLayout) -> SumoNetwork:
+def load_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> SumoNetwork:
     """The network of ``layout``, built on first use, read with sumolib into our road map."""
     import sumolib
 
+    layout = as_network(layout)
     path = build_network(layout)
     net = sumolib.net.readNet(str(path), withInternal=True, withPedestrianConnections=True)
     lanes, crosswalks, dividers = [], [], []
-    turns: dict[tuple[int, int], Turn] = {}
     for edge in net.getEdges(withInternal=True):
         if edge.getFunction() == "crossing":
             crosswalks += [_lane_polygon(lane) for lane in edge.getLanes()]
@@ -131,16 +143,38 @@ def load_network(layout: SignalisedJunctionLayout) -> SumoNetwork:
             # painted lines between neighbouring driving lanes of one edge
             for a, b in zip(driving[:-1], driving[1:]):
                 dividers.append(shapely.LineString(_offset(np.array(a.getShape(), float), a.getWidth() / 2)))
-            for lane in driving if edge.getID().startswith("in") else ():
-                for conn in lane.getOutgoing():
-                    i, j = int(edge.getID()[2:]), int(conn.getTo().getID()[3:])
-                    turns.setdefault((i, j), (lane.getID(), _via_lanes(net, conn), conn.getToLane().getID(), conn.getDirection()))
-    junction = shapely.Polygon(net.getNode("C").getShape())
-    drivable = shapely.union_all([lane.polygon for lane in lanes] + [junction])
+    junctions = [shapely.Polygon(net.getNode(f"C{k}").getShape()) for k in range(len(layout.junctions))]
+    drivable = shapely.union_all([lane.polygon for lane in lanes] + junctions)
     boundary = drivable.boundary
     divider_lines = shapely.union_all(dividers).difference(boundary.buffer(0.3)) if dividers else shapely.MultiLineString()
     road_map = RoadMap(f"sumo:{path.parent.name}", tuple(lanes), drivable, divider_lines, boundary, tuple(crosswalks))
-    return SumoNetwork(path, road_map, turns)
+    legs = leg_edges(layout)
+    ends = tuple(key for key, other in leg_nodes(layout).items() if other.startswith("L"))
+    return SumoNetwork(path, road_map, _passages(net, layout, legs, ends), legs, ends)
+
+
+def _passages(net, layout: SignalisedNetworkLayout, legs, ends) -> tuple[Passage, ...]:
+    """Every passage from the entry leg, the first found per exit leg, searching lanes
+    right to left and connections in SUMO's order."""
+    exits = {legs[key][1]: key for key in ends}
+    found: dict[tuple[int, int], Passage] = {}
+
+    def walk(lane, route: tuple[str, ...], stops: tuple, turns: tuple[str, ...]) -> None:
+        edge = lane.getEdge().getID()
+        if edge in exits:
+            if len(turns) == len(layout.junctions) and all(t == "s" for t in turns[:-1]):
+                found.setdefault(exits[edge], Passage(exits[edge], route, stops, turns[-1]))
+            return
+        for conn in lane.getOutgoing():
+            to = conn.getToLane()
+            if to.allows("passenger"):
+                vias = _via_lanes(net, conn)
+                walk(to, route + vias + (to.getID(),), stops + ((conn.getTLSID(), conn.getTLLinkIndex(), vias[0]),), turns + (conn.getDirection(),))
+
+    for lane in net.getEdge(legs[(0, layout.entry_leg)][0]).getLanes():
+        if lane.allows("passenger"):
+            walk(lane, (lane.getID(),), (), ())
+    return tuple(found[key] for key in sorted(found))
 
 
 def _via_lanes(net, conn) -> tuple[str, ...]:
@@ -165,34 +199,33 @@ def _offset(line: np.ndarray, d: float) -> np.ndarray:
     return line + d * np.stack([-tangent[:, 1], tangent[:, 0]], -1)
 
 
-def draw_turn(layout: SignalisedJunctionLayout, network: SumoNetwork, spec: ScenarioSpec, seed: int) -> tuple[int, int]:
-    """(approach leg, exit leg) of episode ``seed``: from leg 0, a turn drawn among
-    ``spec.route.destinations`` (``r``/``s``/``l``) that this junction has."""
+def draw_passage(layout: SignalisedNetworkLayout, network: SumoNetwork, spec: ScenarioSpec, seed: int) -> Passage:
+    """The ego's passage in episode ``seed``: drawn among those whose last turn is one of
+    ``spec.route.destinations`` (``r``/``s``/``l``), in the order of their exit legs."""
     rng = np.random.default_rng([int(seed), 0x5E90])
-    options = [(0, j) for (i, j), turn in network.turns.items() if i == 0 and turn[3] in spec.route.destinations]
+    options = [p for p in network.passages if p.direction in spec.route.destinations]
     if not options:
-        raise RuntimeError(f"scenario {spec.id}: map {layout.map_id} has no turn in {spec.route.destinations} from leg 0")
-    return sorted(options)[int(rng.integers(len(options)))]
+        raise RuntimeError(f"scenario {spec.id}: map {layout.map_id} has no passage turning {spec.route.destinations}")
+    return options[int(rng.integers(len(options)))]
 
 
-def _route(network: SumoNetwork, turn: Turn) -> Route:
-    """The ego's route: the approach lane from EGO_START_M before the stop line, the
-    junction lane, and the exit lane up to ROUTE_END_M."""
+def _route(network: SumoNetwork, passage: Passage) -> Route:
+    """The ego's route: the approach lane from EGO_START_M before its stop line, every lane of
+    the passage, and the exit lane up to ROUTE_END_M."""
     lanes = {lane.id: lane for lane in network.road_map.lanes}
-    approach, vias, exit_, direction = turn
-    a = lanes[approach].centreline
+    a = lanes[passage.lanes[0]].centreline
     sa = polyline_arclength(a)
     keep = sa >= sa[-1] - EGO_START_M
     start = np.interp(sa[-1] - EGO_START_M, sa, a[:, 0]), np.interp(sa[-1] - EGO_START_M, sa, a[:, 1])
-    pieces = [np.vstack([start, a[keep]])] + [lanes[v].centreline for v in vias]
-    e = lanes[exit_].centreline
+    pieces = [np.vstack([start, a[keep]])] + [lanes[v].centreline for v in passage.lanes[1:-1]]
+    e = lanes[passage.lanes[-1]].centreline
     se = polyline_arclength(e)
     end = np.array([np.interp(ROUTE_END_M, se, e[:, 0]), np.interp(ROUTE_END_M, se, e[:, 1])])
     pieces.append(np.vstack([e[1:][se[1:] < ROUTE_END_M], end]))
     centreline = np.concatenate(pieces)
     step = np.linalg.norm(np.diff(centreline, axis=0), axis=1) > 1e-6
     centreline = centreline[np.concatenate([[True], step])]
-    return Route((approach, *vias, exit_), centreline, polyline_arclength(centreline), TURNS[direction])
+    return Route(passage.lanes, centreline, polyline_arclength(centreline), TURNS[passage.direction])
 
 
 def sumo_command(network: Path, dt: float, seed: int) -> list[str]:
@@ -220,11 +253,10 @@ class SumoBackend:
         self._ego = EgoState(0.0, 0.0, 0.0, 0.0, EGO_LENGTH_M, EGO_WIDTH_M)
         self._steering = 0.0
         self._dt, self._time, self._step = 0.1, 0.0, 0
-        self._stop_s = 0.0
+        self._stops: list[tuple[float, str, int]] = []  # (stop line's route arc length, light, link)
         self._front = 0.0
         self._route: Route | None = None
-        self._signal_link = -1
-        self._signal_lanes: tuple[str, ...] = ()
+        self._signal_lanes: dict[str, tuple[str, ...]] = {}  # light -> junction lane per link
         self._driving: set[str] = set()
         self._entered_red = False
         self._in_contact: set[str] = set()  # SUMO ids SUMO reported touching the ego last step
@@ -240,26 +272,29 @@ class SumoBackend:
             raise ValueError(f"scenario {spec.id}: the SUMO backend needs a generated map family")
         self.close()
         ts = _libsumo()
-        layout = GENERATORS[spec.maps](spec.map_id(seed))
+        layout = as_network(GENERATORS[spec.maps](spec.map_id(seed)))
         network = load_network(layout)
-        leg_in, leg_out = draw_turn(layout, network, spec, seed)
-        turn = network.turns[(leg_in, leg_out)]
+        passage = draw_passage(layout, network, spec, seed)
         self._dt = 1.0 / sim_hz
         ts.start(sumo_command(network.path, self._dt, seed))
         _holder, self._running = self, True
-        self._spawn_traffic(ts, layout, spec, seed)
-        self._spawn_pedestrians(ts, layout, spec, seed)
+        self._spawn_traffic(ts, network, spec, seed)
+        self._spawn_pedestrians(ts, network, layout, spec, seed)
         for _ in range(int(round(WARM_UP_S / self._dt))):
             ts.simulationStep()
-        route = _route(network, turn)
+        route = _route(network, passage)
         self._driving = {lane.id for lane in network.road_map.lanes}
-        self._insert_ego(ts, route, turn)
+        self._insert_ego(ts, route, passage)
         self._subscribe(ts, ts.vehicle.getIDList(), ts.person.getIDList())
         self._route = route
-        self._stop_s = EGO_START_M  # the route starts this far before the approach lane's end
+        starts = {lane.id: lane.centreline[0] for lane in network.road_map.lanes}
+        at = project_to_polyline(np.array([starts[lane] for _, _, lane in passage.stops]), route.centreline, route.s)[0]
+        self._stops = [(float(s), light, link) for s, (light, link, _) in zip(at, passage.stops)]
         self._front = self._front_s()  # the front's arc length, kept from step to step
-        self._signal_lanes = self._signal_lanes_of(ts)
-        self._signal_link = self._signal_lanes.index(turn[1][0])
+        self._signal_lanes = {
+            light: tuple(links[0][2] if links else "" for links in ts.trafficlight.getControlledLinks(light))
+            for light in ts.trafficlight.getIDList()
+        }
         self._entered_red = False
         self._in_contact = set()
         self._slots = AgentSlots(AGENT_CAPACITY)
@@ -267,51 +302,54 @@ class SumoBackend:
         context = ScenarioContext(spec.id, int(seed), network.road_map, route, self._dt, spec.duration_s)
         return context, self._snapshot(ts, ())
 
-    def _spawn_traffic(self, ts, layout: SignalisedJunctionLayout, spec: ScenarioSpec, seed: int) -> None:
-        """Seeded demand: per approach a Poisson stream over warm-up and episode, each car
-        to a uniformly drawn other leg."""
+    def _spawn_traffic(self, ts, network: SumoNetwork, spec: ScenarioSpec, seed: int) -> None:
+        """Seeded demand: per end leg a Poisson stream over warm-up and episode, each car to a
+        uniformly drawn other end leg, by SUMO's fastest route."""
         rng = np.random.default_rng([int(seed), 0x7AFF])
         horizon = WARM_UP_S + spec.duration_s
         routes: set[str] = set()
-        for i in range(layout.legs):
+        for a in network.ends:
             rate = rng.uniform(*self.demand_veh_s)
             t = rng.exponential(1 / rate)
-            k = 0
+            n = 0
+            targets = [b for b in network.ends if b != a]
             while t < horizon:
-                j = int(rng.choice([j for j in range(layout.legs) if j != i]))
-                route_id = f"r{i}_{j}"
+                b = targets[int(rng.choice(len(targets)))]
+                route_id = f"r{a[0]}.{a[1]}_{b[0]}.{b[1]}"
                 if route_id not in routes:
-                    ts.route.add(route_id, [f"in{i}", f"out{j}"])
+                    ts.route.add(route_id, list(ts.simulation.findRoute(network.legs[a][0], network.legs[b][1]).edges))
                     routes.add(route_id)
-                ts.vehicle.add(f"v{i}.{k}", route_id, depart=f"{t:.1f}", departLane="best", departSpeed="max")
+                ts.vehicle.add(f"v{a[0]}.{a[1]}.{n}", route_id, depart=f"{t:.1f}", departLane="best", departSpeed="max")
                 t += rng.exponential(1 / rate)
-                k += 1
+                n += 1
 
-    def _spawn_pedestrians(self, ts, layout: SignalisedJunctionLayout, spec: ScenarioSpec, seed: int) -> None:
+    def _spawn_pedestrians(self, ts, network: SumoNetwork, layout: SignalisedNetworkLayout, spec: ScenarioSpec, seed: int) -> None:
         """Seeded pedestrians: per leg with a crosswalk a Poisson stream, each appearing on
         the sidewalk of one side of the leg and walking across to the other (SUMO routes them
         over the crossing and they wait for its signal)."""
         rng = np.random.default_rng([int(seed), 0x9ED5])
         horizon = WARM_UP_S + spec.duration_s
-        for i in range(layout.legs):
-            if not layout.crosswalk[i]:
-                continue
-            rate = rng.uniform(*DEMAND_PED_S)
-            t, k = rng.exponential(1 / rate), 0
-            while t < horizon:
-                near = rng.uniform(*PED_START_M)
-                sides = (f"in{i}", f"out{i}") if rng.random() < 0.5 else (f"out{i}", f"in{i}")
-                # along-edge position: in-edges run towards the junction, out-edges away from it
-                at = {f"in{i}": ts.lane.getLength(f"in{i}_0") - near, f"out{i}": near}
-                pid = f"p{i}.{k}"
-                ts.person.add(pid, sides[0], pos=at[sides[0]], depart=round(t, 1))
-                ts.person.appendWalkingStage(pid, list(sides), arrivalPos=at[sides[1]])
-                t += rng.exponential(1 / rate)
-                k += 1
+        for k, junction in enumerate(layout.junctions):
+            for i in range(junction.legs):
+                if not junction.crosswalk[i]:
+                    continue
+                into, away = network.legs[(k, i)]
+                rate = rng.uniform(*DEMAND_PED_S)
+                t, n = rng.exponential(1 / rate), 0
+                while t < horizon:
+                    near = rng.uniform(*PED_START_M)
+                    sides = (into, away) if rng.random() < 0.5 else (away, into)
+                    # along-edge position: the edge into the junction runs towards it, the other away
+                    at = {into: ts.lane.getLength(f"{into}_0") - near, away: near}
+                    pid = f"p{k}.{i}.{n}"
+                    ts.person.add(pid, sides[0], pos=at[sides[0]], depart=round(t, 1))
+                    ts.person.appendWalkingStage(pid, list(sides), arrivalPos=at[sides[1]])
+                    t += rng.exponential(1 / rate)
+                    n += 1
 
-    def _insert_ego(self, ts, route: Route, turn: Turn) -> None:
-        approach, _, exit_, _ = turn
-        ts.route.add("r_ego", [approach.rsplit("_", 1)[0], exit_.rsplit("_", 1)[0]])
+    def _insert_ego(self, ts, route: Route, passage: Passage) -> None:
+        approach = passage.lanes[0]
+        ts.route.add("r_ego", [lane.rsplit("_", 1)[0] for lane in passage.lanes if not lane.startswith(":")])
         ts.vehicletype.copy("DEFAULT_VEHTYPE", "ego_type")
         ts.vehicletype.setLength("ego_type", EGO_LENGTH_M)
         ts.vehicletype.setWidth("ego_type", EGO_WIDTH_M)
@@ -334,10 +372,6 @@ class SumoBackend:
         front = e.xy + e.length / 2 * np.array([np.cos(e.heading), np.sin(e.heading)])
         ts.vehicle.moveToXY(EGO_ID, "", -1, float(front[0]), float(front[1]), angle=float(90.0 - np.degrees(e.heading)), keepRoute=2)
         ts.vehicle.setSpeed(EGO_ID, max(e.speed, 0.0))
-
-    def _signal_lanes_of(self, ts) -> tuple[str, ...]:
-        """The junction lane of each index of the signal's state string (crossings included)."""
-        return tuple(links[0][2] if links else "" for links in ts.trafficlight.getControlledLinks("C"))
 
     def step(self, control: Control) -> WorldState:
         if not self._running:
@@ -369,11 +403,10 @@ class SumoBackend:
         self._step += 1
         self._time = self._step * dt
         before, self._front = self._front, self._front_s()
-        if before <= self._stop_s < self._front:
-            state = ts.trafficlight.getRedYellowGreenState("C")[self._signal_link]
-            self._entered_red = state in "rR"
-        else:
-            self._entered_red = False
+        self._entered_red = any(
+            before <= s < self._front and ts.trafficlight.getRedYellowGreenState(light)[link] in "rR"
+            for s, light, link in self._stops
+        )
         return self._snapshot(ts, self._contact_onsets(ts))
 
     def _contact_onsets(self, ts) -> tuple[tuple[str, str], ...]:
@@ -430,8 +463,12 @@ class SumoBackend:
             agents.width[slots] = width[keep]
             agents.kind[slots] = kind[keep]
             agents.valid[slots] = True
-        state = ts.trafficlight.getRedYellowGreenState("C")
-        signals = tuple((lane, light) for lane, light in zip(self._signal_lanes, state) if lane.startswith(":C_") and lane in self._driving)
+        signals = tuple(
+            (lane, state)
+            for light, lanes in self._signal_lanes.items()
+            for lane, state in zip(lanes, ts.trafficlight.getRedYellowGreenState(light))
+            if lane in self._driving  # driving lanes only, not the crossings
+        )
         contacts = tuple((self._slots.id_of(key), kind) for key, kind in onsets)
         return WorldState(self._time, self._step, self._ego, agents, self._entered_red, signals, contacts)
 

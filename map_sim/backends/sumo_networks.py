@@ -1,16 +1,18 @@
 """SUMO networks from generated layouts: plain-XML sources, built by netconvert, cached.
 
-A ``SignalisedJunctionLayout`` (``map_sim.maps``) becomes SUMO's plain-XML inputs — nodes,
-edges with sidewalks, crossings in the connection file, and a netconvert configuration that
-carries the signal plan — and netconvert turns them into a ``.net.xml``, once per distinct
-source: the build lives in a cache directory named by a hash of the sources and netconvert's
-version, so a changed generator or a new SUMO never reuses a stale network.
+A ``SignalisedNetworkLayout`` (``map_sim.maps``: one junction, or several along an arterial)
+becomes SUMO's plain-XML inputs — nodes, edges with sidewalks, crossings in the connection
+file, and a netconvert configuration that carries the signal plan — and netconvert turns them
+into a ``.net.xml``, once per distinct source: the build lives in a cache directory named by a
+hash of the sources and netconvert's version, so a changed generator or a new SUMO never
+reuses a stale network.
 
-Names: node ``C`` is the junction (a traffic light), ``L{i}`` the far end of leg ``i``; edge
-``in{i}`` drives from ``L{i}`` to ``C``, ``out{i}`` back out. SUMO's frame: x east, y north,
-metres; netconvert keeps it (``offset.disable-normalization``), so the junction stays at the
-origin. netconvert is run as a program (the ``eclipse-sumo`` wheel ships it); nothing here
-imports libsumo.
+Names: node ``C{k}`` is junction k (a traffic light of the same id), ``L{k}.{i}`` the far end
+of leg i of junction k where that leg ends the network; an edge is named ``FROM-TO`` by its
+nodes (``L0.3-C0``, ``C0-C1``), so the road between two junctions is one edge each way.
+SUMO's frame: x east, y north, metres; netconvert keeps it (``offset.disable-normalization``),
+so junction 0 stays at the origin. netconvert is run as a program (the ``eclipse-sumo`` wheel
+ships it); nothing here imports libsumo.
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from map_sim.maps import SignalisedJunctionLayout, unit
+import numpy as np
+
+from map_sim.maps import SignalisedJunctionLayout, SignalisedNetworkLayout, single_junction, unit
 
 NET_FILE = "junction.net.xml"
 CACHE_ENV = "MAP_SIM_CACHE"
@@ -43,21 +47,55 @@ def _attrs(values: dict[str, object]) -> str:
     return " ".join(f"{k}={quoteattr(str(v))}" for k, v in values.items())
 
 
-def plain_xml(layout: SignalisedJunctionLayout) -> dict[str, str]:
+def as_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> SignalisedNetworkLayout:
+    return single_junction(layout) if isinstance(layout, SignalisedJunctionLayout) else layout
+
+
+def leg_nodes(layout: SignalisedNetworkLayout) -> dict[tuple[int, int], str]:
+    """(junction k, leg i) -> the node at the leg's other end: the neighbouring junction on an
+    arterial leg between two junctions, else the leg's own end node."""
+    out = {}
+    last = len(layout.junctions) - 1
+    for k, junction in enumerate(layout.junctions):
+        for i, deg in enumerate(junction.leg_deg):
+            if last and deg == 0.0 and k < last:
+                out[(k, i)] = f"C{k + 1}"
+            elif last and deg == 180.0 and k > 0:
+                out[(k, i)] = f"C{k - 1}"
+            else:
+                out[(k, i)] = f"L{k}.{i}"
+    return out
+
+
+def leg_edges(layout: SignalisedNetworkLayout) -> dict[tuple[int, int], tuple[str, str]]:
+    """(junction k, leg i) -> (the edge driving into junction k on that leg, the edge out)."""
+    return {(k, i): (f"{other}-C{k}", f"C{k}-{other}") for (k, i), other in leg_nodes(layout).items()}
+
+
+def plain_xml(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> dict[str, str]:
     """netconvert's inputs for ``layout``: file name -> text (deterministic: a layout always
     gives the same bytes)."""
-    nodes = [f'<node id="C" x="0.00" y="0.00" type="traffic_light" radius="{layout.corner_radius_m:.1f}"/>']
-    edges, crossings = [], []
-    for i, deg in enumerate(layout.leg_deg):
-        x, y = unit(deg) * layout.leg_length_m
-        nodes.append(f'<node id="L{i}" x="{x:.2f}" y="{y:.2f}" type="priority"/>')
-        for eid, frm, to, lanes in ((f"in{i}", f"L{i}", "C", layout.lanes_in[i]), (f"out{i}", "C", f"L{i}", layout.lanes_out[i])):
-            edges.append("<edge " + _attrs({
-                "id": eid, "from": frm, "to": to, "numLanes": lanes, "speed": f"{layout.speed_limit_m_s:.2f}",
-                "width": f"{layout.lane_width_m[i]:.2f}", "sidewalkWidth": f"{layout.sidewalk_width_m:.2f}",
-            }) + "/>")
-        if layout.crosswalk[i]:
-            crossings.append(f'<crossing node="C" edges="in{i} out{i}" width="4.00"/>')
+    layout = as_network(layout)
+    first = layout.junctions[0]
+    nodes, edges, crossings = [], {}, []
+    others, ids = leg_nodes(layout), leg_edges(layout)
+    for k, (junction, x0) in enumerate(zip(layout.junctions, layout.centres_x)):
+        nodes.append(f'<node id="C{k}" x="{x0:.2f}" y="0.00" type="traffic_light" radius="{junction.corner_radius_m:.1f}"/>')
+        for i, deg in enumerate(junction.leg_deg):
+            if others[(k, i)].startswith("L"):
+                x, y = np.array([x0, 0.0]) + unit(deg) * junction.leg_length_m
+                nodes.append(f'<node id="{others[(k, i)]}" x="{x:.2f}" y="{y:.2f}" type="priority"/>')
+            into, away = ids[(k, i)]
+            for eid, frm, to, lanes in ((into, others[(k, i)], f"C{k}", junction.lanes_in[i]), (away, f"C{k}", others[(k, i)], junction.lanes_out[i])):
+                edges[eid] = "<edge " + _attrs({
+                    "id": eid, "from": frm, "to": to, "numLanes": lanes, "speed": f"{junction.speed_limit_m_s:.2f}",
+                    "width": f"{junction.lane_width_m[i]:.2f}", "sidewalkWidth": f"{junction.sidewalk_width_m:.2f}",
+                }) + "/>"
+            if junction.crosswalk[i]:
+                crossings.append(f'<crossing node="C{k}" edges="{into} {away}" width="4.00"/>')
+    offsets = {
+        f"tls.{kind}-offset": ",".join(f"C{k}" for k, o in enumerate(layout.offset) if o == kind) for kind in ("quarter", "half")
+    }
     config = {
         "input": {"node-files": "junction.nod.xml", "edge-files": "junction.edg.xml", "connection-files": "junction.con.xml"},
         "output": {"output-file": NET_FILE},
@@ -65,9 +103,10 @@ def plain_xml(layout: SignalisedJunctionLayout) -> dict[str, str]:
         "junctions": {"junctions.corner-detail": "5"},
         "tls_building": {
             "tls.default-type": "static",
-            "tls.cycle.time": str(layout.cycle_s),
-            "tls.yellow.time": str(layout.yellow_s),
-            "tls.left-green.time": str(layout.left_green_s),
+            "tls.cycle.time": str(first.cycle_s),
+            "tls.yellow.time": str(first.yellow_s),
+            "tls.left-green.time": str(first.left_green_s),
+            **{k: v for k, v in offsets.items() if v},
         },
         "report": {"verbose": "false", "no-warnings": "true"},
     }
@@ -83,7 +122,7 @@ def plain_xml(layout: SignalisedJunctionLayout) -> dict[str, str]:
 
     return {
         "junction.nod.xml": doc("nodes", nodes),
-        "junction.edg.xml": doc("edges", edges),
+        "junction.edg.xml": doc("edges", list(edges.values())),
         "junction.con.xml": doc("connections", crossings),
         "junction.netccfg": "\n".join(netccfg) + "\n",
     }
@@ -101,7 +140,7 @@ def _netconvert_version(binary: str) -> str:
     return out.splitlines()[0].strip()
 
 
-def build_network(layout: SignalisedJunctionLayout, cache: Path | None = None) -> Path:
+def build_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout, cache: Path | None = None) -> Path:
     """The ``.net.xml`` of ``layout``, built by netconvert on first use and reused after:
     ``cache/<hash of sources and netconvert version>/junction.net.xml``. The build happens in
     a scratch directory renamed into place, so an interrupted build never leaves a partial

@@ -22,12 +22,13 @@ from map_sim.geometry import (
     project_to_polyline,
     to_local,
 )
+from map_sim.observe.signals import STOP_LIGHTS  # the expert stops for these (amber only where it comfortably can)
 from policies.baselines.prediction import LaneGraph, conflict_zones, predict_boxes
-from map_sim.types import PLAN_DT, PLAN_STEPS, Observation, Plan, Route, ScenarioContext
+from map_sim.types import AGENT_VEHICLE, PLAN_DT, PLAN_STEPS, Observation, Plan, Route, ScenarioContext
 
 
+STANDING_M_S = 0.2  # a pedestrian slower than this stands
 HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
-STOP_LIGHTS = "rRyYu"  # signal states the expert stops for (amber only where it comfortably can)
 
 
 @dataclass(frozen=True)
@@ -209,7 +210,12 @@ class ExpertPolicy:
             return np.full(len(s), np.inf)
         if self._graph_for != road_map.map_id:
             self._graph, self._graph_for = LaneGraph.from_map(road_map), road_map.map_id
-        agent_boxes, owner = predict_boxes(road_map, self._graph, agents, t, cfg.agent_margin_m)  # (K, M, 4, 2)
+        # A pedestrian standing still (at a kerb, waiting for its signal) is passed as close as
+        # the boxes allow: with margins, one waiting at a crossing's start, whose position SUMO
+        # reports just inside the lane edge, would hold the ego forever.
+        standing = (agents.kind != AGENT_VEHICLE) & (agents.speed < STANDING_M_S)  # (A,)
+        margin = np.where(standing, 0.0, cfg.agent_margin_m)
+        agent_boxes, owner = predict_boxes(road_map, self._graph, agents, t, margin)  # (K, M, 4, 2)
 
         # Ego along each candidate: (C, K) poses, box pushed forward by a speed-dependent margin.
         ss = s[:, 1 : n_check + 1]
@@ -218,14 +224,20 @@ class ExpertPolicy:
         ego_heading = polyline_heading(route.centreline, route.s, flat).reshape(ss.shape)
         speed = np.diff(s[:, : n_check + 1], axis=1) / cfg.step_s
         front = cfg.front_margin_m + cfg.front_margin_s * speed
-        centre = centre + np.stack([np.cos(ego_heading), np.sin(ego_heading)], -1) * (front / 2)[..., None]
+        ahead = centre + np.stack([np.cos(ego_heading), np.sin(ego_heading)], -1) * (front / 2)[..., None]
         ego_boxes = box_corners(
-            centre, ego_heading, world.ego.length + front, np.full(ss.shape, world.ego.width + cfg.side_margin_m)
+            ahead, ego_heading, world.ego.length + front, np.full(ss.shape, world.ego.width + cfg.side_margin_m)
         )  # (C, K, 4, 2)
 
         # Agents already overlapping the ego now (a crash in progress) would block every plan.
         e = world.ego
         touching = boxes_overlap(box_corners(e.xy, e.heading, e.length, e.width)[None], agents.corners())
-        hit = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None]) & ~touching[owner]  # (C, K, M)
+        bare = standing[owner]  # (M,) hypotheses checked against the ego's bare box
+        hit = np.zeros((*ss.shape, len(owner)), dtype=bool)  # (C, K, M)
+        hit[..., ~bare] = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None][:, :, ~bare])
+        if bare.any():
+            ego_bare = box_corners(centre, ego_heading, world.ego.length, world.ego.width)
+            hit[..., bare] = boxes_overlap(ego_bare[:, :, None], agent_boxes[None][:, :, bare])
+        hit &= ~touching[owner]
         any_hit = hit.any(-1)  # (C, K)
         return np.where(any_hit.any(1), t[np.argmax(any_hit, axis=1)], np.inf)

@@ -81,10 +81,11 @@ def predict_boxes(
     graph: LaneGraph,
     agents: Agents,
     times: np.ndarray,
-    margin: float,
+    margin: float | np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted boxes (K, M, 4, 2) over ``times`` (K,) for M hypotheses, and the agent slot
-    (M,) each hypothesis belongs to. Boxes are grown by ``margin`` m in length and width."""
+    (M,) each hypothesis belongs to. Boxes are grown by ``margin`` m in length and width (one
+    value, or one per agent slot)."""
     valid = np.flatnonzero(agents.valid)
     lanes = match_lanes(road_map, agents.xy[valid], agents.heading[valid])
     lanes[agents.kind[valid] != AGENT_VEHICLE] = -1  # pedestrians walk where they like: constant velocity
@@ -110,7 +111,8 @@ def predict_boxes(
     xy = np.stack(xy_all, 1)  # (K, M, 2)
     heading = np.stack(h_all, 1)
     owner_arr = np.array(owner)
-    boxes = box_corners(xy, heading, agents.length[owner_arr] + margin, agents.width[owner_arr] + margin)
+    grow = np.broadcast_to(np.asarray(margin, float), agents.valid.shape)[owner_arr]
+    boxes = box_corners(xy, heading, agents.length[owner_arr] + grow, agents.width[owner_arr] + grow)
     return boxes, owner_arr
 
 

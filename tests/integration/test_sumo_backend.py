@@ -34,7 +34,7 @@ def test_a_scene_has_the_layouts_junction_a_route_through_it_and_traffic(backend
     route_line = shapely.LineString(ctx.route.centreline)
     assert road_map.drivable.buffer(0.05).contains(route_line)  # the route is drivable end to end
     lanes = {lane.id: lane for lane in road_map.lanes}
-    assert all(i in lanes for i in ctx.route.lane_ids) and ctx.route.lane_ids[1].startswith(":C_")
+    assert all(i in lanes for i in ctx.route.lane_ids) and ctx.route.lane_ids[1].startswith(":C0_")
     assert ctx.route.command == COMMAND_RIGHT
     assert world.ego.speed == 8.0 and np.hypot(*(world.ego.xy - ctx.route.centreline[0])) < 1e-6
     assert world.agents.valid.sum() > 3  # the warm-up left traffic on the roads
@@ -167,3 +167,43 @@ def test_a_recording_draws_each_signal_in_its_state_at_every_step(tmp_path):
     times, labels = read_column(sink.result(), "/world/signals", "labels")
     assert np.allclose(times, log.times)
     assert labels == [[light for _, light in frame.world.signals] for frame in log.frames]
+
+
+ARTERIAL = get_scenario("sumo-arterial-v1")
+
+
+def test_an_arterial_route_runs_through_every_junction_and_each_stop_line_flags_a_red(backend):
+    from map_sim.maps import draw_signalised_arterial
+
+    crossed = set()
+    for seed in range(DEV, DEV + 4):
+        ctx, previous = backend.reset(ARTERIAL, seed, 10)
+        layout = draw_signalised_arterial(ARTERIAL.map_id(seed))
+        lanes = {lane.id: lane for lane in ctx.road_map.lanes}
+        first = [i for i, a in zip(ctx.route.lane_ids[1:], ctx.route.lane_ids) if i.startswith(":") and not a.startswith(":")]
+        assert [lane.split("_")[0] for lane in first] == [f":C{k}" for k in range(len(layout.junctions))]
+        assert ctx.road_map.drivable.buffer(0.05).contains(shapely.LineString(ctx.route.centreline))
+        stops = [float(project_to_polyline(lanes[lane].centreline[:1], ctx.route.centreline, ctx.route.s)[0][0]) for lane in first]
+        for _ in range(500):  # constant speed through every stop line, whatever the lights show
+            world = backend.step(Control(0.0, 0.0))
+            lights = dict(world.signals)
+            hits = [(k, lights[lane]) for k, (s, lane) in enumerate(zip(stops, first)) if _front_s(ctx, previous) <= s < _front_s(ctx, world)]
+            assert world.ego_entered_red == any(light in "rR" for _, light in hits)
+            crossed |= {(k, light in "rR") for k, light in hits}
+            previous = world
+            if _front_s(ctx, world) > stops[-1] + 1:
+                break
+    assert {k for k, _ in crossed} >= {0, 1} and {red for _, red in crossed} == {True, False}
+
+
+def test_the_expert_drives_an_arterial_through_two_junctions_without_running_a_red():
+    from policies.baselines.expert import ExpertPolicy
+
+    loop = ClosedLoop(ARTERIAL, RunConfig())
+    try:
+        log = run_episode(ARTERIAL, ExpertPolicy(), DEV + 3, loop=loop)
+    finally:
+        loop.close()
+    assert sum(1 for a, b in zip(log.context.route.lane_ids, log.context.route.lane_ids[1:]) if b.startswith(":") and not a.startswith(":")) == 2
+    assert log.termination == "route_end"
+    assert not any(frame.world.ego_entered_red for frame in log.frames)

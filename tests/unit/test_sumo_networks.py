@@ -7,8 +7,8 @@ import pytest
 import sumolib
 
 from map_sim.backends import sumo_networks
-from map_sim.backends.sumo_networks import build_network, plain_xml
-from map_sim.maps import draw_signalised_junction
+from map_sim.backends.sumo_networks import build_network, leg_edges, plain_xml
+from map_sim.maps import draw_signalised_arterial, draw_signalised_junction, single_junction
 
 
 def test_layouts_are_seeded_and_vary_in_what_a_map_reader_must_read():
@@ -35,20 +35,21 @@ def test_sources_are_deterministic_and_name_what_the_layout_says():
 def test_the_built_network_is_the_layout(map_id, tmp_path):
     layout = draw_signalised_junction(map_id)
     net = sumolib.net.readNet(str(build_network(layout, tmp_path)), withPedestrianConnections=True)
-    centre = net.getNode("C")
+    centre = net.getNode("C0")
     assert centre.getType() == "traffic_light" and centre.getCoord() == (0.0, 0.0)  # not shifted
     assert len(net.getTrafficLights()) == 1
+    edges = leg_edges(single_junction(layout))
     for i in range(layout.legs):
-        far = np.array(net.getNode(f"L{i}").getCoord())
+        far = np.array(net.getNode(f"L0.{i}").getCoord())
         assert np.allclose(far, layout.leg_length_m * np.array([np.cos(np.radians(layout.leg_deg[i])), np.sin(np.radians(layout.leg_deg[i]))]), atol=0.01)
-        incoming = net.getEdge(f"in{i}")
+        incoming = net.getEdge(edges[(0, i)][0])
         driving = [lane for lane in incoming.getLanes() if lane.allows("passenger")]
         walking = [lane for lane in incoming.getLanes() if lane.allows("pedestrian")]
         assert len(driving) == layout.lanes_in[i] and len(walking) == 1
         assert all(lane.getWidth() == pytest.approx(layout.lane_width_m[i]) for lane in driving)
         # every other leg can be reached from every approach: left, straight and right routes exist
         reached = {edge.getID() for edge in incoming.getOutgoing() if edge.getFunction() != "walkingarea"}
-        assert reached == {f"out{j}" for j in range(layout.legs) if j != i}
+        assert reached == {edges[(0, j)][1] for j in range(layout.legs) if j != i}
     crossings = [e for e in net.getEdges(withInternal=True) if e.getFunction() == "crossing"]
     assert len(crossings) == sum(layout.crosswalk)
 
@@ -68,8 +69,40 @@ def test_a_network_is_built_once_and_a_changed_source_builds_another(tmp_path, m
 
 def test_a_failed_build_names_the_map_and_leaves_nothing_behind(tmp_path, monkeypatch):
     layout = draw_signalised_junction(5)
-    broken = dict(plain_xml(layout), **{"junction.edg.xml": "<edges><edge id='x' from='nowhere' to='C'/></edges>"})
+    broken = dict(plain_xml(layout), **{"junction.edg.xml": "<edges><edge id='x' from='nowhere' to='C0'/></edges>"})
     monkeypatch.setattr(sumo_networks, "plain_xml", lambda _: broken)
     with pytest.raises(RuntimeError, match="netconvert failed on map 5"):
         build_network(layout, tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_arterials_are_seeded_rows_of_junctions_joined_by_shared_roads():
+    layouts = [draw_signalised_arterial(m) for m in range(40)]
+    assert draw_signalised_arterial(7) == layouts[7]
+    assert {len(a.junctions) for a in layouts} == {2, 3}
+    assert {j.legs for a in layouts for j in a.junctions} == {3, 4}
+    assert {o for a in layouts for o in a.offset[1:]} == {"", "quarter", "half"} and all(a.offset[0] == "" for a in layouts)
+    for a in layouts:
+        assert all(90.0 <= s <= 150.0 for s in a.spacing_m)
+        assert a.junctions[0].leg_deg[a.entry_leg] == 180.0
+        assert len({(j.cycle_s, j.yellow_s, j.left_green_s) for j in a.junctions}) == 1  # one plan
+        for west, east in zip(a.junctions[:-1], a.junctions[1:]):
+            e, w = west.leg_deg.index(0.0), east.leg_deg.index(180.0)
+            # the road between them: k's lanes out east are k+1's lanes in from the west
+            assert (west.lanes_out[e], west.lanes_in[e], west.lane_width_m[e]) == (east.lanes_in[w], east.lanes_out[w], east.lane_width_m[w])
+
+
+def test_an_arterial_network_has_its_junctions_in_a_row_and_one_edge_each_way_between(tmp_path):
+    layout = next(a for a in map(draw_signalised_arterial, range(40)) if len(a.junctions) == 3)
+    net = sumolib.net.readNet(str(build_network(layout, tmp_path)), withPedestrianConnections=True)
+    assert len(net.getTrafficLights()) == 3
+    for k, x in enumerate(layout.centres_x):
+        assert np.allclose(net.getNode(f"C{k}").getCoord(), (x, 0.0))
+    for k in range(2):
+        there, back = net.getEdge(f"C{k}-C{k + 1}"), net.getEdge(f"C{k + 1}-C{k}")
+        assert len([lane for lane in there.getLanes() if lane.allows("passenger")]) == layout.junctions[k + 1].lanes_in[layout.junctions[k + 1].leg_deg.index(180.0)]
+        assert back.getToNode().getID() == f"C{k}"
+    netccfg = plain_xml(layout)["junction.netccfg"]
+    for kind in ("quarter", "half"):
+        named = [f"C{k}" for k, o in enumerate(layout.offset) if o == kind]
+        assert (f"tls.{kind}-offset" in netccfg) == bool(named)
