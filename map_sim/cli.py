@@ -488,15 +488,19 @@ def score_openloop(
         check_out_dir(record, "--record")
     try:
         wanted = list(sequences or []) + (read_split(split) if split else []) + (list(VAL_SEQUENCES) if official_val else [])
-        replays = read_spd(spd, wanted or None, skip_bad=skip_bad)
-        infos, targets = planning_targets(replays, ego_dt)
-        if not infos:
-            fail(f"{spd}: no samples to score")
-        if predictions is not None:
-            pred = align_predictions(load_predictions(predictions, allow_pickle), infos, predictions)
-            extra = {}
-        else:
-            with progress_bar() as progress:
+        with progress_bar() as progress:
+            reading = progress.add_task(f"reading {spd.name}", total=None)
+            replays = read_spd(spd, wanted or None, skip_bad=skip_bad,
+                               on_frame=lambda done, total: progress.update(reading, completed=done, total=total))
+            building = progress.add_task("planning targets", total=None)
+            infos, targets = planning_targets(replays, ego_dt,
+                                              on_sample=lambda done, total: progress.update(building, completed=done, total=total))
+            if not infos:
+                fail(f"{spd}: no samples to score")
+            if predictions is not None:
+                pred = align_predictions(load_predictions(predictions, allow_pickle), infos, predictions)
+                extra = {}
+            else:
                 task = progress.add_task(f"running {policy}", total=len(infos))
                 pred, extra = policy_predictions(
                     replays, infos, policy, on_sample=lambda: progress.advance(task), checkpoint=checkpoint
@@ -540,16 +544,19 @@ def score_openloop(
         from map_sim.record.rerun import record_replay
 
         start = 0
-        for seq in sorted(replays.samples):
-            n = len(replays.samples[seq])
-            context, worlds = replay_sequence(replays, seq)
-            rows = slice(start, start + n)
-            path = record_replay(
-                record / f"spd-{seq}.rrd", context, worlds, replays.samples[seq], pred[rows], targets.gt[rows],
-                targets.mask[rows], {"spd": str(spd), "sequence": seq, **summary["source"], "score": result["score"]},
-            )
-            start += n
-            console.print(f"recording: {path}", highlight=False)
+        with progress_bar() as progress:
+            task = progress.add_task("recording", total=len(replays.samples))
+            for seq in sorted(replays.samples):
+                n = len(replays.samples[seq])
+                context, worlds = replay_sequence(replays, seq)
+                rows = slice(start, start + n)
+                path = record_replay(
+                    record / f"spd-{seq}.rrd", context, worlds, replays.samples[seq], pred[rows], targets.gt[rows],
+                    targets.mask[rows], {"spd": str(spd), "sequence": seq, **summary["source"], "score": result["score"]},
+                )
+                start += n
+                progress.advance(task)
+                progress.console.print(f"recording: {path}", highlight=False)
 
 
 def _numbers(tree: object):

@@ -6,6 +6,7 @@ frame (or sequence) concerned is left out and recorded in ``SpdReplays.skipped``
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -151,8 +152,11 @@ def read_map(path: Path) -> HdMap:
     )
 
 
-def read_spd(root: Path, sequences: list[str] | None = None, skip_bad: bool = False) -> SpdReplays:
-    """Read the vehicle-side and cooperative tables, poses, labels and maps under ``root``."""
+def read_spd(
+    root: Path, sequences: list[str] | None = None, skip_bad: bool = False, on_frame: Callable[[int, int], None] | None = None
+) -> SpdReplays:
+    """Read the vehicle-side and cooperative tables, poses, labels and maps under ``root``.
+    ``on_frame(done, total)`` is called after each cooperative frame pair (a progress bar)."""
     root = Path(root)
     coop_path = root / "cooperative" / "data_info.json"
     veh_path = root / "vehicle-side" / "data_info.json"
@@ -203,6 +207,8 @@ def read_spd(root: Path, sequences: list[str] | None = None, skip_bad: bool = Fa
             if not skip_bad:
                 raise
             skipped.append(str(exc))
+        if on_frame:
+            on_frame(k + 1, len(coop))
     if wanted:
         for missing in sorted(wanted - set(frames)):
             msg = f"{coop_path}: vehicle_sequence: sequence {missing} not present"

@@ -3,6 +3,7 @@ occupancy and drivable rasters the open-loop scorer tests against (computed once
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,15 +43,19 @@ class SampleInfo:
     can_bus: CanBus
 
 
-def planning_targets(replays: SpdReplays, ego_dt: str = "actual") -> tuple[list[SampleInfo], OpenLoopTargets]:
+def planning_targets(
+    replays: SpdReplays, ego_dt: str = "actual", on_sample: Callable[[int, int], None] | None = None
+) -> tuple[list[SampleInfo], OpenLoopTargets]:
     """Samples and their targets, in sequence order, then time order within a sequence.
 
     ego_dt: "actual" differences poses over the true interval between samples, "fixed" over
-    the nominal 0.5 s (the MAP paper reports both).
+    the nominal 0.5 s (the MAP paper reports both). ``on_sample(done, total)`` is called after
+    each sample (a progress bar).
     """
     if ego_dt not in ("actual", "fixed"):
         raise ValueError(f"--ego-dt must be actual or fixed, got {ego_dt!r}")
     infos, gts, masks, occs, drivs = [], [], [], [], []
+    total = sum(len(idx) for idx in replays.samples.values())
     for seq in sorted(replays.samples):
         frames, idx = replays.frames[seq], replays.samples[seq]
         for n, i in enumerate(idx):
@@ -82,6 +87,8 @@ def planning_targets(replays: SpdReplays, ego_dt: str = "actual") -> tuple[list[
             masks.append(mask)
             occs.append(occ)
             drivs.append(drivable_raster(replays, f))
+            if on_sample:
+                on_sample(len(infos), total)
     return infos, OpenLoopTargets(np.array(gts), np.array(masks), np.array(occs), np.array(drivs))
 
 

@@ -25,6 +25,7 @@ def test_policy_then_its_predictions_file_score_the_same(spd, tmp_path):
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert s["frames"] > 10 and set(s["l2"]) == {"2.5s", "3.5s", "4.5s", "avg"} and len(s["per_step"]["l2"]) == 10
     assert s["metric_version"] == "1" and "challenge score" in a.stdout
+    assert "reading root" in a.stdout and "planning targets" in a.stdout and "running constant-velocity" in a.stdout
     b = run("score-openloop", "--spd", str(spd), "--predictions", str(tmp_path / "a" / "predictions.json"), "--out", str(tmp_path / "b"))
     assert b.returncode == 0, b.stderr
     t = json.loads((tmp_path / "b" / "summary.json").read_text())

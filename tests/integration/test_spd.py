@@ -32,6 +32,15 @@ def scored(spd):
     return replays, infos, targets
 
 
+def test_reading_and_targets_report_their_progress(spd):
+    frames, samples = [], []
+    replays = read_spd(spd, on_frame=lambda done, total: frames.append((done, total)))
+    pairs = len(json.loads((spd / "cooperative/data_info.json").read_text()))
+    assert frames == [(k, pairs) for k in range(1, pairs + 1)]
+    infos, _ = planning_targets(replays, on_sample=lambda done, total: samples.append((done, total)))
+    assert samples == [(k, len(infos)) for k in range(1, len(infos) + 1)]
+
+
 def test_layout(spd):
     for rel in ("vehicle-side/data_info.json", "cooperative/data_info.json", "infrastructure-side/data_info.json"):
         assert (spd / rel).exists()
