@@ -1,9 +1,9 @@
 """BEV + map-mask synthesis against highway-env's OccupancyGrid (with its on_road layer).
 
 Both observe the same simulator states on the same grid (200 × 200 cells of 0.512 m, ego-
-aligned). Prints the median time per observation of each and their ratio (target >= 20x).
+aligned). Prints the median time per observation of each and their ratio (target >= 50x).
 
-    python benchmarks/bench_observation.py [--states 40]
+    python benchmarks/bench_observation.py [--states 40] [--scenario intersection-v1]
 """
 
 from __future__ import annotations
@@ -33,12 +33,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenario", default="intersection-v1", help="a highway-env scenario")
     args = parser.parse_args()
 
     from highway_env.envs.common.observation import observation_factory
 
     backend = HighwayBackend()
-    ctx, world = backend.reset(get_scenario("intersection"), args.seed, 10)
+    spec = get_scenario(args.scenario)
+    ctx, world = backend.reset(spec, args.seed, 10)
     env = backend._env  # the benchmark alone reaches into the adapter, to observe the same states
     occupancy = observation_factory(env, OCCUPANCY)
     builder = ObservationBuilder()
@@ -59,10 +61,10 @@ def main() -> None:
         theirs.append(t2 - t1)
     backend.close()
     o, h = np.median(ours) * 1e3, np.median(theirs) * 1e3
-    print(f"states observed:                  {args.states} (intersection-v1, seed {args.seed})")
+    print(f"states observed:                  {args.states} ({spec.id}, seed {args.seed})")
     print(f"map-sim BEV + map masks:          {o:7.2f} ms median")
     print(f"highway-env OccupancyGrid+on_road:{h:7.2f} ms median")
-    print(f"ratio (OccupancyGrid / map-sim):  {h / o:7.1f}x  (target >= 20x)")
+    print(f"ratio (OccupancyGrid / map-sim):  {h / o:7.1f}x  (target >= 50x)")
 
 
 if __name__ == "__main__":
