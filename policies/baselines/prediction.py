@@ -117,12 +117,15 @@ def predict_boxes(
 
 
 CONFLICT_DISTANCE_M = 3.0
+CROSSWALK_MARGIN_M = 1.0
 CONFLICT_MIN_ANGLE = np.radians(20)
 
 
 def conflict_zones(road_map: RoadMap, route) -> list[tuple[float, float]]:
     """Route arc-length intervals (s_lo, s_hi) m where lanes off the route cross or oppose it
-    within CONFLICT_DISTANCE_M: the junction areas where the ego must yield or commit."""
+    within CONFLICT_DISTANCE_M, or the route runs over a crosswalk (within CROSSWALK_MARGIN_M):
+    the areas where the ego must yield or commit, and never stop (a car waiting on a crosswalk
+    is walked into)."""
     _, _, dirs, owner = road_map.lane_segments
     on_route = np.array([lane.id in route.lane_ids for lane in road_map.lanes])
     heading = polyline_heading(route.centreline, route.s, route.s)
@@ -133,5 +136,8 @@ def conflict_zones(road_map: RoadMap, route) -> list[tuple[float, float]]:
     hit = ~on_route[owner[si]] & (cos < np.cos(CONFLICT_MIN_ANGLE))
     flag = np.zeros(len(route.s), dtype=bool)
     flag[pi[hit]] = True
+    if road_map.crosswalks:
+        walks = shapely.union_all(list(road_map.crosswalks)).buffer(CROSSWALK_MARGIN_M)
+        flag |= shapely.contains_xy(walks, route.centreline[:, 0], route.centreline[:, 1])
     edges = np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(int), [0]])))
     return [(float(route.s[a]), float(route.s[b - 1])) for a, b in zip(edges[::2], edges[1::2])]
