@@ -1,7 +1,7 @@
 """SUMO backend steps/s against bare libsumo stepping, with about 200 vehicles, in one process.
 
-Bare: libsumo alone runs the scenario's network, SUMO options and seeded demand (no ego, no
-reads) and only ``simulationStep`` is timed. Ours: ``SumoBackend.step`` (the ego placed with ``moveToXY``,
+Bare: libsumo alone runs the scenario's network, SUMO options and seeded vehicle and
+pedestrian demand (no ego, no reads) and only ``simulationStep`` is timed. Ours: ``SumoBackend.step`` (the ego placed with ``moveToXY``,
 every vehicle and pedestrian read into the snapshot) and the termination checks at every
 step, plus the full observation (BEV, map crop, CAN bus) either at the planner's 2 Hz, as the
 closed loop builds it, or at every step. The ego brakes to a stop on its approach, so the
@@ -20,6 +20,7 @@ import numpy as np
 
 from map_sim import events
 from map_sim.backends.sumo import SumoBackend, _libsumo, load_network, sumo_command
+from map_sim.backends.sumo_networks import as_network
 from map_sim.maps import GENERATORS
 from map_sim.observe.builder import ObservationBuilder
 from map_sim.scenarios import get_scenario
@@ -57,10 +58,11 @@ def main() -> None:
         backend.close()
 
     # Bare: the same network and demand, libsumo stepping alone.
-    layout = GENERATORS[spec.maps](spec.map_id(args.seed))
+    layout = as_network(GENERATORS[spec.maps](spec.map_id(args.seed)))
     network = load_network(layout)
     ts.start(sumo_command(network.path, 0.1, args.seed))  # the same options, collision checks included
-    backend._spawn_traffic(ts, layout, spec, args.seed)  # the benchmark alone reaches in
+    backend._spawn_traffic(ts, network, spec, args.seed)  # the benchmark alone reaches in
+    backend._spawn_pedestrians(ts, network, layout, spec, args.seed)
     for _ in range(int(20.0 / 0.1)):  # the backend's warm-up
         ts.simulationStep()
     bare_counts = []
