@@ -1,6 +1,5 @@
 """A simulator failure mid-episode ends that episode as backend_error and keeps its frames."""
 
-import numpy as np
 import pytest
 
 from map_sim.backends import BackendError
@@ -66,9 +65,3 @@ def test_other_exceptions_are_bugs_and_propagate():
     with pytest.raises(ValueError, match="a bug"):
         loop.advance(fallback_plan(5.0))
 
-
-def test_gymnasium_sees_a_backend_error_as_truncated():
-    from map_sim.events import Termination
-
-    assert not Termination.BACKEND_ERROR.terminates and not Termination.TIME_LIMIT.terminates
-    assert Termination.COLLISION.terminates and np.all([Termination(t).terminates for t in ("offroad", "route_end")])

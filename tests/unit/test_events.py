@@ -41,6 +41,8 @@ def test_termination_order_and_route_end():
     assert events.route_progress_m(route, np.array([[42.0, 1.0]])) == pytest.approx([42.0])
 
 
-def test_only_the_time_limit_truncates():
-    assert [t.terminates for t in Termination] == [True, True, True, False]
+def test_only_the_time_limit_and_a_simulator_failure_truncate():
+    assert {t.value: t.terminates for t in Termination} == {
+        "route_end": True, "collision": True, "offroad": True, "time_limit": False, "backend_error": False
+    }
     assert Termination("offroad") == "offroad"  # records store the plain string

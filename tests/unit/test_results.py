@@ -72,7 +72,7 @@ def test_a_complete_last_line_without_newline_is_kept(tmp_path):
         ({"metrics": {**{n: 0.0 for n in METRICS}, "score": "high"}}, "field 'metrics.score' must be a finite number, got 'high'"),
         ({"metrics": {**{n: 0.0 for n in METRICS}, "score": float("nan")}}, "field 'metrics.score' must be a finite number"),
         ({"metrics": {**{n: 0.0 for n in METRICS}, "success": 7}}, "field 'metrics.success' = 7 is a rate outside [0, 1]"),
-        ({"termination": None}, "field 'termination' must be one of route_end, collision, offroad, time_limit, got None"),
+        ({"termination": None}, "field 'termination' must be one of route_end, collision, offroad, time_limit, backend_error, got None"),
     ],
 )
 def test_hand_edited_lines_name_file_line_and_field(tmp_path, bad, message):
