@@ -121,6 +121,7 @@ def record_episode(
     corners = agents.corners()
     ego = log.ego
     call_index = 0
+    bars: dict[tuple[str, ...], np.ndarray] = {}  # signal lanes -> their stop bars (N, 5, 2)
     for t, frame in enumerate(log.frames):
         rec.set_time(TIMELINE, duration=float(log.times[t]))
         valid = agents.valid[t]
@@ -131,7 +132,9 @@ def record_episode(
         rec.log("world/ego/path", rr.LineStrips2D([ego[: t + 1, :2]], colors=EGO_COLOUR))
         if frame.world.signals:
             lanes, lights = zip(*frame.world.signals)
-            rec.log("world/signals", rr.LineStrips2D(_closed(stop_bar_corners(ctx.road_map, lanes)),
+            if lanes not in bars:  # the same lanes every step: their bars are drawn once
+                bars[lanes] = _closed(stop_bar_corners(ctx.road_map, lanes))
+            rec.log("world/signals", rr.LineStrips2D(bars[lanes],
                                                      colors=[LIGHT_COLOURS.get(c, (128, 128, 128)) for c in lights],
                                                      labels=list(lights)))
         rec.log("status/speed", rr.Scalars(float(ego[t, 3])))
