@@ -65,12 +65,16 @@ class ObservationBuilder:
         self.config = config or ObservationConfig()
         self._context: ScenarioContext | None = None
         self._rng = np.random.default_rng(0)
+        self._bars: dict[str, np.ndarray] = {}
 
     def reset(self, context: ScenarioContext) -> None:
         self._context = context
         # The episode map's packed layer raster (cached per map).
         self.raster = world_raster(context.road_map, self.config.grid.resolution)
         self._rng = np.random.default_rng([context.seed, 0xBE5])
+        # Stop bars of every lane (world frame), once per episode: a light only switches them.
+        ids = [lane.id for lane in context.road_map.lanes] if self.config.signals else []
+        self._bars = dict(zip(ids, stop_bar_corners(context.road_map, ids)))
 
     def build(self, history: Sequence[WorldState], privileged: bool = False) -> Observation:
         """Observation at ``history[-1]``; history is the episode's world states, oldest first."""
@@ -104,7 +108,7 @@ class ObservationBuilder:
 
         layers = [agent_bev, seen_map]
         if cfg.signals:
-            bars = stop_bar_corners(ctx.road_map, stopped_lanes(world.signals))
+            bars = np.array([self._bars[lane] for lane in stopped_lanes(world.signals)]).reshape(-1, 4, 2)
             local = to_local(bars, np.array([ego.x + dx, ego.y + dy]), ego.heading + dh)
             r, _ = grid.polar
             layers.append((rasterize_boxes(grid, local) & (r <= per.range_m))[None])
