@@ -134,9 +134,9 @@ def load_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> 
             continue
         driving = [lane for lane in edge.getLanes() if lane.allows("passenger")]
         for lane in driving:
-            # an approach lane leads into its junction lanes, a junction lane into its exit
-            internal = edge.getFunction() == "internal"
-            successors = [c.getToLane().getID() if internal else c.getViaLaneID() or c.getToLane().getID() for c in lane.getOutgoing()]
+            # a lane leads into the junction lane its connection runs through, else straight
+            # into the next road lane (sumolib names a junction lane's onward lane as a via too)
+            successors = [c.getViaLaneID() or c.getToLane().getID() for c in lane.getOutgoing()]
             centre = resample_polyline(np.array(lane.getShape(), float), SAMPLE_STEP_M)
             lanes.append(Lane(lane.getID(), centre, float(lane.getWidth()), float(lane.getSpeed()), _lane_polygon(lane), tuple(successors)))
         if edge.getFunction() != "internal":
@@ -144,7 +144,9 @@ def load_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> 
             for a, b in zip(driving[:-1], driving[1:]):
                 dividers.append(shapely.LineString(_offset(np.array(a.getShape(), float), a.getWidth() / 2)))
     junctions = [shapely.Polygon(net.getNode(f"C{k}").getShape()) for k in range(len(layout.junctions))]
-    drivable = shapely.union_all([lane.polygon for lane in lanes] + junctions)
+    # SUMO's junction shape takes in the corners where pedestrians wait: they are not road
+    kerbs = shapely.union_all([_walking_area(net, k) for k in range(len(layout.junctions))])
+    drivable = shapely.union_all([lane.polygon for lane in lanes] + [j.difference(kerbs) for j in junctions])
     boundary = drivable.boundary
     divider_lines = shapely.union_all(dividers).difference(boundary.buffer(0.3)) if dividers else shapely.MultiLineString()
     road_map = RoadMap(f"sumo:{path.parent.name}", tuple(lanes), drivable, divider_lines, boundary, tuple(crosswalks))
@@ -178,14 +180,25 @@ def _passages(net, layout: SignalisedNetworkLayout, legs, ends) -> tuple[Passage
 
 
 def _via_lanes(net, conn) -> tuple[str, ...]:
-    """The internal lanes a connection drives through (a left turn may wait half-way, on a
-    second internal lane)."""
+    """The internal lanes a connection drives through (a turn may wait half-way, on a second
+    internal lane: sumolib gives it as the via of the first one's connection)."""
     vias = [conn.getViaLaneID()]
     while True:
-        onward = [c for c in net.getLane(vias[-1]).getOutgoing() if c.getToLane().getID().startswith(":")]
+        onward = [c.getViaLaneID() for c in net.getLane(vias[-1]).getOutgoing() if c.getViaLaneID()]
         if not onward:
             return tuple(vias)
-        vias.append(onward[0].getToLane().getID())
+        vias.append(onward[0])
+
+
+def _walking_area(net, k: int) -> shapely.Geometry:
+    """The walking areas (sidewalk corners) of junction ``C{k}``, as one geometry."""
+    areas = [
+        shapely.make_valid(shapely.Polygon(lane.getShape()))
+        for edge in net.getEdges(withInternal=True)
+        if edge.getFunction() == "walkingarea" and edge.getID().startswith(f":C{k}_")
+        for lane in edge.getLanes()
+    ]
+    return shapely.union_all(areas)
 
 
 def _lane_polygon(lane) -> shapely.Polygon:

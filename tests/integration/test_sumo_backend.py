@@ -41,6 +41,30 @@ def test_a_scene_has_the_layouts_junction_a_route_through_it_and_traffic(backend
     assert {light for _, light in world.signals} <= set("rRyYgGou") and world.signals
 
 
+def test_every_passage_is_a_chain_of_lanes_each_starting_where_the_last_ends():
+    network = load_network(draw_signalised_junction(SPEC.map_id(DEV + 5)))
+    lanes = {lane.id: lane for lane in network.road_map.lanes}
+    left = next(p for p in network.passages if p.direction == "l")
+    assert len(left.lanes) == 4  # approach, two junction lanes (it waits half-way), exit
+    for passage in network.passages:
+        for a, b in zip(passage.lanes[:-1], passage.lanes[1:]):
+            assert b in lanes[a].successors
+            assert np.hypot(*(lanes[a].centreline[-1] - lanes[b].centreline[0])) < 0.1
+
+
+def test_the_sidewalk_corners_of_a_junction_are_not_drivable():
+    import sumolib
+
+    network = load_network(draw_signalised_junction(SPEC.map_id(DEV)))
+    net = sumolib.net.readNet(str(network.path), withInternal=True, withPedestrianConnections=True)
+    lanes = shapely.union_all([lane.polygon for lane in network.road_map.lanes])
+    corners = [lane.getShape() for edge in net.getEdges(withInternal=True) if edge.getID().startswith(":C0_w") for lane in edge.getLanes()]
+    assert len(corners) == 4  # one per corner of a four-leg junction
+    for corner in corners:
+        kerb = shapely.Polygon(corner).difference(lanes)  # where no driving lane crosses it
+        assert kerb.area > 20.0 and network.road_map.drivable.intersection(kerb).area < 0.01
+
+
 def test_the_same_seed_gives_the_same_episode(backend):
     def run(seed):
         _, first = backend.reset(SPEC, seed, 10)
