@@ -236,7 +236,12 @@ class ExpertPolicy:
         hit = np.zeros((*ss.shape, len(owner)), dtype=bool)  # (C, K, M)
         hit[..., ~bare] = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None][:, :, ~bare])
         if bare.any():
-            ego_bare = box_corners(centre, ego_heading, world.ego.length, world.ego.width)
+            # With no margin, a few tenths of a metre decide: the ego's box is placed where the
+            # ego is, off the centreline by its present lateral error (the tracker's; ~0.1-0.3 m
+            # in a turn), kept over the horizon.
+            lateral = project_to_polyline(e.xy[None], route.centreline, route.s)[1][0]
+            left = np.stack([-np.sin(ego_heading), np.cos(ego_heading)], -1)
+            ego_bare = box_corners(centre + lateral * left, ego_heading, e.length, e.width)
             hit[..., bare] = boxes_overlap(ego_bare[:, :, None], agent_boxes[None][:, :, bare])
         hit &= ~touching[owner]
         any_hit = hit.any(-1)  # (C, K)

@@ -35,3 +35,40 @@ def test_a_standing_expert_holds_where_it_stands_off_the_centreline(intersection
 def test_a_moving_expert_still_plans_along_its_route(intersection_observation):
     plan = ExpertPolicy().act(intersection_observation)
     assert plan.waypoints[-1, 0] > 10.0  # it drives on: the hold applies to stops only
+
+
+def _beside_route(route, s: float, lateral_m: float) -> tuple[np.ndarray, float]:
+    """The point ``lateral_m`` left of the route's centreline at arc length ``s``, and the heading there."""
+    from map_sim.geometry import interpolate_polyline, polyline_heading
+
+    h = float(polyline_heading(route.centreline, route.s, np.array([s]))[0])
+    centre = interpolate_polyline(route.centreline, route.s, np.array([s]))[0]
+    return centre + lateral_m * np.array([-np.sin(h), np.cos(h)]), h
+
+
+def _standing_pedestrian_beside_the_path(observation, ego_offset_m: float):
+    """``observation`` with the ego moved ``ego_offset_m`` right of its route's centreline and a
+    pedestrian standing 8 m ahead, 0.1 m clear of the box of an ego on the centreline."""
+    from map_sim.geometry import project_to_polyline
+    from map_sim.types import AGENT_PEDESTRIAN
+
+    priv = observation.privileged
+    route, ego = priv.context.route, priv.world.ego
+    s0 = float(project_to_polyline(ego.xy[None], route.centreline, route.s)[0][0])
+    (x, y), h = _beside_route(route, s0, -ego_offset_m)
+    ego = replace(ego, x=float(x), y=float(y), heading=h, speed=3.0)
+    (px, py), _ = _beside_route(route, s0 + 8.0, -(ego.width / 2 + 0.25 + 0.1))
+    agents = agents_at(len(priv.world.agents.valid), [(0, 99, px, py, 0.0, 0.0)])
+    agents.length[0] = agents.width[0] = 0.5
+    agents.kind[0] = AGENT_PEDESTRIAN
+    world = replace(priv.world, ego=ego, agents=agents)
+    return replace(observation, privileged=replace(priv, world=world))
+
+
+def test_a_standing_pedestrian_is_passed_closely_but_checked_where_the_ego_really_is(intersection_observation):
+    # SUMO dev 100002 / 100011: the ego 0.1-0.15 m right of its centreline brushed a pedestrian
+    # waiting at a crosswalk's start that the plan, checked on the centreline, cleared.
+    on_line = ExpertPolicy().act(_standing_pedestrian_beside_the_path(intersection_observation, 0.0))
+    assert on_line.waypoints[-1, 0] > 8.0  # 0.1 m clear: it drives past
+    off_line = ExpertPolicy().act(_standing_pedestrian_beside_the_path(intersection_observation, 0.2))
+    assert off_line.waypoints[-1, 0] < 8.0 - 2.5  # 0.1 m into it: it stops short
