@@ -91,25 +91,77 @@ def rasterize_polygons_index(polygons: list[np.ndarray], origin: float, res: flo
     """(size, size) bool [row = y, col = x]: polygons (each (P, 2) x, y in m) filled on a grid
     whose cell (r, c) is centred at index coordinates; a vertex p maps to round((p + origin)/res).
 
-    Integer cells inside or on the boundary of any polygon are set (shapely's prepared
-    ``intersects_xy`` over the polygons' bounding window).
+    Integer cells inside or on the boundary of any polygon are set. A valid ring is filled
+    exactly by scanlines (``_fill_ring``); an invalid one (self-crossing after rounding) takes
+    shapely's ``make_valid`` and a prepared ``intersects_xy`` over its bounding window.
     """
     out = np.zeros((size, size), dtype=bool)
-    shapes = [shapely.make_valid(shapely.Polygon(np.round((np.asarray(p, float) + origin) / res))) for p in polygons if len(p) >= 3]
-    if not shapes:
-        return out
-    union = shapely.union_all(shapes)
-    if union.is_empty:
-        return out
-    minx, miny, maxx, maxy = union.bounds
+    for p in polygons:
+        if len(p) < 3:
+            continue
+        ring = np.round((np.asarray(p, float) + origin) / res)
+        shape = shapely.Polygon(ring)
+        if shape.is_valid:
+            _fill_ring(out, ring)
+            continue
+        shape = shapely.make_valid(shape)
+        if shape.is_empty:
+            continue
+        window = _window(shape.bounds, size)
+        if window is None:
+            continue
+        (r0, r1), (c0, c1) = window
+        shapely.prepare(shape)
+        cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
+        out[r0 : r1 + 1, c0 : c1 + 1] |= shapely.intersects_xy(shape, cc, rr)
+    return out
+
+
+def _window(bounds: tuple[float, float, float, float], size: int) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """Rows and columns (inclusive) of the grid within ``bounds`` (minx, miny, maxx, maxy)."""
+    minx, miny, maxx, maxy = bounds
     c0, c1 = max(0, int(np.floor(minx))), min(size - 1, int(np.ceil(maxx)))
     r0, r1 = max(0, int(np.floor(miny))), min(size - 1, int(np.ceil(maxy)))
-    if c0 > c1 or r0 > r1:
-        return out
-    shapely.prepare(union)
-    cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
-    out[r0 : r1 + 1, c0 : c1 + 1] = shapely.intersects_xy(union, cc, rr)
-    return out
+    return None if c0 > c1 or r0 > r1 else ((r0, r1), (c0, c1))
+
+
+def _fill_ring(out: np.ndarray, ring: np.ndarray) -> None:
+    """Set the integer cells of ``out`` inside or on the simple polygon ``ring`` (P, 2) of
+    integer (col, row) vertices.
+
+    Exact: boundary cells are the integer points of each edge (gcd steps); an interior cell is
+    one with an odd number of edge crossings to its left on its row, edges taken half-open in
+    y. A crossing's x is a fraction with denominator |dy| <= the grid size, so a cell off the
+    boundary is never within rounding error of one.
+    """
+    window = _window((*ring.min(0), *ring.max(0)), len(out))
+    if window is None:
+        return
+    (r0, r1), (c0, c1) = window
+    a, b = ring, np.roll(ring, -1, axis=0)
+    # Interior, by crossings: an edge crosses the integer rows r with min y <= r < max y.
+    lo, hi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    first_row, end_row = np.clip(lo, r0, r1 + 1).astype(int), np.clip(hi, r0, r1 + 1).astype(int)
+    n = end_row - first_row  # rows each edge crosses within the window
+    edge = np.repeat(np.arange(len(a)), n)
+    row = first_row[edge] + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+    ae, be = a[edge], b[edge]
+    x = ae[:, 0] + (row - ae[:, 1]) * (be[:, 0] - ae[:, 0]) / (be[:, 1] - ae[:, 1])
+    # A crossing at x counts for the cells c >= floor(x) + 1 (those with x < c).
+    col = np.clip(np.floor(x).astype(int) + 1 - c0, 0, c1 - c0 + 1)
+    width = c1 - c0 + 2
+    toggles = np.bincount((row - r0) * width + col, minlength=(r1 - r0 + 1) * width).reshape(-1, width)
+    out[r0 : r1 + 1, c0 : c1 + 1] |= (np.cumsum(toggles, axis=1)[:, :-1] % 2).astype(bool)
+    # Boundary: every integer point on every edge.
+    d = (b - a).astype(int)
+    steps = np.gcd(np.abs(d[:, 0]), np.abs(d[:, 1]))
+    counts = steps + 1
+    edge = np.repeat(np.arange(len(a)), counts)
+    k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    unit = d[edge] // np.maximum(steps[edge], 1)[:, None]
+    pts = a[edge].astype(int) + k[:, None] * unit
+    keep = (pts[:, 0] >= 0) & (pts[:, 0] < out.shape[1]) & (pts[:, 1] >= 0) & (pts[:, 1] < out.shape[0])
+    out[pts[keep, 1], pts[keep, 0]] = True
 
 
 def rasterize_quads_index(quads: np.ndarray, origin: float, res: float, size: int) -> np.ndarray:

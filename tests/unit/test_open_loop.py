@@ -2,6 +2,9 @@
 
 import numpy as np
 import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from map_sim.metrics import challenge_score
 from map_sim.metrics.open_loop import (
@@ -110,6 +113,29 @@ def test_polygon_fill_rounds_vertices_to_cells():
     assert (rows.min(), rows.max(), cols.min(), cols.max()) == (98, 102, 96, 104)
     far = rasterize_polygons_index([box + 500.0], 50.0, 0.5, 200)
     assert not far.any()
+
+
+def _cells_touched(polygons, origin, res, size):
+    """Reference: each grid point tested against each polygon (vertices rounded to cells) by shapely."""
+    cc, rr = np.meshgrid(np.arange(size), np.arange(size))
+    out = np.zeros((size, size), dtype=bool)
+    for p in polygons:
+        out |= shapely.intersects_xy(shapely.make_valid(shapely.Polygon(np.round((p + origin) / res))), cc, rr)
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.lists(st.tuples(st.floats(-70, 70), st.floats(-70, 70)), min_size=3, max_size=9), min_size=1, max_size=3), st.booleans())
+def test_the_scanline_polygon_fill_sets_exactly_the_cells_inside_or_on_a_polygon(rings, star):
+    # Star-shaped rings are simple (the scanline path); raw point lists often cross themselves
+    # (shapely's make_valid path). Either way a cell is set iff it is in or on some polygon.
+    polygons = []
+    for ring in rings:
+        p = np.array(ring)
+        if star:
+            p = p[np.argsort(np.arctan2(*(p - p.mean(0)).T[::-1]))]
+        polygons.append(p)
+    assert np.array_equal(rasterize_polygons_index(polygons, 51.2, 0.512, 200), _cells_touched(polygons, 51.2, 0.512, 200))
 
 
 def test_vectorised_quad_fill_equals_the_polygon_fill():
