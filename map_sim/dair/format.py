@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ VAL_SEQUENCES = (
     "0003 0007 0014 0015 0017 0020 0021 0042 0052 0058 0059 0061 0063 0071 0073 0075 0085 0086 0088 0089 0092"
 ).split()
 ROTATION_TOLERANCE = 1e-3  # |R^T R - I| per entry, for rotations stored with a few decimals
+_EYE3 = np.eye(3)
 _POINT = re.compile(r"^\s*\(?\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*(?:,\s*[-+0-9.eE]+\s*)?\)?\s*$")
 
 
@@ -25,20 +28,28 @@ class SpdFormatError(ValueError):
 
 
 def resolve(root: Path, relative: str, path_for_error: Path, field: str) -> Path:
-    """``root / relative``, refusing paths that leave ``root`` (absolute or via ``..``)."""
+    """``root / relative``, refusing paths that leave ``root`` (absolute, via ``..`` or a link)."""
     if not isinstance(relative, str) or not relative:
         raise SpdFormatError(path_for_error, field, f"expected a relative path, got {relative!r}")
-    target = (root / relative).resolve()
-    if not target.is_relative_to(root.resolve()):
+    # os.path on strings: pathlib's resolve and is_relative_to cost ~4x as much per call, and
+    # a tree is three files per frame (the root itself is resolved once per root)
+    real_root = _real_path(str(root))
+    target = os.path.realpath(os.path.join(real_root, relative))
+    if target != real_root and not target.startswith(real_root.rstrip(os.sep) + os.sep):
         raise SpdFormatError(path_for_error, field, f"path {relative!r} leaves the dataset root")
-    return target
+    return Path(target)
+
+
+@lru_cache(maxsize=64)
+def _real_path(path: str) -> str:
+    return os.path.realpath(path)
 
 
 def load_json(path: Path) -> object:
-    if not path.exists():
-        raise SpdFormatError(path, "(file)", "missing")
     try:
         return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SpdFormatError(path, "(file)", "missing") from None
     except json.JSONDecodeError as exc:
         raise SpdFormatError(path, "(file)", f"bad JSON ({exc.msg} at line {exc.lineno})") from None
     except UnicodeDecodeError:
@@ -71,7 +82,8 @@ def read_transform(path: Path, nested: bool) -> np.ndarray:
     key = "transform." if nested else ""
     rot = matrix(block.get("rotation"), (3, 3), path, f"{key}rotation")
     # A pose is a rigid motion: a scaled or sheared "rotation" would silently stretch the scene.
-    if not np.allclose(rot.T @ rot, np.eye(3), atol=ROTATION_TOLERANCE) or np.linalg.det(rot) <= 0:
+    # (np.allclose's test, |x - y| <= atol + rtol |y| with rtol 1e-5, without its overhead)
+    if (np.abs(rot.T @ rot - _EYE3) > ROTATION_TOLERANCE + 1e-5 * _EYE3).any() or np.linalg.det(rot) <= 0:
         raise SpdFormatError(path, f"{key}rotation", "not a rotation (expected an orthonormal matrix with determinant 1)")
     trans = matrix(block.get("translation"), (3, 1), path, f"{key}translation")
     t = np.eye(4)

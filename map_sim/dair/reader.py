@@ -6,6 +6,7 @@ frame (or sequence) concerned is left out and recorded in ``SpdReplays.skipped``
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -194,7 +195,7 @@ def read_spd(
             # Cooperative (fused) labels are the planning ground truth; a frame without one
             # falls back to its vehicle-side LiDAR labels.
             label_path = resolve(root / "cooperative", f"label/{fid}.json", coop_path, f"[{k}].vehicle_frame")
-            if not label_path.exists() and row.get("label_lidar_std_path"):
+            if not os.path.isfile(label_path) and row.get("label_lidar_std_path"):  # (False on a bad name, too)
                 label_path = resolve(side, row["label_lidar_std_path"], veh_path, f"frame {fid}.label_lidar_std_path")
             labels = load_json(label_path)
             if not isinstance(labels, list):

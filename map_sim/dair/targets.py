@@ -15,7 +15,7 @@ from map_sim.metrics.open_loop import (
     OCC_SIZE,
     OpenLoopTargets,
     rasterize_polygons_index,
-    rasterize_quads_index,
+    rasterize_quad_layers,
 )
 from map_sim.geometry import box_corners
 from map_sim.observe.can_bus import can_bus_from_poses
@@ -58,23 +58,24 @@ def planning_targets(
     total = sum(len(idx) for idx in replays.samples.values())
     for seq in sorted(replays.samples):
         frames, idx = replays.frames[seq], replays.samples[seq]
+        cars = [_vehicle_corners(frames[i]) for i in idx]  # each sample frame's, in its own LiDAR frame
         for n, i in enumerate(idx):
             f = frames[i]
             inv = np.linalg.inv(f.world_lidar)
             gt = np.zeros((PLAN_STEPS, 2))
             mask = np.zeros(PLAN_STEPS)
-            occ = np.ones((PLAN_STEPS, OCC_SIZE, OCC_SIZE), dtype=bool)
-            for k in range(1, PLAN_STEPS + 1):
-                if n + k >= len(idx):
-                    break
-                fut = frames[idx[n + k]]
-                rel = inv @ fut.world_lidar  # future LiDAR pose in LiDAR(s)
+            steps = min(PLAN_STEPS, len(idx) - 1 - n)  # future samples the sequence still has
+            quads, layer = [], []
+            for k in range(1, steps + 1):
+                rel = inv @ frames[idx[n + k]].world_lidar  # future LiDAR pose in LiDAR(s)
                 gt[k - 1], mask[k - 1] = rel[:2, 3], 1.0
-                cars = np.array(
-                    [(b.x, b.y, b.yaw, b.length, b.width) for b in fut.boxes if b.type in VEHICLE_TYPES_SET]
-                ).reshape(-1, 5)
-                quads = box_corners(cars[:, :2], cars[:, 2], cars[:, 3], cars[:, 4])
-                occ[k - 1] = rasterize_quads_index(transform_points(rel, quads), OCC_SIZE * OCC_RES / 2, OCC_RES, OCC_SIZE)
+                quads.append(transform_points(rel, cars[n + k]))
+                layer.append(np.full(len(cars[n + k]), k - 1))
+            occ = np.ones((PLAN_STEPS, OCC_SIZE, OCC_SIZE), dtype=bool)  # no future: all occupied
+            if steps:
+                occ[:steps] = rasterize_quad_layers(
+                    np.concatenate(quads), np.concatenate(layer), steps, OCC_SIZE * OCC_RES / 2, OCC_RES, OCC_SIZE
+                )
             past = [frames[j] for j in idx[max(0, n - 2) : n + 1]]
             poses = np.array([(p.world_lidar[0, 3], p.world_lidar[1, 3], p.yaw) for p in past])
             times = np.array([p.timestamp for p in past])
@@ -90,6 +91,12 @@ def planning_targets(
             if on_sample:
                 on_sample(len(infos), total)
     return infos, OpenLoopTargets(np.array(gts), np.array(masks), np.array(occs), np.array(drivs))
+
+
+def _vehicle_corners(frame) -> np.ndarray:
+    """(M, 4, 2) corners of the frame's vehicle-class label boxes, in its LiDAR frame."""
+    cars = np.array([(b.x, b.y, b.yaw, b.length, b.width) for b in frame.boxes if b.type in VEHICLE_TYPES_SET]).reshape(-1, 5)
+    return box_corners(cars[:, :2], cars[:, 2], cars[:, 3], cars[:, 4]).reshape(-1, 4, 2)
 
 
 def drivable_raster(replays: SpdReplays, frame) -> np.ndarray:

@@ -91,29 +91,30 @@ def rasterize_polygons_index(polygons: list[np.ndarray], origin: float, res: flo
     """(size, size) bool [row = y, col = x]: polygons (each (P, 2) x, y in m) filled on a grid
     whose cell (r, c) is centred at index coordinates; a vertex p maps to round((p + origin)/res).
 
-    Integer cells inside or on the boundary of any polygon are set. A valid ring is filled
-    exactly by scanlines (``_fill_ring``); an invalid one (self-crossing after rounding) takes
-    shapely's ``make_valid`` and a prepared ``intersects_xy`` over its bounding window.
+    Integer cells inside or on the boundary of any polygon are set. Valid rings are filled
+    exactly by scanlines, all in one pass (``_fill_rings``); an invalid one (self-crossing
+    after rounding) takes shapely's ``make_valid`` and a prepared ``intersects_xy`` over its
+    bounding window.
     """
     out = np.zeros((size, size), dtype=bool)
+    simple = []
     for p in polygons:
         if len(p) < 3:
             continue
         ring = np.round((np.asarray(p, float) + origin) / res)
         shape = shapely.Polygon(ring)
         if shape.is_valid:
-            _fill_ring(out, ring)
+            simple.append(ring)
             continue
         shape = shapely.make_valid(shape)
-        if shape.is_empty:
-            continue
-        window = _window(shape.bounds, size)
+        window = None if shape.is_empty else _window(shape.bounds, size)
         if window is None:
             continue
         (r0, r1), (c0, c1) = window
         shapely.prepare(shape)
         cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
         out[r0 : r1 + 1, c0 : c1 + 1] |= shapely.intersects_xy(shape, cc, rr)
+    _fill_rings(out, simple)
     return out
 
 
@@ -125,49 +126,55 @@ def _window(bounds: tuple[float, float, float, float], size: int) -> tuple[tuple
     return None if c0 > c1 or r0 > r1 else ((r0, r1), (c0, c1))
 
 
-def _fill_ring(out: np.ndarray, ring: np.ndarray) -> None:
-    """Set the integer cells of ``out`` inside or on the simple polygon ``ring`` (P, 2) of
-    integer (col, row) vertices.
+def _fill_rings(out: np.ndarray, rings: list[np.ndarray]) -> None:
+    """Set the integer cells of ``out`` (size, size) inside or on any of the simple polygons
+    ``rings`` (each (P, 2) integer (col, row) vertices), all rings in one pass.
 
-    Exact: boundary cells are the integer points of each edge (gcd steps); an interior cell is
-    one with an odd number of edge crossings to its left on its row, edges taken half-open in
-    y. A crossing's x is a fraction with denominator |dy| <= the grid size, so a cell off the
-    boundary is never within rounding error of one.
+    Exact: boundary cells are the integer points of each edge (gcd steps). Inside, each grid
+    row crosses a ring's edges (taken half-open in y) an even number of times; sorted by x,
+    crossings pair up into spans, and a span from x_in to x_out covers the cells
+    floor(x_in) + 1 .. floor(x_out). A crossing's x is a fraction with denominator |dy| <= the
+    grid size, so a cell off the boundary is never within rounding error of one.
     """
-    window = _window((*ring.min(0), *ring.max(0)), len(out))
-    if window is None:
+    if not rings:
         return
-    (r0, r1), (c0, c1) = window
-    a, b = ring, np.roll(ring, -1, axis=0)
-    # Interior, by crossings: an edge crosses the integer rows r with min y <= r < max y.
-    lo, hi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
-    first_row, end_row = np.clip(lo, r0, r1 + 1).astype(int), np.clip(hi, r0, r1 + 1).astype(int)
-    n = end_row - first_row  # rows each edge crosses within the window
+    size = len(out)
+    a = np.concatenate(rings)
+    b = np.concatenate([np.roll(ring, -1, axis=0) for ring in rings])
+    owner = np.repeat(np.arange(len(rings)), [len(ring) for ring in rings])  # ring of each edge
+    # Crossings: an edge crosses the integer rows r with min y <= r < max y (within the grid).
+    first = np.clip(np.minimum(a[:, 1], b[:, 1]), 0, size).astype(int)
+    n = np.clip(np.maximum(a[:, 1], b[:, 1]), 0, size).astype(int) - first
     edge = np.repeat(np.arange(len(a)), n)
-    row = first_row[edge] + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+    row = first[edge] + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
     ae, be = a[edge], b[edge]
     x = ae[:, 0] + (row - ae[:, 1]) * (be[:, 0] - ae[:, 0]) / (be[:, 1] - ae[:, 1])
-    # A crossing at x counts for the cells c >= floor(x) + 1 (those with x < c).
-    col = np.clip(np.floor(x).astype(int) + 1 - c0, 0, c1 - c0 + 1)
-    width = c1 - c0 + 2
-    toggles = np.bincount((row - r0) * width + col, minlength=(r1 - r0 + 1) * width).reshape(-1, width)
-    out[r0 : r1 + 1, c0 : c1 + 1] |= (np.cumsum(toggles, axis=1)[:, :-1] % 2).astype(bool)
+    order = np.lexsort((x, row, owner[edge]))  # by ring, then row, then x: spans are pairs
+    row, x = row[order][0::2], (x[order][0::2], x[order][1::2])
+    lo = np.clip(np.floor(x[0]).astype(int) + 1, 0, size)
+    hi = np.clip(np.floor(x[1]).astype(int) + 1, 0, size)  # one past the span's last cell
+    # Spans summed into per-row coverage: +1 where one starts, -1 one past where it ends.
+    keep = lo < hi
+    starts = np.bincount(row[keep] * (size + 1) + lo[keep], minlength=size * (size + 1))
+    ends = np.bincount(row[keep] * (size + 1) + hi[keep], minlength=size * (size + 1))
+    coverage = np.cumsum((starts - ends).reshape(size, size + 1), axis=1)[:, :size]
+    out |= coverage > 0
     # Boundary: every integer point on every edge.
     d = (b - a).astype(int)
     steps = np.gcd(np.abs(d[:, 0]), np.abs(d[:, 1]))
     counts = steps + 1
     edge = np.repeat(np.arange(len(a)), counts)
     k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    unit = d[edge] // np.maximum(steps[edge], 1)[:, None]
-    pts = a[edge].astype(int) + k[:, None] * unit
-    keep = (pts[:, 0] >= 0) & (pts[:, 0] < out.shape[1]) & (pts[:, 1] >= 0) & (pts[:, 1] < out.shape[0])
-    out[pts[keep, 1], pts[keep, 0]] = True
+    pts = a[edge].astype(int) + k[:, None] * (d[edge] // np.maximum(steps[edge], 1)[:, None])
+    on = (pts[:, 0] >= 0) & (pts[:, 0] < size) & (pts[:, 1] >= 0) & (pts[:, 1] < size)
+    out[pts[on, 1], pts[on, 0]] = True
 
 
-def rasterize_quads_index(quads: np.ndarray, origin: float, res: float, size: int) -> np.ndarray:
-    """As ``rasterize_polygons_index`` for convex quadrilaterals (M, 4, 2), all in one
-    vectorised pass over a fixed window per quad (the occupancy hot path)."""
-    out = np.zeros((size, size), dtype=bool)
+def rasterize_quad_layers(quads: np.ndarray, layer: np.ndarray, layers: int, origin: float, res: float, size: int) -> np.ndarray:
+    """(layers, size, size) bool: each convex quadrilateral (M, 4, 2) filled into its grid
+    ``layer`` (M,) int as ``rasterize_polygons_index`` fills a polygon, all in one vectorised
+    pass over a fixed window per quad (the occupancy hot path: a sample's future steps)."""
+    out = np.zeros((layers, size, size), dtype=bool)
     if len(quads) == 0:
         return out
     idx = np.round((np.asarray(quads, float) + origin) / res)  # (M, 4, 2) as (x=col, y=row)
@@ -183,7 +190,8 @@ def rasterize_quads_index(quads: np.ndarray, origin: float, res: float, size: in
     inside = (cross >= -1e-9).all(0) | (cross <= 1e-9).all(0)  # either orientation
     rows, cols = np.broadcast_arrays(rows, cols)
     inside &= (rows >= 0) & (rows < size) & (cols >= 0) & (cols < size)
-    out[rows[inside], cols[inside]] = True
+    layer = np.broadcast_to(np.asarray(layer)[:, None, None], inside.shape)
+    out[layer[inside], rows[inside], cols[inside]] = True
     return out
 
 

@@ -134,6 +134,7 @@ def _write_rows(root, rows):
         ("bad_point", "LANE."),
         ("time_backwards", "pointcloud_timestamp: not after frame"),
         ("escape", "calib_novatel_to_world_path: path '../../etc/passwd' leaves the dataset root"),
+        ("long_name", "(file): cannot read (File name too long)"),  # found by test_fuzz's SPD trees
     ],
 )
 def test_bad_input_names_file_and_field(spd, tmp_path, breakage, message):
@@ -158,6 +159,9 @@ def test_bad_input_names_file_and_field(spd, tmp_path, breakage, message):
         _write_rows(root, rows)
     elif breakage == "escape":
         rows[0]["calib_novatel_to_world_path"] = "../../etc/passwd"
+        _write_rows(root, rows)
+    elif breakage == "long_name":
+        rows[0]["intersection_loc"] = "x" * 300  # names the map file maps/xxx….json
         _write_rows(root, rows)
     with pytest.raises(SpdFormatError) as info:
         read_spd(root)

@@ -15,7 +15,7 @@ from map_sim.metrics.open_loop import (
     l2_per_step,
     point_hits,
     rasterize_polygons_index,
-    rasterize_quads_index,
+    rasterize_quad_layers,
     score_open_loop,
 )
 from map_sim.dair.targets import command_from
@@ -141,8 +141,12 @@ def test_the_scanline_polygon_fill_sets_exactly_the_cells_inside_or_on_a_polygon
 def test_vectorised_quad_fill_equals_the_polygon_fill():
     rng = np.random.default_rng(0)
     quads = np.stack([box_polygon(*rng.uniform(-40, 40, 2), rng.uniform(-3, 3), rng.uniform(1, 8), rng.uniform(1, 3)) for _ in range(30)])
-    assert np.array_equal(rasterize_quads_index(quads, 50.0, 0.5, 200), rasterize_polygons_index(list(quads), 50.0, 0.5, 200))
-    assert not rasterize_quads_index(np.zeros((0, 4, 2)), 50.0, 0.5, 200).any()
+    layer = np.arange(30) % 3
+    grids = rasterize_quad_layers(quads, layer, 4, 50.0, 0.5, 200)
+    for k in range(3):
+        assert np.array_equal(grids[k], rasterize_polygons_index(list(quads[layer == k]), 50.0, 0.5, 200))
+    assert not grids[3].any()  # a layer no quad is in
+    assert not rasterize_quad_layers(np.zeros((0, 4, 2)), np.zeros(0, int), 2, 50.0, 0.5, 200).any()
 
 
 @pytest.mark.parametrize("y, expected", [(-2.0, 0), (2.0, 1), (1.9, 2)])
