@@ -2,9 +2,10 @@
 size of the SPD val split, in one process.
 
 The tree is exported once from `intersection-v1` episodes (``map-sim export-spd``) into
-``--root`` (kept between runs) until it holds ``--frames`` cooperative frames (the val split
-has ~3,300 at 10 Hz, ~660 samples at 2 Hz). Each stage is timed (best of ``--repeat``), and
-reading is set against its floor, ``json.loads`` of every file the tree holds.
+``--root`` for about ``--frames`` cooperative frames (the val split has ~3,300 at 10 Hz, ~660
+samples at 2 Hz); a tree already there (an earlier run's, or a real SPD root) is timed as it
+is. Each stage is timed (best of ``--repeat``), and reading is set against its floor,
+``json.loads`` of every file the tree holds.
 Target (issue 15): end to end < 2 s.
 
     python benchmarks/bench_spd.py [--root runs/bench-spd] [--frames 3300] [--repeat 3]
@@ -24,14 +25,13 @@ from map_sim.dair.reader import read_spd
 from map_sim.dair.targets import planning_targets
 from map_sim.metrics.open_loop import score_open_loop
 
-FRAMES_PER_EPISODE = 227  # an exported intersection-v1 episode's frames, on average (measured)
+FRAMES_PER_EPISODE = 179  # an exported intersection-v1 episode's frames, on average (seeds 0-14)
 
 
 def ensure_tree(root: Path, frames: int) -> None:
-    """Export episodes into ``root`` until it holds at least ``frames`` frames (a kept tree is reused)."""
-    info = root / "cooperative" / "data_info.json"
-    if info.exists() and len(json.loads(info.read_text())) >= frames:
-        return
+    """Export enough episodes into ``root`` for about ``frames`` frames, unless it holds a tree."""
+    if (root / "cooperative" / "data_info.json").exists():
+        return  # kept from an earlier run (or a real SPD tree): timed as it is
     episodes = int(np.ceil(frames / FRAMES_PER_EPISODE))
     print(f"exporting {episodes} intersection-v1 episodes into {root} (once) ...")
     export_spd("intersection-v1", episodes, 0, root)

@@ -93,14 +93,14 @@ class MapNoPomPolicy(MapPolicy):
     """Ablation: without Plan-enhancing Online Mapping (alpha = 1)."""
 
     name, fusion = "map-no-pom", "no_pom"
-    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v1 (before splits)"
+    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only)"
 
 
 class MapNoEpPolicy(MapPolicy):
     """Ablation: without Ego-status-guided Planning (alpha = 0)."""
 
     name, fusion = "map-no-ep", "no_ep"
-    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v1 (before splits)"
+    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only)"
 
 
 class Univ2xHeadPolicy(MapPolicy):
