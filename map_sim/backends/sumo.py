@@ -127,10 +127,14 @@ def load_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> 
     layout = as_network(layout)
     path = build_network(layout)
     net = sumolib.net.readNet(str(path), withInternal=True, withPedestrianConnections=True)
-    lanes, crosswalks, dividers = [], [], []
+    lanes, crosswalks, dividers, kerbs = [], [], [], []
     for edge in net.getEdges(withInternal=True):
         if edge.getFunction() == "crossing":
             crosswalks += [_lane_polygon(lane) for lane in edge.getLanes()]
+            continue
+        if edge.getFunction() == "walkingarea":
+            if edge.getID().startswith(":C"):  # a junction's sidewalk corners (the ends' are empty)
+                kerbs += [shapely.make_valid(shapely.Polygon(lane.getShape())) for lane in edge.getLanes()]
             continue
         driving = [lane for lane in edge.getLanes() if lane.allows("passenger")]
         for lane in driving:
@@ -145,7 +149,7 @@ def load_network(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> 
                 dividers.append(shapely.LineString(_offset(np.array(a.getShape(), float), a.getWidth() / 2)))
     junctions = [shapely.Polygon(net.getNode(f"C{k}").getShape()) for k in range(len(layout.junctions))]
     # SUMO's junction shape takes in the corners where pedestrians wait: they are not road
-    kerbs = shapely.union_all([_walking_area(net, k) for k in range(len(layout.junctions))])
+    kerbs = shapely.union_all(kerbs)
     drivable = shapely.union_all([lane.polygon for lane in lanes] + [j.difference(kerbs) for j in junctions])
     boundary = drivable.boundary
     divider_lines = shapely.union_all(dividers).difference(boundary.buffer(0.3)) if dividers else shapely.MultiLineString()
@@ -188,17 +192,6 @@ def _via_lanes(net, conn) -> tuple[str, ...]:
         if not onward:
             return tuple(vias)
         vias.append(onward[0])
-
-
-def _walking_area(net, k: int) -> shapely.Geometry:
-    """The walking areas (sidewalk corners) of junction ``C{k}``, as one geometry."""
-    areas = [
-        shapely.make_valid(shapely.Polygon(lane.getShape()))
-        for edge in net.getEdges(withInternal=True)
-        if edge.getFunction() == "walkingarea" and edge.getID().startswith(f":C{k}_")
-        for lane in edge.getLanes()
-    ]
-    return shapely.union_all(areas)
 
 
 def _lane_polygon(lane) -> shapely.Polygon:
