@@ -1,7 +1,8 @@
-"""MAP inference latency (small and paper configs, batch 1 and 32) and training throughput.
+"""MAP inference latency (small and paper configs, batch 1, 8 and 32) and training throughput.
 
 Latency is the wall time of one forward pass (torch, CPU threads as given), p50 and p95 over
-repeated calls on random BEV rasters; throughput is training samples per second (forward,
+repeated calls on random BEV rasters, the paper config's folded attention against torch's
+own (``MapConfig.folded_attention``) as its reference; throughput is training samples per second (forward,
 all losses, backward, optimiser step) at batch 32, with MapNet's channels-last conv weights against
 the contiguous layout as the reference, in one process.
 
@@ -11,6 +12,7 @@ the contiguous layout as the reference, in one process.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -75,14 +77,20 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} CPU threads")
-    for name in ("small", "paper"):
+    paper = get_config("paper")
+    configs = {  # the paper config with torch's own attention is the reference for its folded path
+        "small": get_config("small"),
+        "paper": paper,
+        "paper, unfolded attention (reference)": dataclasses.replace(paper, folded_attention=False),
+    }
+    for name, cfg in configs.items():
         torch.manual_seed(0)
-        model = MapNet(get_config(name)).eval()
+        model = MapNet(cfg).eval()
         params = sum(p.numel() for p in model.parameters())
-        for batch in (1, 32):
-            reps = args.repeats if (name, batch) != ("paper", 32) else max(3, args.repeats // 10)
+        for batch in (1, 8, 32):
+            reps = args.repeats if cfg.name == "small" or batch == 1 else max(3, args.repeats // 10)
             p50, p95 = latency(model, batch, reps)
-            print(f"{name:5s} ({params / 1e6:.2f} M params) batch {batch:2d}: p50 {p50:8.1f} ms  p95 {p95:8.1f} ms  "
+            print(f"{name} ({params / 1e6:.2f} M params) batch {batch:2d}: p50 {p50:8.1f} ms  p95 {p95:8.1f} ms  "
                   f"({p50 / batch:.1f} ms/frame)")
     rates = {}
     for layout in (torch.contiguous_format, torch.channels_last):  # reference first, then MapNet's own

@@ -141,10 +141,14 @@ class Grid:
         return self.size * self.resolution / 2
 
     @cached_property
+    def axis(self) -> np.ndarray:
+        """(size,) m: the ego-frame x of each row's centres, which is also the y of each column's."""
+        return self.half_extent - (np.arange(self.size) + 0.5) * self.resolution
+
+    @cached_property
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """x (H, W) and y (H, W) of every cell centre in the ego frame."""
-        c = self.half_extent - (np.arange(self.size) + 0.5) * self.resolution
-        return np.meshgrid(c, c, indexing="ij")
+        return np.meshgrid(self.axis, self.axis, indexing="ij")
 
     @cached_property
     def polar(self) -> tuple[np.ndarray, np.ndarray]:
@@ -219,11 +223,14 @@ class WorldRaster:
         """As ``sample`` for coordinate arrays x, y of one shape (the per-step hot path)."""
         h, w = self.bits.shape
         inv = 1.0 / self.resolution
-        j = np.floor((x - self.x0) * inv).astype(np.int64)
-        i = np.floor((y - self.y0) * inv).astype(np.int64)
+        # Truncation, not floor: they differ only on (-1, 0), which the clip sends to 0 either way.
+        j = ((x - self.x0) * inv).astype(np.int64)
+        i = ((y - self.y0) * inv).astype(np.int64)
         np.clip(j, 0, w - 1, out=j)
         np.clip(i, 0, h - 1, out=i)
-        return self.bits.ravel().take(i * w + j)
+        i *= w
+        i += j
+        return self.bits.ravel().take(i)
 
 
 def rasterize_world(

@@ -6,8 +6,6 @@ cell), so a call costs one gather over H × W cells however large the map is.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 import shapely
 
@@ -43,17 +41,15 @@ def world_raster(road_map: RoadMap, resolution: float) -> WorldRaster:
     return _CACHE[key]
 
 
-@lru_cache(maxsize=8)
-def _flat_cells(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    x, y = grid.cell_centres
-    return x.ravel(), y.ravel()
-
-
 def crop_bits(raster: WorldRaster, grid: Grid, x: float, y: float, heading: float) -> np.ndarray:
     """Packed layer bits (H, W) uint8 of the ego-centred grid at pose (x, y, heading), world."""
-    cx, cy = _flat_cells(grid)
+    a = grid.axis  # a cell's ego x is a[row], its ego y is a[col]
     c, s = np.cos(heading), np.sin(heading)
-    return raster.sample_xy(x + c * cx - s * cy, y + s * cx + c * cy).reshape(grid.size, grid.size)
+    # World x = x + c·ex − s·ey and y = y + s·ex + c·ey, summed left to right as per cell, but
+    # the row and column terms are computed once per axis and broadcast: the same floats.
+    wx = (x + c * a)[:, None] - (s * a)[None, :]
+    wy = (y + s * a)[:, None] + (c * a)[None, :]
+    return raster.sample_xy(wx, wy)
 
 
 def unpack(bits: np.ndarray, layers: range | list[int]) -> np.ndarray:

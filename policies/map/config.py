@@ -32,7 +32,9 @@ class LossWeights:
 class MapConfig:
     """Architecture. ``stride``: BEV encoder output stride (tokens = (bev_size/stride)²);
     ``mask_stride``: resolution of predicted masks; ``fusion`` selects MAP ("adaptive"), its
-    ablations (no_pom: α ≡ 1, no_ep: α ≡ 0) or the UniV2X-style head."""
+    ablations (no_pom: α ≡ 1, no_ep: α ≡ 0) or the UniV2X-style head; ``folded_attention``
+    computes cross-attention from its few queries without projecting the BEV memory (the same
+    function up to float rounding, see ``model.few_query_attention``)."""
 
     name: str = "small"
     bev_channels: int = 5
@@ -48,6 +50,7 @@ class MapConfig:
     ego_dims: int = 5
     commands: int = 3
     fusion: str = "adaptive"
+    folded_attention: bool = False
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:
@@ -90,7 +93,10 @@ def _typed_fields(cls, data: object, where: str) -> dict:
         default = defaults[name]
         if isinstance(default, LossWeights):
             continue  # checked field by field by the caller
-        if isinstance(default, int):
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ValueError(f"{where}.{name}: expected true or false, got {value!r}")
+        elif isinstance(default, int):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{where}.{name}: expected an integer >= 1, got {value!r}")
         elif isinstance(default, float):
@@ -104,8 +110,12 @@ def _typed_fields(cls, data: object, where: str) -> dict:
 CONFIGS = {
     # Trainable on 2 CPU cores: 25 × 25 = 625 BEV tokens of 64-d.
     "small": MapConfig(),
-    # As UniV2X's planner: 200 × 200 BEV input, 256-d, 8 heads, 3 decoder layers.
-    "paper": MapConfig(name="paper", stride=4, mask_stride=2, dim=256, heads=8, map_layers=3, ep_layers=3),
+    # As UniV2X's planner: 200 × 200 BEV input, 256-d, 8 heads, 3 decoder layers. Its 2,500
+    # tokens make projecting the memory the attention's main cost, hence the folded path (the
+    # small config keeps the standard one, so its shipped checkpoints replay bit for bit).
+    "paper": MapConfig(
+        name="paper", stride=4, mask_stride=2, dim=256, heads=8, map_layers=3, ep_layers=3, folded_attention=True
+    ),
 }
 
 

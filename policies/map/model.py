@@ -73,22 +73,63 @@ class BevEncoder(nn.Module):
         top = self.down(fine)  # (B, D, S/stride, S/stride)
         up = F.interpolate(top, size=fine.shape[-2:], mode="bilinear", align_corners=False)
         pixel = self.pixel(up + self.skip(fine))  # (B, D, S/ms, S/ms)
-        tokens = top.flatten(2).transpose(1, 2)  # (B, N, D)
+        # (B, N, D): a view of the channels-last activation; flatten(2) would copy it first
+        tokens = top.permute(0, 2, 3, 1).flatten(1, 2)
         return tokens, tokens + self.pos, pixel
+
+
+def few_query_attention(attn: nn.MultiheadAttention, q: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+    """``attn(q, memory, memory)`` for M queries (B, M, D) over N ≫ M memory tokens (B, N, D),
+    without projecting the memory: (B, M, D).
+
+    Per head h, the scores Q_h · (W_k,h m + b_k,h) are (W_k,hᵀ Q_h) · m plus a per-query
+    constant that the softmax removes, and since the weights sum to one the output is
+    W_v,h (softmax · m) + b_v,h. That costs O(B·H·M·N·D) instead of the O(B·N·D²) of
+    projecting keys and values, and never materialises (B, N, D) keys or values, whose memory
+    traffic made a batch of 32 slower per frame than one. Same function, other float rounding.
+    """
+    b, m, d = q.shape
+    h = attn.num_heads
+    wq, wk, wv = attn.in_proj_weight.split(d)
+    bq, _, bv = attn.in_proj_bias.split(d)
+    query = F.linear(q, wq, bq).view(b, m, h, d // h).transpose(1, 2)  # (B, H, M, d/H)
+    keys = torch.einsum("bhmk,hkd->bhmd", query, wk.view(h, d // h, d)) / math.sqrt(d // h)
+    weights = torch.einsum("bhmd,bnd->bhmn", keys, memory).softmax(-1)
+    context = torch.einsum("bhmn,bnd->bhmd", weights, memory)  # (B, H, M, D)
+    out = torch.einsum("bhmd,hkd->bhmk", context, wv.view(h, d // h, d)) + bv.view(1, h, 1, d // h)
+    return attn.out_proj(out.transpose(1, 2).reshape(b, m, d))
+
+
+def cross_attention(attn: nn.MultiheadAttention, q: torch.Tensor, memory: torch.Tensor, folded: bool) -> torch.Tensor:
+    """Queries (B, M, D) over memory (B, N, D) by ``few_query_attention`` or torch's own."""
+    if folded:
+        return few_query_attention(attn, q, memory)
+    return attn(q, memory, memory, need_weights=False)[0]
 
 
 class CrossBlock(nn.Module):
     """Pre-norm cross-attention + FFN: queries (B, M, D) attend to memory (B, N, D)."""
 
-    def __init__(self, dim: int, heads: int) -> None:
+    def __init__(self, dim: int, heads: int, folded: bool = False) -> None:
         super().__init__()
+        self.folded = folded
         self.norm_q, self.norm_ff = nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.ff = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(inplace=True), nn.Linear(2 * dim, dim))
 
     def forward(self, q: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        q = q + self.attn(self.norm_q(q), memory, memory, need_weights=False)[0]
+        q = q + cross_attention(self.attn, self.norm_q(q), memory, self.folded)
         return q + self.ff(self.norm_ff(q))
+
+
+def decoder_layer(layer: nn.TransformerDecoderLayer, q: torch.Tensor, memory: torch.Tensor, folded: bool) -> torch.Tensor:
+    """A pre-norm ``nn.TransformerDecoderLayer`` (no dropout, no masks) with its
+    cross-attention by ``cross_attention``: what ``layer(q, memory)`` computes when not folded."""
+    if not folded:
+        return layer(q, memory)
+    x = q + layer.self_attn(*(3 * [layer.norm1(q)]), need_weights=False)[0]
+    x = x + few_query_attention(layer.multihead_attn, layer.norm2(x), memory)
+    return x + layer.linear2(layer.activation(layer.linear1(layer.norm3(x))))
 
 
 class StatusEncoder(nn.Module):
@@ -127,12 +168,13 @@ class MapDecoder(nn.Module):
         self.presence = nn.Linear(cfg.dim, 1)
         self.memory = nn.Linear(cfg.dim + cfg.map_classes, cfg.dim)
         self.pool = cfg.stride // cfg.mask_stride
+        self.folded = cfg.folded_attention
 
     def forward(self, tokens_pos: torch.Tensor, tokens: torch.Tensor, pixel: torch.Tensor):
         q = self.queries.weight.unsqueeze(0).expand(tokens.shape[0], -1, -1)
         masks, presence = [], []
         for layer in self.layers:
-            q = layer(q, tokens_pos)
+            q = decoder_layer(layer, q, tokens_pos, self.folded)
             h = self.norm(q)
             masks.append(torch.einsum("bqd,bdhw->bqhw", self.mask_embed(h), pixel))  # (B, Q, h, w)
             presence.append(self.presence(h).squeeze(-1))  # (B, Q)
@@ -169,8 +211,9 @@ class MapNet(nn.Module):
         self.bev = BevEncoder(cfg)
         self.pom = MapDecoder(cfg)
         self.ego = StatusEncoder(cfg, cfg.dim)
-        self.pom_attn = CrossBlock(cfg.dim, cfg.heads)
-        self.ep_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads) for _ in range(cfg.ep_layers))
+        folded = cfg.folded_attention
+        self.pom_attn = CrossBlock(cfg.dim, cfg.heads, folded)
+        self.ep_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads, folded) for _ in range(cfg.ep_layers))
         # Weight adapter: its own status encoding -> 64-d -> one logit -> sigmoid = alpha.
         self.adapter_status = StatusEncoder(cfg, 64)
         self.adapter = nn.Sequential(nn.Linear(64, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
@@ -179,7 +222,7 @@ class MapNet(nn.Module):
             self.univ2x_fuse = nn.Sequential(
                 nn.Linear((cfg.map_classes + 1) * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim)
             )
-            self.univ2x_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads) for _ in range(cfg.ep_layers))
+            self.univ2x_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads, folded) for _ in range(cfg.ep_layers))
         self.decoder = nn.Sequential(
             nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * 5)
         )

@@ -116,3 +116,47 @@ def test_golden_output_on_a_fixed_input():
     assert torch.allclose(torch.tensor(got["traj"]), torch.tensor(want["traj"]), atol=1e-5)
     assert got["alpha"] == pytest.approx(want["alpha"], abs=1e-6)
     assert got["mask_mean"] == pytest.approx(want["mask_mean"], abs=1e-5)
+
+
+@pytest.mark.parametrize("fusion", ["adaptive", "univ2x"])
+def test_folded_attention_computes_the_same_network(fusion):
+    """The folded path is the standard one up to float rounding: same weights, same outputs."""
+    import dataclasses
+
+    cfg = get_config("small", fusion)
+    torch.manual_seed(3)
+    standard = MapNet(cfg).eval()
+    folded = MapNet(dataclasses.replace(cfg, folded_attention=True)).eval()
+    folded.load_state_dict(standard.state_dict())
+    x = inputs(batch=3, seed=4)
+    with torch.no_grad():
+        a, b = standard(*x), folded(*x)
+    torch.testing.assert_close(b.traj, a.traj, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(b.mask_logits[-1], a.mask_logits[-1], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(b.alpha, a.alpha, equal_nan=True)
+
+
+def test_folded_attention_matches_multihead_attention_with_gradients():
+    from policies.map.model import few_query_attention
+
+    torch.manual_seed(0)
+    attn = torch.nn.MultiheadAttention(16, 4, batch_first=True)
+    torch.nn.init.normal_(attn.in_proj_bias)  # torch initialises it to zero: make the biases count
+    q = torch.randn(2, 3, 16, requires_grad=True)
+    memory = torch.randn(2, 50, 16, requires_grad=True)
+    ours = few_query_attention(attn, q, memory)
+    theirs = attn(q, memory, memory, need_weights=False)[0]
+    torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-6)
+    g_ours = torch.autograd.grad(ours.square().sum(), (q, memory))
+    g_theirs = torch.autograd.grad(theirs.square().sum(), (q, memory))
+    for a, b in zip(g_ours, g_theirs):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_folded_attention_is_a_checked_config_field():
+    from policies.map.config import MapConfig
+
+    assert get_config("paper").folded_attention and not get_config("small").folded_attention
+    data = {**get_config("small").to_dict(), "folded_attention": 1}
+    with pytest.raises(ValueError, match="config.folded_attention: expected true or false, got 1"):
+        MapConfig.from_dict(data)
