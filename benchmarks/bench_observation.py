@@ -1,7 +1,9 @@
 """BEV + map-mask synthesis against highway-env's OccupancyGrid (with its on_road layer).
 
 Both observe the same simulator states on the same grid (200 × 200 cells of 0.512 m, ego-
-aligned). Prints the median time per observation of each and their ratio (target >= 50x).
+aligned). Prints the median time per observation of each and their ratio (target >= 50x),
+and where map-sim's time goes: each stage the builder calls, timed in place over the same
+states (so the stages add up to the build less its own glue).
 
     python benchmarks/bench_observation.py [--states 40] [--scenario intersection-v1]
 """
@@ -14,9 +16,16 @@ import time
 import numpy as np
 
 from map_sim.backends.highway import HighwayBackend
+from map_sim.observe import builder as builder_module
 from map_sim.observe.builder import ObservationBuilder
 from map_sim.scenarios import get_scenario
 from map_sim.types import Control
+
+# The builder's stages, as it imports them: timed in place for the profile.
+STAGES = (
+    "crop_bits", "agent_layers", "route_command", "occlusion_ranges", "visible_mask",
+    "visible_agents", "dropout_mask", "can_bus_from_poses", "to_local",
+)
 
 OCCUPANCY = {
     "type": "OccupancyGrid",
@@ -65,6 +74,41 @@ def main() -> None:
     print(f"map-sim BEV + map masks:          {o:7.2f} ms median")
     print(f"highway-env OccupancyGrid+on_road:{h:7.2f} ms median")
     print(f"ratio (OccupancyGrid / map-sim):  {h / o:7.1f}x  (target >= 50x)")
+    profile(builder, history)
+
+
+def profile(builder: ObservationBuilder, history: list, repeats: int = 5) -> None:
+    """Mean ms per observation of each stage of ``builder.build`` at every planner step of
+    ``history``, timed by wrapping the functions the builder module calls."""
+    spent = dict.fromkeys(STAGES, 0.0)
+
+    def timed(name, fn):
+        def call(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += time.perf_counter() - t
+
+        return call
+
+    originals = {name: getattr(builder_module, name) for name in STAGES}
+    for name, fn in originals.items():
+        setattr(builder_module, name, timed(name, fn))
+    histories = [history[: k + 1] for k in range(5, len(history), 5)]
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        for history in histories:
+            builder.build(history, privileged=True)
+    total = time.perf_counter() - t0
+    for name, fn in originals.items():
+        setattr(builder_module, name, fn)
+    n = repeats * len(histories)
+    print(f"where map-sim's build goes ({n} builds, {total / n * 1e3:.2f} ms each with the timers):")
+    for name, t in sorted(spent.items(), key=lambda kv: -kv[1]):
+        print(f"  {name:20s} {t / n * 1e3:6.3f} ms  {t / total:5.1%}")
+    rest = total - sum(spent.values())
+    print(f"  {'the rest (glue)':20s} {rest / n * 1e3:6.3f} ms  {rest / total:5.1%}")
 
 
 if __name__ == "__main__":

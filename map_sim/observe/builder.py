@@ -99,8 +99,8 @@ class ObservationBuilder:
         dx, dy = self._rng.normal(0.0, per.jitter_m, 2)
         dh = self._rng.normal(0.0, per.jitter_rad)
         seen_bits = crop_bits(self.raster, grid, ego.x + dx, ego.y + dy, ego.heading + dh)
-        seen_map = unpack(seen_bits, [0, 1]).astype(bool)  # drivable, divider
-        seen_map[1] |= unpack(seen_bits, [3])[0].astype(bool)  # paint includes the road edge
+        # Drivable (bit 0) and paint: a divider (bit 1) or the road edge (bit 3).
+        seen_map = np.stack([seen_bits & 0b0001, seen_bits & 0b1010]) != 0
         keep = visible_mask(grid, occ, per.range_m)
         if per.dropout > 0:
             keep &= dropout_mask(grid, per.dropout, per.dropout_block_px, self._rng)
@@ -112,7 +112,7 @@ class ObservationBuilder:
             local = to_local(bars, np.array([ego.x + dx, ego.y + dy]), ego.heading + dh)
             r, _ = grid.polar
             layers.append((rasterize_boxes(grid, local) & (r <= per.range_m))[None])
-        bev = np.concatenate(layers).astype(np.uint8) * np.uint8(255)
+        bev = np.concatenate(layers).view(np.uint8) * np.uint8(255)  # bools are bytes of 0 / 1
 
         recent = history[-3:]
         can_bus = can_bus_from_poses(
