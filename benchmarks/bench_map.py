@@ -1,8 +1,8 @@
 """MAP inference latency (small and paper configs, batch 1, 8 and 32) and training throughput.
 
-Latency is the wall time of one forward pass (torch, CPU threads as given), p50 and p95 over
-repeated calls on random BEV rasters, the paper config's folded attention against torch's
-own (``MapConfig.folded_attention``) as its reference; throughput is training samples per second (forward,
+Latency is the wall time of one ``MapNet.plan`` call (inference, torch CPU threads as given), p50
+and p95 over repeated calls on random BEV rasters; the paper config (folded attention, frame
+by frame) against itself with torch's attention on whole batches as the reference; throughput is training samples per second (forward,
 all losses, backward, optimiser step) at batch 32, with MapNet's channels-last conv weights against
 the contiguous layout as the reference, in one process.
 
@@ -41,14 +41,30 @@ def random_batch(batch: int, size: int = 200) -> dict[str, torch.Tensor]:
 
 def latency(model: MapNet, batch: int, repeats: int) -> tuple[float, float]:
     b = random_batch(batch)
-    with torch.no_grad():
-        model(b["bev"], b["ego_status"], b["command"])  # warm-up
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            model(b["bev"], b["ego_status"], b["command"])
-            times.append(time.perf_counter() - t)
+    model.plan(b["bev"], b["ego_status"], b["command"])  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        model.plan(b["bev"], b["ego_status"], b["command"])
+        times.append(time.perf_counter() - t)
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 95) * 1e3)
+
+
+def chunked(model: MapNet, batch: int = 32, chunks: tuple[int, ...] = (1, 2, 4, 32), rounds: int = 3) -> dict[int, float]:
+    """Median ms per frame of one batch run in forward passes of each chunk size, the sizes
+    interleaved round by round so that a drift of the machine's speed hits them alike."""
+    b = random_batch(batch)
+    times: dict[int, list[float]] = {c: [] for c in chunks}
+    with torch.no_grad():
+        for c in chunks:  # warm-up: oneDNN prepares its kernels per input shape
+            model(b["bev"][:c], b["ego_status"][:c], b["command"][:c])
+        for _ in range(rounds):
+            for c in chunks:
+                t = time.perf_counter()
+                for k in range(0, batch, c):
+                    model(b["bev"][k : k + c], b["ego_status"][k : k + c], b["command"][k : k + c])
+                times[c].append((time.perf_counter() - t) / batch)
+    return {c: float(np.median(v) * 1e3) for c, v in times.items()}
 
 
 def training_rate(model: MapNet, batch: int, steps: int, warmup: int = 2) -> float:
@@ -78,10 +94,13 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} CPU threads")
     paper = get_config("paper")
-    configs = {  # the paper config with torch's own attention is the reference for its folded path
+    configs = {  # the paper config as it was is the reference: torch's attention, whole batches
         "small": get_config("small"),
         "paper": paper,
-        "paper, unfolded attention (reference)": dataclasses.replace(paper, folded_attention=False),
+        "paper, whole batches": dataclasses.replace(paper, inference_batch=256),
+        "paper, unfolded attention, whole batches (reference)": dataclasses.replace(
+            paper, folded_attention=False, inference_batch=256
+        ),
     }
     for name, cfg in configs.items():
         torch.manual_seed(0)
@@ -92,6 +111,10 @@ def main() -> None:
             p50, p95 = latency(model, batch, reps)
             print(f"{name} ({params / 1e6:.2f} M params) batch {batch:2d}: p50 {p50:8.1f} ms  p95 {p95:8.1f} ms  "
                   f"({p50 / batch:.1f} ms/frame)")
+    torch.manual_seed(0)
+    per_frame = chunked(MapNet(paper).eval())
+    print("paper, a batch of 32 in forward passes of " + ", ".join(f"{c}: {t:.1f}" for c, t in per_frame.items())
+          + " ms/frame (interleaved)")
     rates = {}
     for layout in (torch.contiguous_format, torch.channels_last):  # reference first, then MapNet's own
         torch.manual_seed(0)

@@ -34,7 +34,8 @@ class MapConfig:
     ``mask_stride``: resolution of predicted masks; ``fusion`` selects MAP ("adaptive"), its
     ablations (no_pom: α ≡ 1, no_ep: α ≡ 0) or the UniV2X-style head; ``folded_attention``
     computes cross-attention from its few queries without projecting the BEV memory (the same
-    function up to float rounding, see ``model.few_query_attention``)."""
+    function up to float rounding, see ``model.few_query_attention``); ``inference_batch``: the
+    most frames ``MapNet.plan`` runs in one forward pass (larger batches go in chunks)."""
 
     name: str = "small"
     bev_channels: int = 5
@@ -51,6 +52,7 @@ class MapConfig:
     commands: int = 3
     fusion: str = "adaptive"
     folded_attention: bool = False
+    inference_batch: int = 256
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:
@@ -112,9 +114,12 @@ CONFIGS = {
     "small": MapConfig(),
     # As UniV2X's planner: 200 × 200 BEV input, 256-d, 8 heads, 3 decoder layers. Its 2,500
     # tokens make projecting the memory the attention's main cost, hence the folded path (the
-    # small config keeps the standard one, so its shipped checkpoints replay bit for bit).
+    # small config keeps the standard one, so its shipped checkpoints replay bit for bit). Its
+    # encoder's activations (~5 MB per frame and layer at 100 × 100) stay in cache one frame at a
+    # time and not 32 at a time, so inference runs frame by frame (benchmarks/bench_map.py).
     "paper": MapConfig(
-        name="paper", stride=4, mask_stride=2, dim=256, heads=8, map_layers=3, ep_layers=3, folded_attention=True
+        name="paper", stride=4, mask_stride=2, dim=256, heads=8, map_layers=3, ep_layers=3,
+        folded_attention=True, inference_batch=1,
     ),
 }
 

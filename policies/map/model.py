@@ -230,6 +230,21 @@ class MapNet(nn.Module):
         # every activation: 1.13x training throughput on CPU (benchmarks/bench_map.py); same maths.
         self.to(memory_format=torch.channels_last)
 
+    @torch.no_grad()
+    def plan(self, bev: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> MapOutput:
+        """Inference: ``forward`` without gradients, in chunks of at most ``cfg.inference_batch``
+        frames (each frame's outputs are those of its chunk's forward pass)."""
+        n = self.cfg.inference_batch
+        if len(bev) <= n:
+            return self(bev, ego_status, command)
+        parts = [self(bev[k : k + n], ego_status[k : k + n], command[k : k + n]) for k in range(0, len(bev), n)]
+        layers = range(len(parts[0].mask_logits))
+        return MapOutput(
+            *(torch.cat([getattr(p, f) for p in parts]) for f in ("traj", "sigma", "rho", "alpha")),
+            [torch.cat([p.mask_logits[k] for p in parts]) for k in layers],
+            [torch.cat([p.presence_logits[k] for p in parts]) for k in layers],
+        )
+
     def forward(self, bev: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> MapOutput:
         """bev (B, C, S, S) float in [0, 1]; ego_status (B, 5); command (B,) long."""
         cfg = self.cfg

@@ -63,9 +63,8 @@ class MapPolicy:
     def act(self, observation: Observation) -> Plan:
         return self.act_batch([observation])[0]
 
-    @torch.no_grad()
     def act_batch(self, observations: list[Observation]) -> list[Plan]:
-        """Plans for several observations in one forward pass."""
+        """Plans for several observations, batched as the model's config says (``MapNet.plan``)."""
         cfg = self.model.cfg
         bev = np.stack([o.bev for o in observations])
         if bev.shape[1:] != (cfg.bev_channels, cfg.bev_size, cfg.bev_size):
@@ -74,7 +73,7 @@ class MapPolicy:
                 f"{self.name}: BEV shape {bev.shape[1:]}, model expects "
                 f"{(cfg.bev_channels, cfg.bev_size, cfg.bev_size)}{hint}"
             )
-        out: MapOutput = self.model(
+        out: MapOutput = self.model.plan(
             torch.from_numpy(bev > 0).float(),
             torch.from_numpy(np.stack([o.can_bus.vector() for o in observations])),
             torch.tensor([o.command for o in observations], dtype=torch.long),
@@ -107,4 +106,4 @@ class Univ2xHeadPolicy(MapPolicy):
     """Baseline head: map queries and ego embedding concatenated, MLP-fused, then over BEV."""
 
     name, fusion = "univ2x-head", "univ2x"
-    shipped_recipe = "DAgger chain, 8 rounds, intersection-v1 seeds 1000-2599 (before splits)"
+    shipped_recipe = "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only)"

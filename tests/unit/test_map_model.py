@@ -160,3 +160,21 @@ def test_folded_attention_is_a_checked_config_field():
     data = {**get_config("small").to_dict(), "folded_attention": 1}
     with pytest.raises(ValueError, match="config.folded_attention: expected true or false, got 1"):
         MapConfig.from_dict(data)
+
+
+def test_plan_runs_large_batches_in_chunks_of_the_configured_size():
+    import dataclasses
+
+    torch.manual_seed(5)
+    model = MapNet(dataclasses.replace(get_config("small"), inference_batch=2)).eval()
+    bev, ego, cmd = inputs(batch=5, seed=6)
+    out = model.plan(bev, ego, cmd)
+    with torch.no_grad():
+        chunks = [model(bev[k : k + 2], ego[k : k + 2], cmd[k : k + 2]) for k in (0, 2, 4)]
+    assert out.traj.shape == (5, 10, 2) and not out.traj.requires_grad
+    assert torch.equal(out.traj, torch.cat([c.traj for c in chunks]))
+    assert torch.equal(out.alpha, torch.cat([c.alpha for c in chunks]))
+    for k in range(len(out.mask_logits)):
+        assert torch.equal(out.mask_logits[k], torch.cat([c.mask_logits[k] for c in chunks]))
+        assert torch.equal(out.presence_logits[k], torch.cat([c.presence_logits[k] for c in chunks]))
+    assert get_config("paper").inference_batch == 1
