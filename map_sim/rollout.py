@@ -141,11 +141,17 @@ def run_episode(
 ) -> EpisodeLog:
     """Run ``policy`` on ``spec`` for one seeded episode and return its log.
 
-    Pass ``loop`` to reuse a simulator across episodes (its backend is kept warm). ``sinks``
-    see the episode as it runs (``map_sim.sinks``); the policy sees ground truth only if it
-    asked for it, whatever the sinks need.
+    Pass ``loop`` to reuse a simulator across episodes (its backend is kept warm); without
+    one, the episode's own simulator is closed when it ends (SUMO allows one per process).
+    ``sinks`` see the episode as it runs (``map_sim.sinks``); the policy sees ground truth only
+    if it asked for it, whatever the sinks need.
     """
-    loop = loop or ClosedLoop(spec, config)
+    if loop is None:
+        loop = ClosedLoop(spec, config)
+        try:
+            return run_episode(spec, policy, seed, config, loop, sinks)
+        finally:
+            loop.close()
     loop.reset(seed)
     policy.reset(seed)
     sinks = tuple(sinks)

@@ -9,7 +9,7 @@ from map_sim.backends.sumo import SumoBackend, load_network
 from map_sim.backends.sumo import _libsumo as libsumo  # the module the backend drives
 from map_sim.geometry import box_corners, project_to_polyline
 from map_sim.maps import draw_signalised_junction
-from map_sim.policy import fallback_plan
+from map_sim.policy import fallback_plan, make_policy
 from map_sim.rollout import ClosedLoop, RunConfig, run_episode
 from map_sim.scenarios import get_scenario
 from map_sim.types import AGENT_PEDESTRIAN, AGENT_VEHICLE, COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
@@ -87,6 +87,14 @@ def test_a_second_simulation_in_the_process_is_refused(backend):
     backend.close()
     other.reset(SPEC, DEV, 10)  # free again once the first is closed
     other.close()
+
+
+def test_run_episode_without_a_loop_closes_its_simulation_so_the_next_one_can_start():
+    short = RunConfig(time_limit_s=1.0)
+    policy = make_policy("constant-velocity")
+    first = run_episode(SPEC, policy, DEV, short)
+    second = run_episode(SPEC, policy, DEV, short)  # refused while the first held libsumo
+    assert first.frames[-1].world.time == second.frames[-1].world.time == pytest.approx(1.0)
 
 
 def test_the_red_light_flag_is_the_signal_where_the_front_crosses_the_stop_line(backend):
@@ -179,7 +187,6 @@ def test_a_sumo_failure_ends_the_episode_as_backend_error_and_the_next_episode_r
 
 
 def test_a_recording_draws_each_signal_in_its_state_at_every_step(tmp_path):
-    from map_sim.policy import make_policy
     from map_sim.record.rerun import RerunSink, read_column
 
     sink = RerunSink(tmp_path)
