@@ -22,6 +22,7 @@ from map_sim.geometry import (
     project_to_polyline,
     to_local,
 )
+from map_sim.control import TrackerConfig
 from map_sim.observe.signals import STOP_LIGHTS  # the expert stops for these (amber only where it comfortably can)
 from policies.baselines.prediction import LaneGraph, conflict_zones, predict_boxes
 from map_sim.types import AGENT_VEHICLE, PLAN_DT, PLAN_STEPS, Observation, Plan, Route, ScenarioContext
@@ -65,14 +66,21 @@ def lane_starts(road_map, route: Route) -> dict[str, float]:
     return dict(zip(ids, project_to_polyline(starts, route.centreline, route.s)[0].tolist()))
 
 
-def speed_cap(route: Route, speed_limit: float, lateral_accel_max: float, brake: float) -> np.ndarray:
-    """Speed cap (N,) m/s at the route samples: curvature and speed limit, braked into ahead."""
+def route_curvature(route: Route) -> np.ndarray:
+    """Signed curvature (N,) 1/m at the route samples, positive turning left (per sample, noisy)."""
     heading = polyline_heading(route.centreline, route.s, route.s)
     ds = np.maximum(np.gradient(route.s), 1e-6)
-    curvature = np.abs(np.gradient(np.unwrap(heading)) / ds)
-    # Smooth over ~5 m: sampled arcs have noisy per-sample curvature.
-    kernel = np.ones(5) / 5
-    curvature = np.convolve(curvature, kernel, mode="same")
+    return np.gradient(np.unwrap(heading)) / ds
+
+
+def smoothed(values: np.ndarray) -> np.ndarray:
+    """Running mean over 5 route samples (~5 m): sampled arcs have noisy per-sample curvature."""
+    return np.convolve(values, np.ones(5) / 5, mode="same")
+
+
+def speed_cap(route: Route, speed_limit: float, lateral_accel_max: float, brake: float) -> np.ndarray:
+    """Speed cap (N,) m/s at the route samples: curvature and speed limit, braked into ahead."""
+    curvature = smoothed(np.abs(route_curvature(route)))
     cap = np.minimum(speed_limit, np.sqrt(lateral_accel_max / np.maximum(curvature, 1e-6)))
     # Backward pass: never faster than what can brake down to the cap ahead at `brake`.
     for k in range(len(cap) - 2, -1, -1):
@@ -105,6 +113,7 @@ class ExpertPolicy:
             limit = limit if np.isfinite(limit) else 10.0
             cfg = self.config
             self._cap = speed_cap(ctx.route, limit, cfg.lateral_accel_max, cfg.brake_comfort)
+            self._curvature = smoothed(route_curvature(ctx.route))
             self._zones = conflict_zones(ctx.road_map, ctx.route)
             self._lane_starts = lane_starts(ctx.road_map, ctx.route)
             self._route_for = key
@@ -237,11 +246,17 @@ class ExpertPolicy:
         hit[..., ~bare] = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None][:, :, ~bare])
         if bare.any():
             # With no margin, a few tenths of a metre decide: the ego's box is placed where the
-            # ego is, off the centreline by its present lateral error (the tracker's; ~0.1-0.3 m
-            # in a turn), kept over the horizon.
+            # ego is, off the centreline by its present lateral error, and widened on the inside
+            # of a turn by the corner the tracker's pure pursuit cuts there: the sagitta L²κ/8
+            # of its lookahead chord L (~0.3 m at 8 m/s on a 10 m radius), at each pose's speed.
             lateral = project_to_polyline(e.xy[None], route.centreline, route.s)[1][0]
             left = np.stack([-np.sin(ego_heading), np.cos(ego_heading)], -1)
-            ego_bare = box_corners(centre + lateral * left, ego_heading, e.length, e.width)
+            kappa = np.interp(flat, route.s, self._curvature).reshape(ss.shape)
+            tracker = TrackerConfig()
+            chord = np.clip(tracker.lookahead_s * speed, tracker.lookahead_min_m, tracker.lookahead_max_m)
+            cut = chord**2 * np.abs(kappa) / 8
+            offset = lateral + np.sign(kappa) * cut / 2
+            ego_bare = box_corners(centre + offset[..., None] * left, ego_heading, e.length, e.width + cut)
             hit[..., bare] = boxes_overlap(ego_bare[:, :, None], agent_boxes[None][:, :, bare])
         hit &= ~touching[owner]
         any_hit = hit.any(-1)  # (C, K)

@@ -72,3 +72,42 @@ def test_a_standing_pedestrian_is_passed_closely_but_checked_where_the_ego_reall
     assert on_line.waypoints[-1, 0] > 8.0  # 0.1 m clear: it drives past
     off_line = ExpertPolicy().act(_standing_pedestrian_beside_the_path(intersection_observation, 0.2))
     assert off_line.waypoints[-1, 0] < 8.0 - 2.5  # 0.1 m into it: it stops short
+
+
+def _pedestrian_at_the_apex_of_a_right_turn(side: float, clear_m: float):
+    """The first observation of intersection-v1 seed 2 (a right turn, radius ~13 m) with the ego
+    on its centreline at 6 m/s, 6 m before the turn's apex, and a pedestrian standing at the
+    apex on the inside (``side`` -1) or the outside (+1), ``clear_m`` beyond the side of the
+    ego's bare box there."""
+    from map_sim.rollout import ClosedLoop
+    from map_sim.scenarios import get_scenario
+    from map_sim.types import AGENT_PEDESTRIAN
+    from policies.baselines.expert import route_curvature, smoothed
+
+    loop = ClosedLoop(get_scenario("intersection-v1"))
+    loop.reset(2)
+    observation = loop.observe(privileged=True)
+    loop.close()
+    priv = observation.privileged
+    route, ego = priv.context.route, priv.world.ego
+    apex = float(route.s[np.argmax(np.abs(smoothed(route_curvature(route))))])
+    (x, y), h = _beside_route(route, apex - 6.0, 0.0)
+    ego = replace(ego, x=float(x), y=float(y), heading=h, speed=6.0)
+    (px, py), _ = _beside_route(route, apex, side * (ego.width / 2 + 0.25 + clear_m))
+    agents = agents_at(len(priv.world.agents.valid), [(0, 99, px, py, 0.0, 0.0)])
+    agents.length[0] = agents.width[0] = 0.5
+    agents.kind[0] = AGENT_PEDESTRIAN
+    world = replace(priv.world, ego=ego, agents=agents)
+    return replace(observation, privileged=replace(priv, world=world))
+
+
+def test_a_standing_pedestrian_inside_a_turn_is_checked_against_the_corner_the_tracker_cuts():
+    # SUMO dev: five right turns hit a pedestrian standing at the crossing after the turn, the
+    # ego 0.2-0.3 m inside its route where pure pursuit cuts the corner. Here that cut is
+    # 0.09-0.13 m (lookahead 3-3.6 m): 0.15 m inside is passed without it, not with it. On the
+    # outside the boxes' corners already sweep further, and 0.3 m there stays clear only if the
+    # widening is on the inside alone.
+    inside = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(-1.0, 0.15))
+    assert np.linalg.norm(inside.waypoints[-1]) < 6.0 - 2.5  # in the cut: it stops short
+    outside = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(+1.0, 0.3))
+    assert np.linalg.norm(outside.waypoints[-1]) > 8.0  # clear: it drives on
