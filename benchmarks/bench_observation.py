@@ -14,6 +14,7 @@ import argparse
 import time
 
 import numpy as np
+from bench_harness import Stopwatch  # benchmarks/ is on the path when a script here runs
 
 from map_sim.backends.highway import HighwayBackend
 from map_sim.observe import builder as builder_module
@@ -80,21 +81,10 @@ def main() -> None:
 def profile(builder: ObservationBuilder, history: list, repeats: int = 5) -> None:
     """Mean ms per observation of each stage of ``builder.build`` at every planner step of
     ``history``, timed by wrapping the functions the builder module calls."""
-    spent = dict.fromkeys(STAGES, 0.0)
-
-    def timed(name, fn):
-        def call(*args, **kwargs):
-            t = time.perf_counter()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                spent[name] += time.perf_counter() - t
-
-        return call
-
+    watches = {name: Stopwatch() for name in STAGES}
     originals = {name: getattr(builder_module, name) for name in STAGES}
     for name, fn in originals.items():
-        setattr(builder_module, name, timed(name, fn))
+        setattr(builder_module, name, watches[name].wrap(fn))
     histories = [history[: k + 1] for k in range(5, len(history), 5)]
     t0 = time.perf_counter()
     for _ in range(repeats):
@@ -105,6 +95,7 @@ def profile(builder: ObservationBuilder, history: list, repeats: int = 5) -> Non
         setattr(builder_module, name, fn)
     n = repeats * len(histories)
     print(f"where map-sim's build goes ({n} builds, {total / n * 1e3:.2f} ms each with the timers):")
+    spent = {name: watch.total for name, watch in watches.items()}
     for name, t in sorted(spent.items(), key=lambda kv: -kv[1]):
         print(f"  {name:20s} {t / n * 1e3:6.3f} ms  {t / total:5.1%}")
     rest = total - sum(spent.values())
