@@ -30,6 +30,7 @@ from map_sim.types import AGENT_VEHICLE, PLAN_DT, PLAN_STEPS, Observation, Plan,
 
 STANDING_M_S = 0.2  # a pedestrian slower than this stands
 HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
+TRACKER = TrackerConfig()  # the closed loop's default tracker, whose corner cutting the expert allows for
 
 
 @dataclass(frozen=True)
@@ -252,8 +253,7 @@ class ExpertPolicy:
             lateral = project_to_polyline(e.xy[None], route.centreline, route.s)[1][0]
             left = np.stack([-np.sin(ego_heading), np.cos(ego_heading)], -1)
             kappa = np.interp(flat, route.s, self._curvature).reshape(ss.shape)
-            tracker = TrackerConfig()
-            chord = np.clip(tracker.lookahead_s * speed, tracker.lookahead_min_m, tracker.lookahead_max_m)
+            chord = np.clip(TRACKER.lookahead_s * speed, TRACKER.lookahead_min_m, TRACKER.lookahead_max_m)
             cut = chord**2 * np.abs(kappa) / 8
             offset = lateral + np.sign(kappa) * cut / 2
             ego_bare = box_corners(centre + offset[..., None] * left, ego_heading, e.length, e.width + cut)
