@@ -79,10 +79,12 @@ def smoothed(values: np.ndarray) -> np.ndarray:
     return np.convolve(values, np.ones(5) / 5, mode="same")
 
 
-def speed_cap(route: Route, speed_limit: float, lateral_accel_max: float, brake: float) -> np.ndarray:
-    """Speed cap (N,) m/s at the route samples: curvature and speed limit, braked into ahead."""
-    curvature = smoothed(np.abs(route_curvature(route)))
-    cap = np.minimum(speed_limit, np.sqrt(lateral_accel_max / np.maximum(curvature, 1e-6)))
+def speed_cap(
+    route: Route, curvature: np.ndarray, speed_limit: float, lateral_accel_max: float, brake: float
+) -> np.ndarray:
+    """Speed cap (N,) m/s at the route samples from its signed curvature (N,) 1/m and the
+    speed limit, braked into ahead."""
+    cap = np.minimum(speed_limit, np.sqrt(lateral_accel_max / np.maximum(smoothed(np.abs(curvature)), 1e-6)))
     # Backward pass: never faster than what can brake down to the cap ahead at `brake`.
     for k in range(len(cap) - 2, -1, -1):
         cap[k] = min(cap[k], np.sqrt(cap[k + 1] ** 2 + 2 * brake * (route.s[k + 1] - route.s[k])))
@@ -113,8 +115,9 @@ class ExpertPolicy:
             limit = min((limits.get(i, np.inf) for i in ctx.route.lane_ids), default=np.inf)
             limit = limit if np.isfinite(limit) else 10.0
             cfg = self.config
-            self._cap = speed_cap(ctx.route, limit, cfg.lateral_accel_max, cfg.brake_comfort)
-            self._curvature = smoothed(route_curvature(ctx.route))
+            curvature = route_curvature(ctx.route)
+            self._cap = speed_cap(ctx.route, curvature, limit, cfg.lateral_accel_max, cfg.brake_comfort)
+            self._curvature = smoothed(curvature)
             self._zones = conflict_zones(ctx.road_map, ctx.route)
             self._lane_starts = lane_starts(ctx.road_map, ctx.route)
             self._route_for = key
