@@ -9,6 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from map_sim.metrics.aggregate import aggregate, score_episode
 from map_sim.metrics.facts import EpisodeFacts
 from map_sim.results import EpisodeWriter, config_dict, write_summary
@@ -17,6 +19,7 @@ from map_sim.runs.executors import Executor, run_jobs
 from map_sim.runs.jobs import EpisodeJob, PolicyRecipe, config_hash
 from map_sim.runs.sinks import RecordRerun
 from map_sim.scenarios import get_scenario
+from map_sim.events import route_progress_m
 from map_sim.types import COMMAND_NAMES, EpisodeLog
 
 CALIBRATION_POLICIES = ("expert", "constant-velocity")
@@ -44,6 +47,27 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
         "metrics": score_episode(log, facts),  # the contacts below share its analysis
         "contacts": [dataclasses.asdict(c) for c in facts.contacts],
         **simulator_contacts(log),
+        **against_log(log),
+    }
+
+
+def against_log(log: EpisodeLog) -> dict:
+    """``{"log": {"sequence", "final_offset_m", "progress_m", "log_progress_m"}}`` for a replayed
+    log: how far the ego ends from where the logged ego was at the same time, and how far each
+    got along the route (the logged path) by then; ``{}`` where the scenario replays no log."""
+    logged = log.context.logged_ego
+    if logged is None:
+        return {}
+    end = log.frames[-1].world
+    logged_xy = logged.xy_at(end.time)
+    progress = route_progress_m(log.context.route, np.stack([end.ego.xy, logged_xy]))
+    return {
+        "log": {
+            "sequence": logged.sequence,
+            "final_offset_m": float(np.hypot(*(end.ego.xy - logged_xy))),
+            "progress_m": float(progress[0]),
+            "log_progress_m": float(progress[1]),
+        }
     }
 
 
@@ -95,10 +119,12 @@ class BenchRun:
     out_dir: Path
 
 
-def run_description(scenario_id: str, recipe: PolicyRecipe, config: RunConfig) -> dict:
-    """What every episode of a results directory shares (``results.EpisodeWriter``)."""
+def run_description(scenario_id: str, recipe: PolicyRecipe, config: RunConfig, scenario_options: dict | None = None) -> dict:
+    """What every episode of a results directory shares (``results.EpisodeWriter``), with the
+    scenario options where there are any (a replay's SPD root and agent mode)."""
     return {
         "scenario": scenario_id,
+        **({"scenario_options": dict(sorted(scenario_options.items()))} if scenario_options else {}),
         "policy": recipe.label,
         "checkpoint": recipe.checkpoint,
         "checkpoint_sha256": recipe.checkpoint_sha256,
@@ -119,6 +145,7 @@ def run_bench(
     record_dir: Path | None = None,
     on_episode: Callable[[str, dict | None], None] | None = None,
     on_recovered: Callable[[str], None] | None = None,
+    scenario_options: dict[str, str] | None = None,
 ) -> dict[str, dict]:
     """Run every policy of ``runs`` on ``episodes`` seeds (``seed`` … ``seed + episodes - 1``,
     all in ``split``, else ValueError; ``seed`` None starts at the split's first) as one list of jobs on ``executor``; returns
@@ -130,16 +157,18 @@ def run_bench(
     ``failures``. ``on_episode(label, record)`` is called for every episode, resumed or new
     (record None for a failure); ``on_recovered`` with each truncated line that was dropped.
     With ``record_dir`` every new episode is also written there as a rerun ``.rrd`` (its path
-    in the record's ``recording``).
+    in the record's ``recording``). ``scenario_options`` set the scenario's options (an SPD
+    replay's root and agent mode) in every job and in the run's description.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     config = config or RunConfig()
-    spec = get_scenario(scenario)
+    options = dict(scenario_options or {})
+    spec = get_scenario(scenario).with_options(options)
     seeds = spec.split_seeds(split, seed, episodes)
     writers = {}
     for run in runs:
-        writer = EpisodeWriter(run.out_dir, run_description(spec.id, run.policy, config))
+        writer = EpisodeWriter(run.out_dir, run_description(spec.id, run.policy, config, options))
         writers[run.policy.label] = writer
         for line in writer.recovered:
             if on_recovered:
@@ -149,7 +178,7 @@ def run_bench(
                 on_episode(run.policy.label, record)
     sinks = (RecordRerun(str(record_dir), config_dict(config)),) if record_dir is not None else ()
     jobs = [
-        EpisodeJob(spec.id, s, run.policy, config, sinks)
+        EpisodeJob(spec.id, s, run.policy, config, sinks, scenario_options=tuple(sorted(options.items())))
         for run in runs
         for s in seeds
         if s not in writers[run.policy.label].done_seeds
@@ -173,6 +202,8 @@ def run_bench(
         summary = bench_summary(
             spec.id, run.policy, seeds, config, writers[label].records, failures[label], executor, split
         )
+        if options:
+            summary = {"scenario": summary["scenario"], "scenario_options": dict(sorted(options.items())), **summary}
         write_summary(run.out_dir, summary)
         summaries[label] = summary
     return summaries

@@ -79,6 +79,40 @@ def check_out_dir(path: Path, flag: str) -> Path:
     return path
 
 
+def replay_options(spec, spd: Path | None, agents: str | None, split: str, seed: int | None, episodes: int | None) -> tuple[dict, int]:
+    """The scenario options of ``--spd`` / ``--agents`` and the episode count: ``--episodes``,
+    else 20, else on a replay every sequence of the split from ``--seed`` on."""
+    from map_sim.backends.replay_agents import AGENT_MODES
+    from map_sim.dair.format import SpdFormatError
+    from map_sim.dair.splits import sequence_splits
+
+    options = {}
+    if spd is not None:
+        options["spd_root"] = str(spd.resolve())
+    if agents is not None:
+        if agents not in AGENT_MODES:
+            fail(f"--agents: {agents!r} is not one of {', '.join(AGENT_MODES)}")
+        options["agents"] = agents
+    try:
+        spec.with_options(options)
+    except ValueError as exc:
+        fail(f"{'--spd' if spd is not None else '--agents'}: {exc}")
+    if "spd_root" not in spec.options:
+        return options, episodes or 20
+    if spd is None:
+        fail(f"--spd: scenario {spec.id} replays the sequences of a V2X-Seq-SPD root; give --spd ROOT (map-sim export-spd writes one)")
+    try:
+        sequences = sequence_splits(spd).get(split, [])
+    except SpdFormatError as exc:
+        fail(f"--spd: {exc}")
+    if episodes is None:
+        first = spec.split(split).first_seed if split in [s.name for s in spec.splits] else 0
+        episodes = len(sequences) - ((seed - first) if seed is not None else 0)
+        if episodes < 1:
+            fail(f"--spd: {spd} has no {split} sequences{' from --seed on' if seed is not None else ''} (the split of each is in its splits.json)")
+    return options, episodes
+
+
 def default_policy() -> str:
     """The MAP planner when installed, else the expert."""
     from map_sim.policy import policy_names
@@ -147,8 +181,10 @@ def bench(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name (newest version)."),
     policy: Optional[str] = typer.Option(None, help="Registered policy (default: map if installed, else expert)."),
     split: str = typer.Option("test", help="Episodes from this split of the scenario: train | dev | test."),
-    episodes: int = typer.Option(20, min=1, help="Number of episodes (seeds seed … seed+N-1 of the split)."),
+    episodes: Optional[int] = typer.Option(None, min=1, help="Number of episodes (seeds seed … seed+N-1 of the split; default 20, on spd-replay every sequence of the split)."),
     seed: Optional[int] = typer.Option(None, min=0, help="First episode seed (default: the split's first)."),
+    spd: Optional[Path] = typer.Option(None, help="spd-replay: the V2X-Seq-SPD root whose sequences are replayed (e.g. from export-spd)."),
+    agents: Optional[str] = typer.Option(None, help="spd-replay: the other road users, log (as logged) | reactive (IDM once the ego is in the way)."),
     out: Optional[Path] = typer.Option(None, help="Output directory (default runs/bench/SCENARIO/POLICY)."),
     calibrate: bool = typer.Option(True, help="Also run the expert and constant-velocity baselines on the same seeds."),
     on_collision: str = typer.Option("end", help="What a collision does to the episode: end | continue."),
@@ -185,6 +221,7 @@ def bench(
     except ValueError as exc:
         fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz")
              .replace("time_limit_s", "--time-limit"))
+    options, episodes = replay_options(spec, spd, agents, split, seed, episodes)
     try:
         seeds = spec.split_seeds(split, seed, episodes)
     except ValueError as exc:
@@ -194,7 +231,8 @@ def bench(
     if policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
     label = check_checkpoint(policy, checkpoint, "--checkpoint")
-    root = out or Path("runs") / "bench" / spec.id / split / label
+    replay = f"{Path(options['spd_root']).name}-{options.get('agents', spec.env_config.get('agents'))}" if options.get("spd_root") else ""
+    root = out or Path("runs") / "bench" / spec.id / replay / split / label
     runs = [BenchRun(PolicyRecipe.of(policy, checkpoint), root)]
     if calibrate:
         runs += [BenchRun(PolicyRecipe(p), root / "calibration" / p) for p in CALIBRATION_POLICIES if p != policy]
@@ -217,6 +255,7 @@ def bench(
             summaries = run_bench(
                 spec.id, runs, episodes, seed, pool, config, split=split, retries=retries, record_dir=record,
                 on_episode=episode_done, on_recovered=lambda line: progress.console.print(f"recovered: {line}", highlight=False, soft_wrap=True),
+                scenario_options=options,
             )
         except EpisodeFileError as exc:
             fail(f"--out: {exc}")

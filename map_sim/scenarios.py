@@ -7,7 +7,7 @@ registered through the ``map_sim.scenarios`` entry-point group like third-party 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping
 
 from map_sim.registry import entry_point_names, load_entry_point, unknown_name_error
@@ -85,7 +85,8 @@ class Split:
 class ScenarioSpec:
     """A scenario: backend, environment, route, time limit, backend settings and splits.
 
-    ``maps``: the generator (a ``map_sim.maps.GENERATORS`` name) that draws the road for each
+    ``options``: the ``env_config`` keys a run sets (``with_options``), for what is not fixed
+    in code, like the SPD root a replay reads. ``maps``: the generator (a ``map_sim.maps.GENERATORS`` name) that draws the road for each
     episode's map id, or None for a fixed road. ``splits``: train / dev / test, disjoint in
     seeds and, for generated roads, in maps.
     """
@@ -100,6 +101,16 @@ class ScenarioSpec:
     splits: tuple[Split, ...]
     env_config: Mapping[str, object] = field(default_factory=dict)
     maps: str | None = None
+    options: tuple[str, ...] = ()
+
+    def with_options(self, options: Mapping[str, str]) -> ScenarioSpec:
+        """This spec with ``options`` (keys of ``options`` the spec declares, e.g. spd-replay's
+        SPD root) set in its ``env_config``; an undeclared key names the valid ones."""
+        unknown = sorted(set(options) - set(self.options))
+        if unknown:
+            valid = f"valid: {', '.join(self.options)}" if self.options else "it takes none"
+            raise ValueError(f"scenario {self.id} has no option {unknown[0]!r} ({valid})")
+        return replace(self, env_config={**self.env_config, **options}) if options else self
 
     @property
     def id(self) -> str:
@@ -261,6 +272,26 @@ SUMO_ARTERIAL_V1 = ScenarioSpec(
     route=RouteSpec(destinations=("r", "s", "l")),
     splits=GENERATED_SPLITS,
     maps="signalised-arterial",
+)
+
+# Replayed logs: an SPD root's sequences are split by the file its exporter wrote beside them
+# (``map_sim.dair.splits``); the k-th seed of a split replays that split's k-th sequence.
+SPD_SPLITS = (
+    Split("train", (range(0, 100000),)),
+    Split("dev", (range(100000, 200000),)),
+    Split("test", (range(200000, 300000),)),
+)
+SPD_REPLAY_V1 = ScenarioSpec(
+    name="spd-replay",
+    version=1,
+    backend="replay",
+    env="spd",
+    description="V2X-Seq-SPD sequences closed loop: the ego from its logged start, the others from the log (--agents log) or IDM-reactive (--agents reactive)",
+    duration_s=0.0,  # each sequence's own: the log's length plus one second
+    route=RouteSpec(),
+    splits=SPD_SPLITS,
+    env_config={"spd_root": "", "agents": "log"},
+    options=("spd_root", "agents"),
 )
 
 _ID = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")

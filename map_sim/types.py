@@ -174,9 +174,27 @@ class WorldState:
     simulator_contacts: tuple[tuple[int, str], ...] | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class LoggedEgo:
+    """The ego as a replayed log drove it: the log's ``sequence`` id, times (T,) s from the
+    episode start (increasing), xy (T, 2) m world, heading (T,) rad, speed (T,) m/s."""
+
+    sequence: str
+    times: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+
+    def xy_at(self, t: np.ndarray | float) -> np.ndarray:
+        """(..., 2) logged positions at times ``t`` (s), held at the log's ends."""
+        t = np.asarray(t, float)
+        return np.stack([np.interp(t, self.times, self.xy[:, 0]), np.interp(t, self.times, self.xy[:, 1])], -1)
+
+
 @dataclass(frozen=True)
 class ScenarioContext:
-    """What stays fixed over one episode: ids, map, route, rates and limits."""
+    """What stays fixed over one episode: ids, map, route, rates and limits; for a replayed
+    log (``spd-replay``) also how the logged ego drove (``logged_ego``)."""
 
     scenario_id: str
     seed: int
@@ -184,6 +202,7 @@ class ScenarioContext:
     route: Route
     sim_dt: float
     time_limit_s: float
+    logged_ego: LoggedEgo | None = None
 
 
 @dataclass(frozen=True)

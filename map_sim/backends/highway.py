@@ -29,13 +29,11 @@ from map_sim.backends.highway_networks import (
     next_lane_index,
     predict_constant_steering,
 )
-from map_sim.geometry import polyline_arclength, wrap_angle
+from map_sim.geometry import polyline_arclength
 from map_sim.maps import GENERATORS
+from map_sim.observe.can_bus import turn_command
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import (
-    COMMAND_FORWARD,
-    COMMAND_LEFT,
-    COMMAND_RIGHT,
     Agents,
     Control,
     EgoState,
@@ -178,19 +176,7 @@ def build_route(env, spec: ScenarioSpec, destination: str) -> Route:
     if spec.route.length_m is not None:
         keep = s <= spec.route.length_m + 1e-6
         centreline, s = centreline[keep], s[keep]
-    return Route(tuple(ids), centreline, s, _turn_command(centreline))
-
-
-def _turn_command(line: np.ndarray) -> int:
-    """Overall turn of a polyline: heading change beyond ±45° is a left/right turn."""
-    h0 = np.arctan2(*(line[1] - line[0])[::-1])
-    h1 = np.arctan2(*(line[-1] - line[-2])[::-1])
-    turn = float(wrap_angle(h1 - h0))
-    if turn > np.pi / 4:
-        return COMMAND_LEFT
-    if turn < -np.pi / 4:
-        return COMMAND_RIGHT
-    return COMMAND_FORWARD
+    return Route(tuple(ids), centreline, s, turn_command(centreline))
 
 
 def build_road_map(network, roi: shapely.Polygon, env_name: str, fill_holes_m2: float = 0.0) -> RoadMap:

@@ -2,9 +2,9 @@
 
 Each episode builds (or reuses) the network of its map id (``sumo_networks.py``), starts SUMO
 in this process, lets seeded traffic warm up, and inserts the ego on its route. From then on
-the ego is ours: every step its kinematic bicycle state (the same equations as highway-env's
-``Vehicle.step``, so the tracker behaves alike on both backends) is integrated from the
-tracker's control and placed into SUMO with ``moveToXY``, where SUMO's own vehicles see it
+the ego is ours: every step its kinematic bicycle state (``kinematics.bicycle_step``, the
+equations of highway-env's ``Vehicle.step``, so the tracker behaves alike on every backend)
+is integrated from the tracker's control and placed into SUMO with ``moveToXY``, where SUMO's own vehicles see it
 and react to it through their car-following. SUMO never decides a collision for us: it is
 told to only warn (``--collision.action warn``), and never to teleport. Its collision list
 (which repeats a pair every step while the boxes overlap) is reduced to onsets and logged
@@ -34,6 +34,7 @@ import shapely
 from map_sim.backends import BackendError
 from map_sim.backends.slots import AgentSlots
 from map_sim.backends.sumo_networks import as_network, build_network, leg_edges, leg_nodes
+from map_sim.kinematics import bicycle_step
 from map_sim.geometry import polyline_arclength, project_to_polyline, resample_polyline
 from map_sim.maps import GENERATORS, SignalisedJunctionLayout, SignalisedNetworkLayout
 from map_sim.scenarios import ScenarioSpec
@@ -66,7 +67,6 @@ DEMAND_VEH_S = (0.06, 0.16)  # per approach, drawn per episode
 DEMAND_PED_S = (0.02, 0.06)  # per crosswalk, drawn per episode
 PED_START_M = (5.0, 30.0)  # pedestrians appear this far from the junction along a sidewalk
 PEDESTRIAN_BOX_M = 0.5  # a pedestrian's box (m, square): SUMO's 0.215 × 0.478 m is a torso
-MIN_SPEED, MAX_SPEED = -40.0, 40.0  # highway-env's Vehicle speed clip, the same tracker
 TURNS = {"r": COMMAND_RIGHT, "s": COMMAND_FORWARD, "l": COMMAND_LEFT}
 # libsumo's variable ids (the values of libsumo.VAR_*, fixed by the TraCI protocol), read by subscription
 POSITION, ANGLE, SPEED, LENGTH, WIDTH = 0x42, 0x43, 0x40, 0x44, 0x4D
@@ -389,20 +389,8 @@ class SumoBackend:
             raise BackendError(f"SUMO failed in step {self._step + 1}: {type(error).__name__}: {error}") from error
 
     def _step_sumo(self, ts, control: Control) -> WorldState:
-        e, dt = self._ego, self._dt
-        # highway-env's Vehicle.step: kinematic bicycle about the box centre.
-        steering = float(control.steering)
-        beta = np.arctan(0.5 * np.tan(steering))
-        speed = e.speed
-        acceleration = float(control.acceleration)
-        if speed > MAX_SPEED:
-            acceleration = min(acceleration, MAX_SPEED - speed)
-        elif speed < MIN_SPEED:
-            acceleration = max(acceleration, MIN_SPEED - speed)
-        x = e.x + speed * np.cos(e.heading + beta) * dt
-        y = e.y + speed * np.sin(e.heading + beta) * dt
-        heading = e.heading + speed * np.sin(beta) / (e.length / 2) * dt
-        self._ego = EgoState(float(x), float(y), float(heading), float(speed + acceleration * dt), e.length, e.width)
+        dt = self._dt
+        self._ego = bicycle_step(self._ego, control, dt)
         self._place_ego(ts)
         ts.simulationStep()
         self._subscribe(ts, ts.simulation.getDepartedIDList(), ts.simulation.getDepartedPersonIDList())

@@ -6,6 +6,7 @@ reader must cope with: world coordinates with a UTM-like offset, a LiDAR rotated
 the NovAtel (so the heading must come from the composite pose), microsecond timestamps with
 jitter, and the occasional dropped frame.
 
+``splits.json`` gives each sequence the split of the episode it came from (``dair.splits``).
 Beside the replays, ``expert_predictions.json`` holds what the expert drove: for every
 written frame, its logged positions 0.5 … 5 s later at exact simulator times, in that frame's
 LiDAR frame (the predictions format of ``score-openloop``). Scored against the replays it
@@ -23,7 +24,9 @@ import numpy as np
 import shapely
 
 from map_sim.dair.format import point_text, yaw_of
+from map_sim.dair.splits import write_splits
 from map_sim.geometry import wrap_angle
+from map_sim.scenarios import get_scenario
 from map_sim.types import EpisodeLog, RoadMap
 
 WORLD_OFFSET = np.array([450000.0, 4400000.0])
@@ -100,12 +103,14 @@ class SpdWriter:
         self.next_frame = 0
         self.maps: set[str] = set()
         self.driven: dict[str, list] = {}  # frame id -> (10, 2) driven future, LiDAR frame
+        self.splits: dict[str, str] = {}  # sequence id -> the split of the episode it came from
         self.rng = np.random.default_rng([seed, 0x5D])
 
     def add_episode(self, log: EpisodeLog) -> str:
         """Write one episode as the next sequence; returns its sequence id."""
         side = self.root / "vehicle-side"
-        seq = f"{len({r['sequence_id'] for r in self.vehicle_rows}):04d}"
+        seq = f"{len(self.splits):04d}"
+        self.splits[seq] = get_scenario(log.context.scenario_id).split_of(log.context.seed).name
         map_name = "sim_" + log.context.road_map.map_id.replace(":", "_")
         if map_name not in self.maps:
             _write(self.root / "maps" / f"{map_name}.json", map_json(log.context.road_map))
@@ -192,6 +197,7 @@ class SpdWriter:
         _write(self.root / "cooperative" / "data_info.json", self.coop_rows)
         _write(self.root / "infrastructure-side" / "data_info.json", [])
         _write(self.root / EXPERT_PREDICTIONS, self.driven)
+        write_splits(self.root, self.splits)
 
 
 def export_spd(
@@ -202,7 +208,6 @@ def export_spd(
     write them to ``out`` as SPD replays, in seed order. Seeds that still fail after
     ``retries`` are left out and listed in the result's ``failed``."""
     from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
-    from map_sim.scenarios import get_scenario
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

@@ -12,6 +12,19 @@ COMMAND_MIN_LOOKAHEAD_M = 25.0
 COMMAND_HORIZON_S = 5.0
 
 
+def turn_command(line: np.ndarray) -> int:
+    """A route's overall turn (COMMAND_*) from its polyline (N, 2): a heading change beyond
+    ±45° from its first segment to its last is a left/right turn."""
+    h0 = np.arctan2(*(line[1] - line[0])[::-1])
+    h1 = np.arctan2(*(line[-1] - line[-2])[::-1])
+    turn = float(wrap_angle(h1 - h0))
+    if turn > np.pi / 4:
+        return COMMAND_LEFT
+    if turn < -np.pi / 4:
+        return COMMAND_RIGHT
+    return COMMAND_FORWARD
+
+
 def route_command(route: Route, x: float, y: float, heading: float, speed: float) -> int:
     """Command (COMMAND_*) from the route point one planning horizon ahead, in the ego frame."""
     s0, _ = project_to_polyline(np.array([[x, y]]), route.centreline, route.s)

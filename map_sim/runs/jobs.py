@@ -1,7 +1,7 @@
 """What one episode run is, as plain picklable data: the job, and what came back from it.
 
-An ``EpisodeJob`` names everything that decides the episode (scenario id, seed, policy recipe,
-run config) and what to bring back (sink recipes, the log). Identical jobs give identical
+An ``EpisodeJob`` names everything that decides the episode (scenario id and options, seed,
+policy recipe, run config) and what to bring back (sink recipes, the log). Identical jobs give identical
 episodes on any executor; ``run_key`` is how result files recognise an episode already run.
 """
 
@@ -70,11 +70,20 @@ class EpisodeJob:
     config: RunConfig = field(default_factory=RunConfig)
     sinks: tuple[SinkRecipe, ...] = ()
     keep_log: bool = False
+    scenario_options: tuple[tuple[str, str], ...] = ()
 
     @property
     def run_key(self) -> tuple:
-        """(scenario id, seed, policy label, checkpoint hash, config hash)."""
-        return (self.scenario_id, self.seed, self.policy.label, self.policy.checkpoint_sha256, config_hash(self.config))
+        """(scenario id, seed, policy label, checkpoint hash, config hash), plus the scenario
+        options where there are any (an SPD root and agent mode decide a replay's episode)."""
+        key = (self.scenario_id, self.seed, self.policy.label, self.policy.checkpoint_sha256, config_hash(self.config))
+        return key + (self.scenario_options,) if self.scenario_options else key
+
+    def spec(self):
+        """The job's scenario spec, with its options set."""
+        from map_sim.scenarios import get_scenario
+
+        return get_scenario(self.scenario_id).with_options(dict(self.scenario_options))
 
 
 @dataclass(frozen=True)

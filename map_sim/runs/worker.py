@@ -13,7 +13,6 @@ import traceback
 
 from map_sim.rollout import ClosedLoop, run_episode
 from map_sim.runs.jobs import EpisodeJob, EpisodeOutcome, PolicyRecipe
-from map_sim.scenarios import get_scenario
 
 
 def set_torch_threads(threads: int) -> None:
@@ -43,9 +42,9 @@ class EpisodeWorker:
         return self._policies[recipe]
 
     def _loop(self, job: EpisodeJob) -> ClosedLoop:
-        key = (job.scenario_id, job.config)
+        key = (job.scenario_id, job.scenario_options, job.config)
         if key not in self._loops:
-            self._loops[key] = ClosedLoop(get_scenario(job.scenario_id), job.config)
+            self._loops[key] = ClosedLoop(job.spec(), job.config)
         return self._loops[key]
 
     def run(self, job: EpisodeJob) -> EpisodeOutcome:
@@ -70,7 +69,7 @@ class EpisodeWorker:
         )
 
     def _drop_loop(self, job: EpisodeJob) -> None:
-        loop = self._loops.pop((job.scenario_id, job.config), None)
+        loop = self._loops.pop((job.scenario_id, job.scenario_options, job.config), None)
         if loop is not None:
             try:
                 loop.close()

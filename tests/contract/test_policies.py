@@ -12,7 +12,10 @@ def test_builtin_policies_are_registered():
     assert {"expert", "constant-velocity"} <= set(policy_names())
 
 
-@pytest.mark.parametrize("name", policy_names())
+REPLAY_ONLY = ("log-replay",)  # they drive a replayed log's ego: contract-tested on spd-replay
+
+
+@pytest.mark.parametrize("name", [n for n in policy_names() if n not in REPLAY_ONLY])
 def test_policy_contract(name, intersection_observation):
     policy = make_policy(name)
     plan = check_policy(policy, intersection_observation)
@@ -47,3 +50,8 @@ def test_check_policy_requires_privileged_data_when_declared(intersection_observ
     stripped = type(obs)(obs.time, obs.bev, obs.channels, obs.can_bus)
     with pytest.raises(ValueError, match="needs privileged"):
         check_policy(expert, stripped)
+
+
+def test_log_replay_refuses_a_scenario_without_a_log(intersection_observation):
+    with pytest.raises(ValueError, match="intersection-v1 has no log .*spd-replay"):
+        make_policy("log-replay").act(intersection_observation)

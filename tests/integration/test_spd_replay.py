@@ -1,0 +1,78 @@
+"""Closed loop on exported SPD replays (issue 16): the replay backend, the spd-replay family,
+the log-replay policy and the bench CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from map_sim.rollout import run_episode
+from map_sim.policy import make_policy
+from map_sim.scenarios import get_scenario
+from tests.cli_runner import assert_one_line_error, invoke
+
+FIRST_DEV = 100000  # the small_spd sequence comes from a dev seed of intersection-v1
+
+
+def replay_spec(root, agents="log"):
+    return get_scenario("spd-replay").with_options({"spd_root": str(root), "agents": agents})
+
+
+@pytest.mark.parametrize("agents", ["log", "reactive"])
+def test_log_replay_drives_its_exported_episode_again(small_spd, agents):
+    log = run_episode(replay_spec(small_spd, agents), make_policy("log-replay"), FIRST_DEV)
+    assert log.termination == "route_end"
+    from map_sim.bench import against_log
+
+    end = against_log(log)["log"]
+    assert end["sequence"] == "0000" and end["final_offset_m"] < 0.5
+    assert abs(end["progress_m"] - end["log_progress_m"]) < 0.5
+    start = log.frames[0].world.ego
+    assert np.allclose(start.xy, log.context.logged_ego.xy[0]) and start.speed == pytest.approx(log.context.logged_ego.speed[0])
+
+
+def test_the_replay_has_the_logged_agents_and_the_sequence_map(small_spd):
+    from map_sim.rollout import ClosedLoop
+
+    loop = ClosedLoop(replay_spec(small_spd))
+    loop.reset(FIRST_DEV)
+    world, ctx = loop.history[-1], loop.context
+    assert world.agents.valid.sum() > 0 and ctx.road_map.map_id.startswith("spd:")
+    assert ctx.time_limit_s == pytest.approx(ctx.logged_ego.times[-1] + 1.0)
+    loop.close()
+
+
+def test_a_seed_beyond_the_splits_sequences_names_what_there_is(small_spd):
+    with pytest.raises(ValueError, match="the dev split has 1 sequences \\(seeds 100000–100000\\); seed 100001 has none"):
+        run_episode(replay_spec(small_spd), make_policy("constant-velocity"), FIRST_DEV + 1)
+    with pytest.raises(ValueError, match="the test split has 0 sequences \\(no seeds\\)"):
+        run_episode(replay_spec(small_spd), make_policy("constant-velocity"), 200000)
+
+
+def test_options_a_scenario_does_not_declare_are_refused():
+    with pytest.raises(ValueError, match="scenario intersection-v2 has no option 'spd_root' \\(it takes none\\)"):
+        get_scenario("intersection").with_options({"spd_root": "x"})
+
+
+def test_bench_runs_a_replay_and_records_its_root_agents_and_log_comparison(small_spd, tmp_path):
+    out = tmp_path / "bench"
+    r = invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--agents", "reactive",
+               "--policy", "constant-velocity", "--no-calibrate", "--out", out)
+    assert r.exit_code == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario_options"] == {"agents": "reactive", "spd_root": str(small_spd.resolve())}
+    assert summary["episodes"] == 1 and summary["split"] == "dev"  # every dev sequence, by default
+    record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    assert record["log"]["sequence"] == "0000" and record["log"]["final_offset_m"] > 0
+
+
+def test_bench_on_a_replay_without_a_root_or_with_a_bad_agent_mode_is_a_one_line_error(small_spd):
+    assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--no-calibrate"), "--spd", "give --spd ROOT")
+    assert_one_line_error(
+        invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--agents", "smart", "--no-calibrate"),
+        "--agents", "'smart' is not one of log, reactive",
+    )
+    assert_one_line_error(invoke("bench", "--scenario", "intersection", "--spd", small_spd, "--no-calibrate"),
+                          "--spd", "has no option 'spd_root'")
+    assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--no-calibrate"),
+                          "--spd", "has no test sequences")
