@@ -652,11 +652,14 @@ def scenarios() -> None:
     splits = Table("id", "split", "episodes", "seeds", "maps", title="splits: (map, seed) episodes; test maps are never trained on")
     for sid in scenario_ids():
         s = get_scenario(sid)
-        table.add_row(sid, s.backend, f"{s.duration_s:g}", s.description)
+        replay = "spd_root" in s.options  # episodes and maps are the --spd root's sequences
+        table.add_row(sid, s.backend, "the log's + 1" if replay else f"{s.duration_s:g}", s.description)
         for sp in s.splits:
             seeds = ", ".join(f"{r.start}–{r.stop - 1}" for r in sp.seeds)
             maps = "the fixed road" if sp.maps is None else f"{sp.maps.start}–{sp.maps.stop - 1}"
-            splits.add_row(sid, sp.name, str(sp.size), seeds, maps)
+            if replay:
+                maps = "each sequence's own (splits.json)"
+            splits.add_row(sid, sp.name, "one per sequence" if replay else str(sp.size), seeds, maps)
     console.print(table)
     console.print(splits)
 

@@ -14,7 +14,9 @@ truncate at the time limit.
 Episodes are drawn from one split of the scenario (``split="train"`` by default, as an env is
 for training; ``gym.make(..., split="dev")`` for evaluation): ``reset(seed=k)`` runs the
 split's k-th episode, and ``info["seed"]`` is its episode seed, the one ``map-sim bench``
-would name.
+would name. A replay (``map_sim/SpdReplay-v1``) needs its SPD root:
+``gym.make(..., scenario_options={"spd_root": ROOT}, split="dev")``, and its k-th episode is
+the split's k-th sequence, counting on from the first past the last.
 """
 
 from __future__ import annotations
@@ -41,14 +43,34 @@ def gym_id(scenario_id: str) -> str:
     return f"map_sim/{name.title().replace('-', '')}-v{version}"
 
 
+def replay_sequence_count(spec, split: str) -> int | None:
+    """How many sequences a replay scenario's ``split`` has (its k-th episode wraps around
+    them, as a split's seeds do), or None for a simulated scenario; ValueError without a root."""
+    if "spd_root" not in spec.options:
+        return None
+    root = spec.env_config.get("spd_root")
+    if not root:
+        raise ValueError(f"scenario {spec.id} replays an SPD root: gym.make(..., scenario_options={{'spd_root': ROOT}})")
+    from map_sim.dair.splits import sequence_splits
+
+    count = len(sequence_splits(root)[split])
+    if not count:
+        raise ValueError(f"{root} has no {split} sequences (the split of each is in its splits.json)")
+    return count
+
+
 class MapSimEnv(gym.Env):
     """One map-sim scenario as a Gymnasium env (see module docstring)."""
 
     metadata = {"render_modes": []}
 
-    def __init__(self, scenario: str = "intersection", config: RunConfig | None = None, split: str = "train") -> None:
-        self.scenario = get_scenario(scenario)
+    def __init__(
+        self, scenario: str = "intersection", config: RunConfig | None = None, split: str = "train",
+        scenario_options: dict | None = None,
+    ) -> None:
+        self.scenario = get_scenario(scenario).with_options(scenario_options or {})
         self.split = self.scenario.split(split)
+        self._episodes = replay_sequence_count(self.scenario, split)
         self.run_config = config or RunConfig()
         self.loop = ClosedLoop(self.scenario, self.run_config)
         grid = self.run_config.observation.grid
@@ -69,7 +91,7 @@ class MapSimEnv(gym.Env):
         # later reset() calls continue a reproducible sequence; either way it is an episode of
         # the env's split (reset(seed=k) is the split's k-th episode).
         k = int(self.np_random.integers(0, 2**31 - 1)) if seed is None else int(seed)
-        episode_seed = self.split.nth_seed(k)
+        episode_seed = self.split.nth_seed(k % self._episodes if self._episodes else k)
         self.loop.reset(episode_seed)
         self._progress = self._route_progress()
         obs = self.loop.observe(privileged=False)

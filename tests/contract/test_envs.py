@@ -18,8 +18,10 @@ def test_one_env_per_scenario():
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_check_env(env_id):
-    env = gym.make(env_id)
+def test_check_env(env_id, request):
+    # A replay needs an SPD root: the exported one-sequence tree (from a dev seed).
+    kwargs = {"scenario_options": {"spd_root": str(request.getfixturevalue("small_spd"))}, "split": "dev"} if env_id == "map_sim/SpdReplay-v1" else {}
+    env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any checker warning fails the test
         check_env(env.unwrapped, skip_render_check=True)
@@ -54,3 +56,8 @@ def test_nan_action_is_counted_not_used():
     _, _, _, _, info = env.step(np.full((10, 2), np.nan, np.float32))
     assert info["plan_invalid"] and "NaN" in info["plan_problem"]
     env.close()
+
+
+def test_a_replay_env_without_its_root_says_how_to_give_one():
+    with pytest.raises(ValueError, match="scenario_options=\\{'spd_root': ROOT\\}"):
+        gym.make("map_sim/SpdReplay-v1")
