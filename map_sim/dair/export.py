@@ -1,7 +1,8 @@
 """Simulator episodes written as V2X-Seq-SPD replays (``map-sim export-spd``).
 
 Each episode becomes one sequence of 10 Hz vehicle-side frames with calibs, LiDAR-frame
-labels with track ids, cooperative rows and labels, and one HD map per road map. Realism the
+labels with track ids and classes (``Pedestrian``, or ``Car`` / ``Truck`` / ``Bus`` by
+length: SUMO scenes have pedestrians), cooperative rows and labels, and one HD map per road map. Realism the
 reader must cope with: world coordinates with a UTM-like offset, a LiDAR rotated 90° against
 the NovAtel (so the heading must come from the composite pose), microsecond timestamps with
 jitter, and the occasional dropped frame.
@@ -27,7 +28,7 @@ from map_sim.dair.format import point_text, yaw_of
 from map_sim.dair.splits import write_splits
 from map_sim.geometry import wrap_angle
 from map_sim.scenarios import get_scenario
-from map_sim.types import EpisodeLog, RoadMap
+from map_sim.types import AGENT_PEDESTRIAN, EpisodeLog, RoadMap
 
 WORLD_OFFSET = np.array([450000.0, 4400000.0])
 LIDAR_HEIGHT = 1.6
@@ -37,6 +38,15 @@ DROP_PROBABILITY = 0.02
 # LiDAR -> NovAtel: the LiDAR's x axis is the NovAtel's y axis, 1.2 m above and 0.3 m ahead.
 LIDAR_TO_NOVATEL = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.3], [0.0, 0.0, 1.0, 1.2], [0, 0, 0, 1.0]])
 EXPERT_PREDICTIONS = "expert_predictions.json"
+BUS_LENGTH_M, TRUCK_LENGTH_M = 10.0, 6.5  # vehicle lengths from which DAIR-V2X would label Bus, Truck
+
+
+def label_type(kind: int, length_m: float) -> str:
+    """The DAIR-V2X label class of an agent of ``kind`` (``types.AGENT_*``) and length (m):
+    ``Pedestrian``, or ``Bus`` / ``Truck`` / ``Car`` by the vehicle's length."""
+    if kind == AGENT_PEDESTRIAN:
+        return "Pedestrian"
+    return "Bus" if length_m >= BUS_LENGTH_M else "Truck" if length_m >= TRUCK_LENGTH_M else "Car"
 
 
 def pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -179,7 +189,7 @@ class SpdWriter:
             out.append(
                 {
                     "token": f"{int(agents.ids[k]):06d}",
-                    "type": "Car",
+                    "type": label_type(int(agents.kind[k]), float(agents.length[k])),
                     "track_id": f"{int(agents.ids[k]):06d}",
                     "truncated_state": 0,
                     "occluded_state": 0,

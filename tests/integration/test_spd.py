@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from map_sim.dair.export import DROP_PROBABILITY, EXPERT_PREDICTIONS, WORLD_OFFSET, export_spd
+from map_sim.dair.export import DROP_PROBABILITY, EXPERT_PREDICTIONS, WORLD_OFFSET, export_spd, label_type
 from map_sim.dair.format import SpdFormatError
 from map_sim.dair.reader import read_spd, read_split
 from map_sim.dair.score import align_predictions, load_predictions
@@ -16,6 +16,7 @@ from map_sim.metrics.open_loop import score_open_loop
 from map_sim.policy import make_policy
 from map_sim.rollout import run_episode
 from map_sim.scenarios import get_scenario
+from map_sim.types import AGENT_PEDESTRIAN, AGENT_VEHICLE
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +52,14 @@ def test_layout(spd):
     hd = json.loads(next((spd / "maps").glob("*.json")).read_text())
     assert set(hd) == {"LANE", "JUNCTION", "CROSSWALK", "STOPLINE"}
     assert next(iter(hd["LANE"].values()))["centerline"][0].startswith("(45")
+
+
+@pytest.mark.parametrize("kind, length, label", [
+    (AGENT_PEDESTRIAN, 0.5, "Pedestrian"), (AGENT_PEDESTRIAN, 12.0, "Pedestrian"),
+    (AGENT_VEHICLE, 4.5, "Car"), (AGENT_VEHICLE, 6.5, "Truck"), (AGENT_VEHICLE, 12.0, "Bus"),
+])
+def test_agents_are_labelled_with_the_dair_class_of_their_kind_and_length(kind, length, label):
+    assert label_type(kind, length) == label
 
 
 def test_round_trip_ground_truth_equals_the_simulated_future(scored):

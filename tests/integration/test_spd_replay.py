@@ -14,6 +14,23 @@ from tests.cli_runner import assert_one_line_error, invoke
 FIRST_DEV = 100000  # the small_spd sequence comes from a dev seed of intersection-v1
 
 
+@pytest.fixture(scope="module")
+def sumo_spd(tmp_path_factory):
+    """One sequence exported from a dev episode of sumo-intersection: ~500 frames of a
+    signalised junction with turning and crossing cars and pedestrians on the crosswalks."""
+    from map_sim.dair.export import export_spd
+
+    root = tmp_path_factory.mktemp("sumo-spd") / "root"
+    export_spd("sumo-intersection-v1", 1, 100002, root)
+    return root
+
+
+def deviations(log) -> np.ndarray:
+    """The ego's distance (m) from the logged ego at every frame the log covers."""
+    logged = log.context.logged_ego
+    return np.array([np.hypot(*(f.world.ego.xy - logged.xy_at(f.world.time))) for f in log.frames if f.world.time <= logged.times[-1]])
+
+
 def replay_spec(root, agents="log"):
     return get_scenario("spd-replay").with_options({"spd_root": str(root), "agents": agents})
 
@@ -25,10 +42,28 @@ def test_log_replay_drives_its_exported_episode_again(small_spd, agents):
     from map_sim.bench import against_log
 
     end = against_log(log)["log"]
-    assert end["sequence"] == "0000" and end["final_offset_m"] < 0.5
+    assert end["sequence"] == "0000" and end["final_offset_m"] < 0.5 and deviations(log).max() < 0.5
     assert abs(end["progress_m"] - end["log_progress_m"]) < 0.5
     start = log.frames[0].world.ego
     assert np.allclose(start.xy, log.context.logged_ego.xy[0]) and start.speed == pytest.approx(log.context.logged_ego.speed[0])
+
+
+def test_a_sumo_export_has_cars_and_pedestrians_as_tracks_and_replays_with_both(sumo_spd):
+    from map_sim.dair.reader import read_spd
+    from map_sim.dair.tracks import sequence_tracks
+    from map_sim.types import AGENT_PEDESTRIAN, AGENT_VEHICLE
+
+    frames = read_spd(sumo_spd).frames["0000"]
+    assert len(frames) >= 300
+    assert {b.type for f in frames for b in f.boxes} == {"Car", "Pedestrian"}
+    kinds = {t.kind for t in sequence_tracks(frames)}
+    assert kinds == {AGENT_VEHICLE, AGENT_PEDESTRIAN}
+
+
+def test_log_replay_reproduces_a_signalised_scene_with_pedestrians(sumo_spd):
+    log = run_episode(replay_spec(sumo_spd), make_policy("log-replay"), FIRST_DEV)
+    assert log.termination == "route_end"  # a collision would have ended it
+    assert deviations(log).max() < 0.5 and deviations(log).mean() < 0.1
 
 
 def test_the_replay_has_the_logged_agents_and_the_sequence_map(small_spd):
