@@ -83,13 +83,17 @@ class ClosedLoop:
             raise RuntimeError("observe() before reset()")
         return self.builder.build(self.history, privileged=privileged)
 
-    def advance(self, plan: object, latency_ms: float = 0.0, sinks: tuple[EpisodeSink, ...] = ()) -> str:
-        """Track ``plan`` for one planner interval; returns the termination reason or "".
+    def advance(
+        self, plan: object, latency_ms: float = 0.0, sinks: tuple[EpisodeSink, ...] = (), steps: int | None = None
+    ) -> str:
+        """Track ``plan`` for one planner interval (or ``steps`` simulator steps, 0 to only
+        record the call); returns the termination reason or "".
 
         A plan that cannot be tracked (``plan_problem``) is replaced by the braking fallback
         and the call marked invalid. ``sinks`` see the plan call and every frame. A simulator
         failure (``BackendError``) ends the episode as ``backend_error`` with its message in
-        ``error``; the frames before it are kept."""
+        ``error``; the frames before it are kept. On a backend that pins the ego to a log
+        (``pinned``, open-loop scoring) no collision, off-road or route end ends the episode."""
         if not self.history:
             raise RuntimeError("advance() before reset()")
         if self.termination:
@@ -103,7 +107,8 @@ class ClosedLoop:
             sink.on_plan(call)
         anchored = WorldPlan.from_plan(used, world.ego, world.time)
         ctx, collisions_end = self.context, self.config.on_collision == "end"
-        for _ in range(self.config.steps_per_plan):
+        pinned = getattr(self.backend, "pinned", False)
+        for _ in range(self.config.steps_per_plan if steps is None else steps):
             control = track(anchored, self.history[-1].ego, self.history[-1].time, self.config.tracker)
             try:
                 world = self.backend.step(control)
@@ -116,7 +121,7 @@ class ClosedLoop:
             for sink in sinks:
                 sink.on_frame(frame)
             call = None
-            ended = events.termination(world, ctx.road_map, ctx.route, ctx.time_limit_s, collisions_end)
+            ended = None if pinned else events.termination(world, ctx.road_map, ctx.route, ctx.time_limit_s, collisions_end)
             if ended is not None:
                 self.termination = ended.value
                 break

@@ -8,18 +8,24 @@ scoring), the route is the path the logged ego drove and its command that path's
 turn. The episode lasts the log plus one second (the time limit), and the context carries the
 logged ego (``ScenarioContext.logged_ego``) for the log-replay policy and for the record's
 comparison with the log. Scenario options: ``spd_root`` (required) and ``agents``.
+
+``PinnedReplay`` is the same sequence with the ego pinned to its log instead of driven: the
+open-loop scorer runs policies through the closed loop on it, so observation building, plan
+validation and the fallback are the closed loop's.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from map_sim.backends import BackendError
 from map_sim.backends.replay_agents import ReplayAgents
 from map_sim.backends.slots import AgentSlots
-from map_sim.dair.reader import read_spd
+from map_sim.dair.reader import SpdReplays, read_spd
 from map_sim.dair.replay import AGENT_CAPACITY, replay_sequence
 from map_sim.dair.splits import sequence_splits
 from map_sim.dair.tracks import Track, sequence_tracks
@@ -31,19 +37,23 @@ from map_sim.types import Agents, Control, EgoState, LoggedEgo, Route, ScenarioC
 TIME_MARGIN_S = 1.0  # past the log's end: time for an ego a little late to reach its route end
 
 
-@lru_cache(maxsize=8)
-def load_sequence(root: str, sequence: str) -> tuple[ScenarioContext, LoggedEgo, tuple[Track, ...]]:
-    """The replay context, logged ego and tracks of one sequence (read once per process)."""
-    replays = read_spd(Path(root), [sequence])
-    context, worlds = replay_sequence(replays, sequence)
-    logged = LoggedEgo(
+def logged_ego(sequence: str, worlds: list[WorldState]) -> LoggedEgo:
+    """The ego of a replayed sequence's frames (``dair.replay.replay_sequence``) as a log."""
+    return LoggedEgo(
         sequence,
         np.array([w.time for w in worlds]),
         np.array([w.ego.xy for w in worlds]),
         np.unwrap([w.ego.heading for w in worlds]),
         np.array([w.ego.speed for w in worlds]),
     )
-    return context, logged, tuple(sequence_tracks(replays.frames[sequence]))
+
+
+@lru_cache(maxsize=8)
+def load_sequence(root: str, sequence: str) -> tuple[ScenarioContext, LoggedEgo, tuple[Track, ...]]:
+    """The replay context, logged ego and tracks of one sequence (read once per process)."""
+    replays = read_spd(Path(root), [sequence])
+    context, worlds = replay_sequence(replays, sequence)
+    return context, logged_ego(sequence, worlds), tuple(sequence_tracks(replays.frames[sequence]))
 
 
 def sequence_for(spec: ScenarioSpec, seed: int) -> str:
@@ -110,3 +120,31 @@ class ReplayBackend:
     def close(self) -> None:
         self._agents = None
 
+
+
+class PinnedReplay:
+    """One read sequence with the ego pinned to its log, for open-loop scoring
+    (``dair.score``): each step is the log's next frame as read (the ego at its logged pose,
+    the agents at that frame's labels, the frame's own time), whatever the control, so a plan
+    is scored and never driven. ``pinned`` tells the closed loop that no event of the log ends
+    the episode; stepping past the last frame is a ``BackendError``."""
+
+    pinned = True
+
+    def __init__(self, replays: SpdReplays, sequence: str) -> None:
+        self._replays, self._sequence = replays, sequence
+        self._worlds: list[WorldState] = []
+
+    def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
+        context, self._worlds = replay_sequence(self._replays, self._sequence)
+        self._k = 0
+        return replace(context, logged_ego=logged_ego(self._sequence, self._worlds)), self._worlds[0]
+
+    def step(self, control: Control) -> WorldState:
+        if self._k + 1 >= len(self._worlds):
+            raise BackendError(f"sequence {self._sequence} has no frame after its last ({len(self._worlds) - 1})")
+        self._k += 1
+        return self._worlds[self._k]
+
+    def close(self) -> None:
+        self._worlds = []

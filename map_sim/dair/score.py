@@ -13,10 +13,10 @@ import numpy as np
 
 from map_sim.dair.format import SpdFormatError, load_json
 from map_sim.dair.reader import SpdReplays
-from map_sim.dair.replay import REPLAY_OBSERVATION, replay_sequence
+from map_sim.dair.replay import REPLAY_OBSERVATION
 from map_sim.dair.targets import SampleInfo
-from map_sim.observe.builder import ObservationBuilder
-from map_sim.policy import WAYPOINT_LIMIT_M, fallback_plan, make_policy, plan_problem
+from map_sim.policy import WAYPOINT_LIMIT_M, make_policy
+from map_sim.scenarios import get_scenario
 from map_sim.types import PLAN_STEPS
 
 
@@ -88,30 +88,36 @@ def policy_predictions(
     replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None, checkpoint=None
 ) -> tuple[np.ndarray, dict]:
     """Run a registered policy (with ``checkpoint``'s weights if given) on every sample
-    (ground-truth-perception observations, the sample's own 2 Hz ego status); invalid plans
-    are replaced by the braking fallback and counted."""
+    through the closed loop with the ego pinned to its log (``backends.replay.PinnedReplay``):
+    ground-truth-perception observations with the sample's own 2 Hz ego status; the plan the
+    loop used is the prediction, the braking fallback where a plan was invalid (counted)."""
+    from map_sim.backends.replay import PinnedReplay
+    from map_sim.rollout import ClosedLoop, RunConfig
+
     policy = make_policy(policy_name, checkpoint)
+    spec, config = get_scenario("spd-replay"), RunConfig(observation=REPLAY_OBSERVATION)
     index = {i.token: k for k, i in enumerate(infos)}
     pred = np.zeros((len(infos), PLAN_STEPS, 2))
     invalid, latencies = 0, []
     for seq in sorted(replays.samples):
-        context, worlds = replay_sequence(replays, seq)
-        builder = ObservationBuilder(REPLAY_OBSERVATION)
-        builder.reset(context)
+        loop = ClosedLoop(spec, config, PinnedReplay(replays, seq))
+        loop.reset(0)
         policy.reset(0)
-        for i in replays.samples[seq]:
+        samples = replays.samples[seq]
+        for i, following in zip(samples, samples[1:] + [samples[-1]]):
             k = index[replays.frames[seq][i].frame_id]
-            obs = builder.build(worlds[: i + 1], privileged=policy.needs_privileged)
-            obs = dataclasses.replace(obs, can_bus=infos[k].can_bus)
+            obs = dataclasses.replace(loop.observe(policy.needs_privileged), can_bus=infos[k].can_bus)
             t = time.perf_counter()
             plan = policy.act(obs)
-            latencies.append((time.perf_counter() - t) * 1e3)
-            if plan_problem(plan):
-                invalid += 1
-                plan = fallback_plan(infos[k].can_bus.speed)
-            pred[k] = plan.waypoints
+            latency_ms = (time.perf_counter() - t) * 1e3
+            loop.advance(plan, latency_ms, steps=following - i)  # on to the next sample's frame
+            call = loop.last_plan_call
+            invalid += call.invalid
+            latencies.append(latency_ms)
+            pred[k] = call.plan.waypoints
             if on_sample:
                 on_sample()
+        loop.close()
     return pred, {"plan_invalid": invalid, "plan_latency_ms_p50": float(np.median(latencies)) if latencies else 0.0}
 
 

@@ -111,3 +111,73 @@ def test_bench_on_a_replay_without_a_root_or_with_a_bad_agent_mode_is_a_one_line
                           "--spd", "has no option 'spd_root'")
     assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--no-calibrate"),
                           "--spd", "has no test sequences")
+
+
+def test_a_pinned_replay_steps_through_the_log_frames_whatever_the_control(small_spd):
+    from map_sim.backends import BackendError
+    from map_sim.backends.replay import PinnedReplay
+    from map_sim.dair.reader import read_spd
+    from map_sim.dair.replay import replay_sequence
+    from map_sim.types import Control
+
+    replays = read_spd(small_spd)
+    _, worlds = replay_sequence(replays, "0000")
+    backend = PinnedReplay(replays, "0000")
+    def same(a, b):
+        return a.time == b.time and a.ego == b.ego and np.array_equal(a.agents.xy, b.agents.xy)
+
+    ctx, first = backend.reset(get_scenario("spd-replay"), 0, 10)
+    assert same(first, worlds[0]) and np.allclose(ctx.logged_ego.xy, [w.ego.xy for w in worlds])
+    assert all(same(backend.step(Control(3.0, 0.7)), w) for w in worlds[1:])
+    with pytest.raises(BackendError, match="sequence 0000 has no frame after its last"):
+        backend.step(Control(0.0, 0.0))
+
+
+def test_a_pinned_loop_runs_to_the_logs_end_where_a_driven_one_would_have_ended(small_spd):
+    from map_sim.backends.replay import PinnedReplay
+    from map_sim.dair.reader import read_spd
+    from map_sim.rollout import ClosedLoop
+    from map_sim.types import Plan
+
+    replays = read_spd(small_spd)
+    frames = len(replays.frames["0000"])
+    loop = ClosedLoop(get_scenario("spd-replay"), backend=PinnedReplay(replays, "0000"))
+    loop.reset(0)
+    assert loop.advance(Plan(np.full((10, 2), np.nan)), steps=frames - 1) == ""  # the route's end is reached, and passed
+    assert len(loop.history) == frames and loop.last_plan_call.invalid
+
+
+def test_open_loop_predictions_are_the_plans_the_loop_used_its_fallback_where_invalid(small_spd, monkeypatch):
+    import map_sim.dair.score as score
+    from map_sim.dair.reader import read_spd
+    from map_sim.dair.replay import replay_sequence
+    from map_sim.dair.targets import planning_targets
+    from map_sim.policy import fallback_plan
+    from map_sim.types import Plan
+
+    class Broken:
+        name, needs_privileged = "broken", False
+
+        def reset(self, seed):
+            pass
+
+        def act(self, observation):
+            return Plan(np.full((10, 2), np.nan))
+
+    monkeypatch.setattr(score, "make_policy", lambda name, checkpoint=None: Broken())
+    replays = read_spd(small_spd)
+    infos, _ = planning_targets(replays)
+    pred, extra = score.policy_predictions(replays, infos, "broken")
+    _, worlds = replay_sequence(replays, "0000")
+    speeds = [worlds[i].ego.speed for i in replays.samples["0000"]]
+    assert extra["plan_invalid"] == len(infos)
+    assert np.allclose(pred, [fallback_plan(v).waypoints for v in speeds])
+
+
+def test_log_replay_scores_open_loop_too(small_spd, tmp_path):
+    out = tmp_path / "ol"
+    r = invoke("score-openloop", "--spd", small_spd, "--policy", "log-replay", "--out", out)
+    assert r.exit_code == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    # its first waypoints are made for the tracker, not for the log: close to it, not on it
+    assert summary["l2"]["avg"] < 0.6 and summary["plan_invalid"] == 0
