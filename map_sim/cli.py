@@ -199,6 +199,7 @@ def bench(
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
     bev_signals: bool = typer.Option(False, "--bev-signals", help="Add the BEV's signals channel (stop bars of red and amber lights; SUMO scenarios)."),
+    openloop: bool = typer.Option(False, "--openloop", help="spd-replay: also score each policy open loop on the same sequences (score-openloop) and print both side by side."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, BenchRun, finished_episodes, run_bench
@@ -222,6 +223,8 @@ def bench(
         fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz")
              .replace("time_limit_s", "--time-limit"))
     options, episodes = replay_options(spec, spd, agents, split, seed, episodes)
+    if openloop and "spd_root" not in options:
+        fail(f"--openloop: scores replayed sequences; scenario {spec.id} replays none (use --scenario spd-replay --spd ROOT)")
     try:
         seeds = spec.split_seeds(split, seed, episodes)
     except ValueError as exc:
@@ -270,6 +273,8 @@ def bench(
         console.print(result_table(spec.id, split, episodes, seed, completed))
         if any(s["by_command"] for s in completed.values()):
             console.print(command_table(completed))
+    if openloop and completed:
+        side_by_side(spec.with_options(options), seeds, runs, completed, root)
     for run in runs:
         console.print(f"{run.policy.label}: {run.out_dir / 'summary.json'}", highlight=False)
     for path in recordings:
@@ -281,6 +286,35 @@ def bench(
     if failures:
         err.print(f"{len(failures)} episode(s) failed; rerun the same command to retry them", highlight=False)
         raise typer.Exit(1)
+
+
+def side_by_side(spec, seeds: list[int], runs: list, completed: dict[str, dict], root: Path) -> None:
+    """Score each completed run's policy open loop on the sequences its episodes replayed,
+    write its ``openloop.json`` and ``ROOT/side_by_side.json``, and print both halves."""
+    from map_sim.backends.replay import sequence_for
+    from map_sim.dair.side_by_side import COLUMNS, episode_records, format_cell, open_loop_result, side_by_side_row
+
+    sequences = sorted({sequence_for(spec, s) for s in seeds})
+    rows: dict[str, dict] = {}
+    with progress_bar() as progress:
+        for run in runs:
+            label = run.policy.label
+            if label not in completed:
+                continue
+            task = progress.add_task(f"{label:>18} open loop", total=None)
+            result = open_loop_result(Path(spec.env_config["spd_root"]), sequences, run.policy.name, run.policy.checkpoint)
+            (run.out_dir / "openloop.json").write_text(json.dumps(result, indent=2))
+            rows[label] = side_by_side_row(result, completed[label], episode_records(run.out_dir, seeds))
+            progress.update(task, total=1, completed=1)
+    (root / "side_by_side.json").write_text(json.dumps({"sequences": sequences, "agents": spec.env_config.get("agents"), "rows": rows}, indent=2))
+    table = Table(title=f"open loop (OL: UniV2X parity, mean of 2.5/3.5/4.5 s) beside closed loop (CL, {spec.env_config.get('agents')} agents) on {len(sequences)} sequences")
+    table.add_column("policy")
+    for name, _, _ in COLUMNS:
+        table.add_column(name, justify="right")
+    for label, row in rows.items():
+        table.add_row(label, *(format_cell(row[name]) for name, _, _ in COLUMNS))
+    console.print(table)
+    console.print(f"side by side: {root / 'side_by_side.json'}", highlight=False)
 
 
 def result_table(scenario: str, split: str, episodes: int, seed: int, summaries: dict[str, dict]) -> Table:

@@ -181,3 +181,27 @@ def test_log_replay_scores_open_loop_too(small_spd, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     # its first waypoints are made for the tracker, not for the log: close to it, not on it
     assert summary["l2"]["avg"] < 0.6 and summary["plan_invalid"] == 0
+
+
+def test_bench_openloop_puts_score_openloop_beside_the_closed_loop_on_the_same_sequences(small_spd, tmp_path):
+    out = tmp_path / "sbs"
+    r = invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--policy", "constant-velocity",
+               "--no-calibrate", "--openloop", "--out", out)
+    assert r.exit_code == 0, r.stderr
+    assert "side_by_side.json" in r.stdout.replace("\n", "")
+    both = json.loads((out / "side_by_side.json").read_text())
+    row = both["rows"]["constant-velocity"]
+    assert both["sequences"] == ["0000"] and both["agents"] == "log"
+    ol = invoke("score-openloop", "--spd", small_spd, "--sequences", "0000", "--policy", "constant-velocity", "--out", tmp_path / "ol")
+    assert ol.exit_code == 0, ol.stderr
+    alone = json.loads((tmp_path / "ol" / "summary.json").read_text())
+    assert row["OL L2 m"] == pytest.approx(alone["l2"]["avg"]) and row["OL off %"] == pytest.approx(alone["offroad_rate"]["avg"])
+    closed = json.loads((out / "summary.json").read_text())["metrics"]
+    assert row["CL coll"] == closed["collision_rate"]["mean"] and row["CL success"] == closed["success_rate"]["mean"]
+    record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["log"]
+    assert row["CL prog/log"] == pytest.approx(record["progress_m"] / record["log_progress_m"])
+
+
+def test_openloop_without_a_replay_is_a_one_line_error():
+    assert_one_line_error(invoke("bench", "--scenario", "intersection", "--openloop", "--no-calibrate"), "--openloop",
+                          "replays none")

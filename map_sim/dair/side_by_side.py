@@ -1,0 +1,69 @@
+"""Open loop beside closed loop on the same SPD sequences (``map-sim bench --spd ROOT --openloop``).
+
+The open-loop half is ``score-openloop --policy`` on the sequences the closed-loop episodes
+replayed (UniV2X parity: L2, collision and off-road rates averaged over the 2.5 / 3.5 / 4.5 s
+horizons, the challenge score); the closed-loop half is the bench summary of those episodes
+and, from their records, how far the ego got against the logged ego. One row per policy: the
+comparison the study reports, where a planner good at imitating the log may still crash once
+its own plans move it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from map_sim.dair.reader import read_spd
+from map_sim.dair.score import policy_predictions
+from map_sim.dair.targets import planning_targets
+from map_sim.metrics.open_loop import score_open_loop
+
+# (column, source, key): open-loop (OL) rates are percentages of samples as UniV2X prints
+# them, closed-loop (CL) rates fractions of episodes as the bench table prints them.
+COLUMNS = (
+    ("OL L2 m", "open", "l2"),
+    ("OL coll %", "open", "collision_rate"),
+    ("OL off %", "open", "offroad_rate"),
+    ("CL coll", "closed", "collision_rate"),
+    ("CL at-fault", "closed", "at_fault_collision_rate"),
+    ("CL off", "closed", "offroad_rate"),
+    ("CL success", "closed", "success_rate"),
+    ("CL prog/log", "closed", "progress_vs_log"),
+)
+
+
+def open_loop_result(spd_root: Path, sequences: list[str], policy: str, checkpoint: Path | None = None) -> dict:
+    """``score-openloop --policy``'s result on ``sequences`` of ``spd_root`` (actual ego intervals)."""
+    replays = read_spd(Path(spd_root), sequences)
+    infos, targets = planning_targets(replays)
+    pred, extra = policy_predictions(replays, infos, policy, checkpoint=checkpoint)
+    return {"sequences": sorted(replays.samples), **score_open_loop(pred, targets), **extra}
+
+
+def progress_vs_log(records: list[dict]) -> float:
+    """The ego's route progress over the logged ego's at the episode's end, summed over the
+    episodes (1 = as far as the log; NaN without replayed episodes)."""
+    logs = [r["log"] for r in records if "log" in r]
+    driven, logged = sum(x["progress_m"] for x in logs), sum(x["log_progress_m"] for x in logs)
+    return driven / logged if logged > 0 else float("nan")
+
+
+def side_by_side_row(open_loop: dict, closed_summary: dict, records: list[dict]) -> dict[str, float]:
+    """One policy's row: column name -> value (see ``COLUMNS``)."""
+    closed = {k: v["mean"] for k, v in closed_summary["metrics"].items()}
+    closed["progress_vs_log"] = progress_vs_log(records)
+    sources = {"open": {k: open_loop[k]["avg"] for k in ("l2", "collision_rate", "offroad_rate")}, "closed": closed}
+    return {name: float(sources[src][key]) for name, src, key in COLUMNS}
+
+
+def episode_records(out_dir: Path, seeds: list[int]) -> list[dict]:
+    """The records of ``seeds`` in a bench run's ``episodes.jsonl``."""
+    wanted = set(seeds)
+    lines = (Path(out_dir) / "episodes.jsonl").read_text().splitlines()
+    return [r for r in (json.loads(line) for line in lines if line.strip()) if r["seed"] in wanted]
+
+
+def format_cell(value: float) -> str:
+    return "–" if not np.isfinite(value) else f"{value:.3g}"
