@@ -48,6 +48,19 @@ def test_log_replay_drives_its_exported_episode_again(small_spd, agents):
     assert np.allclose(start.xy, log.context.logged_ego.xy[0]) and start.speed == pytest.approx(log.context.logged_ego.speed[0])
 
 
+@pytest.mark.parametrize("agents", ["log", "reactive"])
+@pytest.mark.parametrize("policy", ["map", "constant-velocity"])
+def test_map_and_constant_velocity_drive_a_replay_in_both_agent_modes(small_spd, policy, agents):
+    from map_sim.bench import against_log
+
+    log = run_episode(replay_spec(small_spd, agents), make_policy(policy), FIRST_DEV)
+    assert log.termination in ("route_end", "collision", "offroad", "time_limit") and len(log.frames) > 10
+    end = against_log(log)["log"]
+    assert end["progress_m"] > 0
+    if policy == "constant-velocity":  # it never brakes where the logged expert did
+        assert end["final_offset_m"] > 1.0
+
+
 def test_a_sumo_export_has_cars_and_pedestrians_as_tracks_and_replays_with_both(sumo_spd):
     from map_sim.dair.reader import read_spd
     from map_sim.dair.tracks import sequence_tracks
