@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import signal
@@ -79,12 +80,16 @@ def check_out_dir(path: Path, flag: str) -> Path:
     return path
 
 
-def replay_options(spec, spd: Path | None, agents: str | None, split: str, seed: int | None, episodes: int | None) -> tuple[dict, int]:
-    """The scenario options of ``--spd`` / ``--agents`` and the episode count: ``--episodes``,
-    else 20, else on a replay every sequence of the split from ``--seed`` on."""
+def replay_options(
+    spec, spd: Path | None, agents: str | None, split: str, seed: int | None, episodes: int | None,
+    sequences: list[str] | None = None,
+) -> tuple[dict, int]:
+    """The scenario options of ``--spd`` / ``--agents`` / ``--sequences`` and the episode
+    count: ``--episodes``, else 20, else on a replay every (chosen) sequence of the split from
+    ``--seed`` on."""
+    from map_sim.backends.replay import split_sequences
     from map_sim.backends.replay_agents import AGENT_MODES
     from map_sim.dair.format import SpdFormatError
-    from map_sim.dair.splits import sequence_splits
 
     options = {}
     if spd is not None:
@@ -93,23 +98,27 @@ def replay_options(spec, spd: Path | None, agents: str | None, split: str, seed:
         if agents not in AGENT_MODES:
             fail(f"--agents: {agents!r} is not one of {', '.join(AGENT_MODES)}")
         options["agents"] = agents
+    if sequences:
+        options["sequences"] = ",".join(sorted(set(sequences)))
     try:
         spec.with_options(options)
     except ValueError as exc:
-        fail(f"{'--spd' if spd is not None else '--agents'}: {exc}")
+        flag = "--spd" if spd is not None else "--agents" if agents is not None else "--sequences"
+        fail(f"{flag}: {exc}")
     if "spd_root" not in spec.options:
         return options, episodes or 20
     if spd is None:
         fail(f"--spd: scenario {spec.id} replays the sequences of a V2X-Seq-SPD root; give --spd ROOT (map-sim export-spd writes one)")
     try:
-        sequences = sequence_splits(spd).get(split, [])
+        chosen = split_sequences(spec.with_options(options)).get(split, [])
     except SpdFormatError as exc:
-        fail(f"--spd: {exc}")
+        fail(f"{'--sequences' if 'not present' in str(exc) else '--spd'}: {exc}")
     if episodes is None:
         first = spec.split(split).first_seed if split in [s.name for s in spec.splits] else 0
-        episodes = len(sequences) - ((seed - first) if seed is not None else 0)
+        episodes = len(chosen) - ((seed - first) if seed is not None else 0)
         if episodes < 1:
-            fail(f"--spd: {spd} has no {split} sequences{' from --seed on' if seed is not None else ''} (the split of each is in its splits.json)")
+            among = " among --sequences" if sequences else ""
+            fail(f"--spd: {spd} has no {split} sequences{among}{' from --seed on' if seed is not None else ''} (the split of each is in its splits.json)")
     return options, episodes
 
 
@@ -185,6 +194,8 @@ def bench(
     seed: Optional[int] = typer.Option(None, min=0, help="First episode seed (default: the split's first)."),
     spd: Optional[Path] = typer.Option(None, help="spd-replay: the V2X-Seq-SPD root whose sequences are replayed (e.g. from export-spd)."),
     agents: Optional[str] = typer.Option(None, help="spd-replay: the other road users, log (as logged) | reactive (IDM once the ego is in the way)."),
+    sequences: Optional[list[str]] = typer.Option(None, help="spd-replay: replay only these sequence ids (repeatable); default all of the split."),
+    official_val: bool = typer.Option(False, help="spd-replay: replay the official SPD val sequences (UniV2X split)."),
     out: Optional[Path] = typer.Option(None, help="Output directory (default runs/bench/SCENARIO/POLICY)."),
     calibrate: bool = typer.Option(True, help="Also run the expert and constant-velocity baselines on the same seeds."),
     on_collision: str = typer.Option("end", help="What a collision does to the episode: end | continue."),
@@ -222,7 +233,10 @@ def bench(
     except ValueError as exc:
         fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz")
              .replace("time_limit_s", "--time-limit"))
-    options, episodes = replay_options(spec, spd, agents, split, seed, episodes)
+    from map_sim.dair.format import VAL_SEQUENCES
+
+    chosen = list(sequences or []) + (list(VAL_SEQUENCES) if official_val else [])
+    options, episodes = replay_options(spec, spd, agents, split, seed, episodes, chosen)
     if openloop and "spd_root" not in options:
         fail(f"--openloop: scores replayed sequences; scenario {spec.id} replays none (use --scenario spd-replay --spd ROOT)")
     try:
@@ -235,6 +249,8 @@ def bench(
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
     label = check_checkpoint(policy, checkpoint, "--checkpoint")
     replay = f"{Path(options['spd_root']).name}-{options.get('agents', spec.env_config.get('agents'))}" if options.get("spd_root") else ""
+    if options.get("sequences"):  # another choice of sequences is another run: its own directory
+        replay += "-" + ("official-val" if official_val and not sequences else f"seq-{hashlib.sha1(options['sequences'].encode()).hexdigest()[:8]}")
     root = out or Path("runs") / "bench" / spec.id / replay / split / label
     runs = [BenchRun(PolicyRecipe.of(policy, checkpoint), root)]
     if calibrate:

@@ -51,9 +51,9 @@ def replay_sequence_count(spec, split: str) -> int | None:
     root = spec.env_config.get("spd_root")
     if not root:
         raise ValueError(f"scenario {spec.id} replays an SPD root: gym.make(..., scenario_options={{'spd_root': ROOT}})")
-    from map_sim.dair.splits import sequence_splits
+    from map_sim.backends.replay import split_sequences
 
-    count = len(sequence_splits(root)[split])
+    count = len(split_sequences(spec)[split])
     if not count:
         raise ValueError(f"{root} has no {split} sequences (the split of each is in its splits.json)")
     return count

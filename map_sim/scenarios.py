@@ -290,8 +290,8 @@ SPD_REPLAY_V1 = ScenarioSpec(
     duration_s=0.0,  # each sequence's own: the log's length plus one second
     route=RouteSpec(),
     splits=SPD_SPLITS,
-    env_config={"spd_root": "", "agents": "log"},
-    options=("spd_root", "agents"),
+    env_config={"spd_root": "", "agents": "log", "sequences": ""},  # sequences: comma-separated ids, "" = all
+    options=("spd_root", "agents", "sequences"),
 )
 
 _ID = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")

@@ -7,7 +7,8 @@ The road map is the sequence's HD map (the same RoadMap and cached rasters as op
 scoring), the route is the path the logged ego drove and its command that path's overall
 turn. The episode lasts the log plus one second (the time limit), and the context carries the
 logged ego (``ScenarioContext.logged_ego``) for the log-replay policy and for the record's
-comparison with the log. Scenario options: ``spd_root`` (required) and ``agents``.
+comparison with the log. Scenario options: ``spd_root`` (required), ``agents`` and
+``sequences`` (comma-separated ids to replay; all by default).
 
 ``PinnedReplay`` is the same sequence with the ego pinned to its log instead of driven: the
 open-loop scorer runs policies through the closed loop on it, so observation building, plan
@@ -56,13 +57,21 @@ def load_sequence(root: str, sequence: str) -> tuple[ScenarioContext, LoggedEgo,
     return context, logged_ego(sequence, worlds), tuple(sequence_tracks(replays.frames[sequence]))
 
 
-def sequence_for(spec: ScenarioSpec, seed: int) -> str:
-    """The sequence episode ``seed`` replays: the k-th of its split's, for the split's k-th seed."""
+def split_sequences(spec: ScenarioSpec) -> dict[str, list[str]]:
+    """``{split: sequence ids}`` of the spec's SPD root, of the ids in its ``sequences``
+    option (comma-separated) where that is set."""
     root = spec.env_config.get("spd_root")
     if not root:
         raise ValueError(f"scenario {spec.id} replays an SPD root: give one (map-sim bench --spd ROOT)")
+    only = [s for s in str(spec.env_config.get("sequences", "")).split(",") if s]
+    return sequence_splits(Path(str(root)), only or None)
+
+
+def sequence_for(spec: ScenarioSpec, seed: int) -> str:
+    """The sequence episode ``seed`` replays: the k-th of its split's, for the split's k-th seed."""
+    root = spec.env_config.get("spd_root")
     split = spec.split_of(seed)
-    sequences = sequence_splits(Path(str(root)))[split.name]
+    sequences = split_sequences(spec)[split.name]
     k = seed - split.first_seed
     if k >= len(sequences):
         have = f"seeds {split.first_seed}–{split.first_seed + len(sequences) - 1}" if sequences else "no seeds"

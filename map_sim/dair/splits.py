@@ -21,14 +21,20 @@ def write_splits(root: Path, splits: dict[str, str]) -> None:
     (Path(root) / SPLITS_FILE).write_text(json.dumps(dict(sorted(splits.items())), indent=1))
 
 
-def sequence_splits(root: Path) -> dict[str, list[str]]:
-    """``{split: sorted sequence ids}`` of the root's sequences (every split present, maybe empty)."""
+def sequence_splits(root: Path, only: list[str] | None = None) -> dict[str, list[str]]:
+    """``{split: sorted sequence ids}`` of the root's sequences (every split present, maybe
+    empty), of those in ``only`` where given (each of which must be in the root)."""
     root = Path(root)
     coop_path = root / "cooperative" / "data_info.json"
     rows = load_json(coop_path)
     if not isinstance(rows, list):
         raise SpdFormatError(coop_path, "(root)", "expected a list of frame pairs")
     sequences = sorted({str(r.get("vehicle_sequence", "")) for r in rows if isinstance(r, dict)})
+    if only is not None:
+        missing = sorted(set(only) - set(sequences))
+        if missing:
+            raise SpdFormatError(coop_path, "vehicle_sequence", f"sequence {missing[0]} not present ({len(sequences)} sequences in this root)")
+        sequences = sorted(set(only))
     path = root / SPLITS_FILE
     assigned = load_json(path) if path.exists() else {s: "test" for s in sequences}
     if not isinstance(assigned, dict):

@@ -218,3 +218,26 @@ def test_bench_openloop_puts_score_openloop_beside_the_closed_loop_on_the_same_s
 def test_openloop_without_a_replay_is_a_one_line_error():
     assert_one_line_error(invoke("bench", "--scenario", "intersection", "--openloop", "--no-calibrate"), "--openloop",
                           "replays none")
+
+
+def test_bench_replays_only_the_chosen_sequences_and_names_one_that_is_not_there(small_spd, tmp_path):
+    out = tmp_path / "chosen"
+    r = invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--sequences", "0000",
+               "--policy", "constant-velocity", "--no-calibrate", "--out", out)
+    assert r.exit_code == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario_options"]["sequences"] == "0000" and summary["episodes"] == 1
+    assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--sequences", "0042",
+                                 "--no-calibrate"), "--sequences", "sequence 0042 not present")
+    assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--official-val",
+                                 "--no-calibrate"), "--sequences", "not present")
+    assert_one_line_error(invoke("bench", "--scenario", "intersection", "--sequences", "0000", "--no-calibrate"),
+                          "--sequences", "has no option 'sequences'")
+
+
+def test_a_choice_of_sequences_restricts_every_split(small_spd):
+    from map_sim.backends.replay import split_sequences
+
+    spec = replay_spec(small_spd)
+    assert split_sequences(spec)["dev"] == ["0000"]
+    assert split_sequences(spec.with_options({"sequences": "0000"})) == {"train": [], "dev": ["0000"], "test": []}
