@@ -89,7 +89,7 @@ class ReplayBackend:
         sequence = sequence_for(spec, seed)
         replay, logged, tracks = load_sequence(str(Path(str(spec.env_config["spd_root"])).resolve()), sequence)
         line = replay.route.centreline
-        route = Route((), line, replay.route.s, turn_command(line))
+        route = Route(replay.route.lane_ids, line, replay.route.s, turn_command(line))
         self._dt = 1.0 / sim_hz
         self._step = 0
         self._tracks = tracks

@@ -10,7 +10,7 @@ at 2 m/s², and its pure pursuit, looking at least 3 m ahead, turns into a bend 
 it by a few tenths (the logged path is already the tracker's cut of the expert's plans).
 
 So the plan is made for the tracker. Its first two waypoints, the only ones the tracker reads
-before the next plan, and the offset across the route of the rest (the pure pursuit looks that
+before the next plan, and the offset across the logged path of the rest (the pure pursuit looks that
 far), are solved for such that the tracked ego is where the log was, heading and as fast as it
 was, one plan interval on: damped Gauss-Newton steps from the log's own waypoints, through a
 simulation of the tracker and the ego's motion (``control.track``,
@@ -29,7 +29,8 @@ from __future__ import annotations
 import numpy as np
 
 from map_sim.control import TrackerConfig, WorldPlan, track
-from map_sim.geometry import interpolate_polyline, project_to_polyline, to_local
+from map_sim.dair.replay import driven_path
+from map_sim.geometry import interpolate_polyline, polyline_arclength, project_to_polyline, to_local
 from map_sim.kinematics import bicycle_step
 from map_sim.types import PLAN_DT, PLAN_TIMES, EgoState, LoggedEgo, Observation, Plan, Route
 
@@ -52,7 +53,7 @@ def continued(logged: LoggedEgo, times: np.ndarray) -> np.ndarray:
 
 
 class LogPlanner:
-    """The plan for one call: the route, the ego, the log's later waypoints (world) and the
+    """The plan for one call: the logged path (a Route), the ego, the log's later waypoints (world) and the
     goal (x m, y m, heading·HEADING_M m, speed m/s) one plan interval on."""
 
     def __init__(self, route: Route, ego: EgoState, s_ego: float, s_later: np.ndarray, goal: np.ndarray) -> None:
@@ -60,7 +61,7 @@ class LogPlanner:
 
     def waypoints(self, params: np.ndarray) -> np.ndarray:
         """World waypoints (len(PLAN_TIMES), 2) for ``params`` = (s1, s2 m ahead of the ego,
-        l1, l2 m left of the route): the first at s1 and l1, the second at s2 and the rest at
+        l1, l2 m left of the logged path): the first at s1 and l1, the second at s2 and the rest at
         the log's distances, all l2 to the left (the pure pursuit looks at them too)."""
         ahead = np.maximum.accumulate(np.maximum(params[:2], 0.0))  # never behind: the tracker cannot reverse
         s = np.concatenate([self.s_ego + ahead, self.s_later])
@@ -71,8 +72,8 @@ class LogPlanner:
         return self.along(s) + left * offset[:, None]
 
     def along(self, s: np.ndarray) -> np.ndarray:
-        """Points (N, 2) at arc lengths ``s`` (N,) m on the route, continued straight past its
-        end (the log's last pose is the route's end, and the ego still moves there)."""
+        """Points (N, 2) at arc lengths ``s`` (N,) m on the logged path, continued straight past
+        its end (the log's last pose, where the ego still moves on)."""
         line, at = self.route.centreline, self.route.s
         beyond = np.maximum(s - self.route.length, 0.0)[:, None]
         direction = line[-1] - line[-2]
@@ -116,8 +117,19 @@ class LogReplayPolicy:
     name = "log-replay"
     needs_privileged = True
 
+    def __init__(self) -> None:
+        self._path_for: LoggedEgo | None = None
+
     def reset(self, seed: int) -> None:
         pass
+
+    def logged_path(self, logged: LoggedEgo) -> Route:
+        """The path the log drove (the plan's frame: distance along it, offset across it),
+        built once per log; the scenario's route is the lanes', not this."""
+        if self._path_for is not logged:
+            line = driven_path(logged.xy, float(logged.heading[0]))
+            self._path, self._path_for = Route((), line, polyline_arclength(line), 0), logged
+        return self._path
 
     def act(self, observation: Observation) -> Plan:
         priv = observation.privileged
@@ -125,9 +137,9 @@ class LogReplayPolicy:
         if logged is None:
             scenario = priv.context.scenario_id if priv is not None else "this scenario"
             raise ValueError(f"log-replay drives a replayed log's ego; {scenario} has no log (use --scenario spd-replay)")
-        ego, route, now = priv.world.ego, priv.context.route, priv.world.time
-        on_route = lambda xy: project_to_polyline(xy, route.centreline, route.s)[0]  # noqa: E731
-        s_ego = float(on_route(ego.xy[None])[0])
+        ego, path, now = priv.world.ego, self.logged_path(logged), priv.world.time
+        on_path = lambda xy: project_to_polyline(xy, path.centreline, path.s)[0]  # noqa: E731
+        s_ego = float(on_path(ego.xy[None])[0])
         future = continued(logged, now + PLAN_TIMES)
         t = now + PLAN_DT
         heading = np.interp(t, logged.times, np.unwrap(logged.heading))
@@ -138,10 +150,10 @@ class LogReplayPolicy:
         here, behind, ahead = continued(logged, t + np.array([0.0, SIM_DT / 2 - SPEED_BASE_S / 2, SIM_DT / 2 + SPEED_BASE_S / 2]))
         speed = float(np.linalg.norm(ahead - behind)) / SPEED_BASE_S
         goal = np.array([*here, heading * HEADING_M, speed])
-        goal_s = float(on_route(here[None])[0]) - s_ego
+        goal_s = float(on_path(here[None])[0]) - s_ego
         if goal_s < HOLD_M:  # the log stands here, or is behind: so does the ego, where it is
             return Plan(np.zeros((len(PLAN_TIMES), 2)))
-        s_future = on_route(future) - s_ego
-        planner = LogPlanner(route, ego, s_ego, s_ego + s_future[2:], goal)
+        s_future = on_path(future) - s_ego
+        planner = LogPlanner(path, ego, s_ego, s_ego + s_future[2:], goal)
         params = planner.solve(np.concatenate([s_future[:2], [0.0, 0.0, 0.0]]))
         return Plan(to_local(planner.waypoints(params), ego.xy, ego.heading))

@@ -241,3 +241,23 @@ def test_a_choice_of_sequences_restricts_every_split(small_spd):
     spec = replay_spec(small_spd)
     assert split_sequences(spec)["dev"] == ["0000"]
     assert split_sequences(spec.with_options({"sequences": "0000"})) == {"train": [], "dev": ["0000"], "test": []}
+
+
+def test_the_replay_route_is_the_lanes_the_log_drove_as_in_the_scene_it_came_from(small_spd):
+    from map_sim.backends.replay import load_sequence
+    from map_sim.dair.replay import lane_route
+    from map_sim.geometry import project_to_polyline
+    from map_sim.rollout import ClosedLoop
+
+    replay, logged, _ = load_sequence(str(small_spd.resolve()), "0000")
+    loop = ClosedLoop(get_scenario("intersection-v1"))
+    loop.reset(1)  # small_spd is intersection-v1's seed 1
+    original = loop.context.route
+    loop.close()
+    assert replay.route.lane_ids == original.lane_ids
+    from map_sim.dair.export import WORLD_OFFSET
+
+    _, lateral = project_to_polyline(replay.route.centreline - WORLD_OFFSET, original.centreline, original.s)
+    assert np.abs(lateral).max() < 0.05  # the lanes' centreline, not the driven path that cut the bend
+    # a path the lanes do not follow keeps no lane route (the backend then uses the path)
+    assert lane_route(replay.road_map, replay.route.lane_ids, logged.xy + [3.0, 3.0]) is None
