@@ -308,7 +308,7 @@ def side_by_side(spec, seeds: list[int], runs: list, completed: dict[str, dict],
     """Score each completed run's policy open loop on the sequences its episodes replayed,
     write its ``openloop.json`` and ``ROOT/side_by_side.json``, and print both halves."""
     from map_sim.backends.replay import sequence_for
-    from map_sim.dair.side_by_side import COLUMNS, episode_records, format_cell, open_loop_result, side_by_side_row
+    from map_sim.dair.side_by_side import COLUMNS, episode_records, format_cell, logged_outcomes, open_loop_result, side_by_side_row
 
     sequences = sorted({sequence_for(spec, s) for s in seeds})
     rows: dict[str, dict] = {}
@@ -322,7 +322,9 @@ def side_by_side(spec, seeds: list[int], runs: list, completed: dict[str, dict],
             (run.out_dir / "openloop.json").write_text(json.dumps(result, indent=2))
             rows[label] = side_by_side_row(result, completed[label], episode_records(run.out_dir, seeds))
             progress.update(task, total=1, completed=1)
-    (root / "side_by_side.json").write_text(json.dumps({"sequences": sequences, "agents": spec.env_config.get("agents"), "rows": rows}, indent=2))
+    outcomes = logged_outcomes(Path(spec.env_config["spd_root"]), sequences)
+    (root / "side_by_side.json").write_text(json.dumps(
+        {"sequences": sequences, "agents": spec.env_config.get("agents"), "logged_outcomes": outcomes, "rows": rows}, indent=2))
     table = Table(title=f"open loop (OL: UniV2X parity, mean of 2.5/3.5/4.5 s) beside closed loop (CL, {spec.env_config.get('agents')} agents) on {len(sequences)} sequences")
     table.add_column("policy")
     for name, _, _ in COLUMNS:
@@ -330,6 +332,8 @@ def side_by_side(spec, seeds: list[int], runs: list, completed: dict[str, dict],
     for label, row in rows.items():
         table.add_row(label, *(format_cell(row[name]) for name, _, _ in COLUMNS))
     console.print(table)
+    if outcomes:
+        console.print("the logged episodes ended: " + ", ".join(f"{n} {t}" for t, n in sorted(outcomes.items())), highlight=False)
     console.print(f"side by side: {root / 'side_by_side.json'}", highlight=False)
 
 

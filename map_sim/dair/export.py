@@ -7,7 +7,9 @@ reader must cope with: world coordinates with a UTM-like offset, a LiDAR rotated
 the NovAtel (so the heading must come from the composite pose), microsecond timestamps with
 jitter, and the occasional dropped frame.
 
-``splits.json`` gives each sequence the split of the episode it came from (``dair.splits``).
+``splits.json`` gives each sequence the split of the episode it came from (``dair.splits``),
+``episodes.json`` that episode (scenario, seed) and how it ended (``termination``): a log
+whose expert was hit or timed out is exported as it happened, and replayed it should end so.
 Beside the replays, ``expert_predictions.json`` holds what the expert drove: for every
 written frame, its logged positions 0.5 … 5 s later at exact simulator times, in that frame's
 LiDAR frame (the predictions format of ``score-openloop``). Scored against the replays it
@@ -38,6 +40,7 @@ DROP_PROBABILITY = 0.02
 # LiDAR -> NovAtel: the LiDAR's x axis is the NovAtel's y axis, 1.2 m above and 0.3 m ahead.
 LIDAR_TO_NOVATEL = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.3], [0.0, 0.0, 1.0, 1.2], [0, 0, 0, 1.0]])
 EXPERT_PREDICTIONS = "expert_predictions.json"
+EPISODES = "episodes.json"  # sequence id -> the simulator episode it came from and how that ended
 BUS_LENGTH_M, TRUCK_LENGTH_M = 10.0, 6.5  # vehicle lengths from which DAIR-V2X would label Bus, Truck
 
 
@@ -114,6 +117,7 @@ class SpdWriter:
         self.maps: set[str] = set()
         self.driven: dict[str, list] = {}  # frame id -> (10, 2) driven future, LiDAR frame
         self.splits: dict[str, str] = {}  # sequence id -> the split of the episode it came from
+        self.episodes: dict[str, dict] = {}
         self.rng = np.random.default_rng([seed, 0x5D])
 
     def add_episode(self, log: EpisodeLog) -> str:
@@ -121,6 +125,7 @@ class SpdWriter:
         side = self.root / "vehicle-side"
         seq = f"{len(self.splits):04d}"
         self.splits[seq] = get_scenario(log.context.scenario_id).split_of(log.context.seed).name
+        self.episodes[seq] = {"scenario": log.context.scenario_id, "seed": log.context.seed, "termination": log.termination}
         map_name = "sim_" + log.context.road_map.map_id.replace(":", "_")
         if map_name not in self.maps:
             _write(self.root / "maps" / f"{map_name}.json", map_json(log.context.road_map))
@@ -208,6 +213,7 @@ class SpdWriter:
         _write(self.root / "infrastructure-side" / "data_info.json", [])
         _write(self.root / EXPERT_PREDICTIONS, self.driven)
         write_splits(self.root, self.splits)
+        _write(self.root / EPISODES, self.episodes)
 
 
 def export_spd(

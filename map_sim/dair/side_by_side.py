@@ -11,10 +11,12 @@ its own plans move it.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
+from map_sim.dair.export import EPISODES
 from map_sim.dair.reader import read_spd
 from map_sim.dair.score import policy_predictions
 from map_sim.dair.targets import planning_targets
@@ -56,6 +58,16 @@ def side_by_side_row(open_loop: dict, closed_summary: dict, records: list[dict])
     closed["progress_vs_log"] = progress_vs_log(records)
     sources = {"open": {k: open_loop[k]["avg"] for k in ("l2", "collision_rate", "offroad_rate")}, "closed": closed}
     return {name: float(sources[src][key]) for name, src, key in COLUMNS}
+
+
+def logged_outcomes(spd_root: Path, sequences: list[str]) -> dict[str, int]:
+    """How the simulator episodes behind ``sequences`` ended (termination -> count), from the
+    export's ``episodes.json``; {} for a root without one (real data)."""
+    path = Path(spd_root) / EPISODES
+    if not path.exists():
+        return {}
+    episodes = json.loads(path.read_text())
+    return dict(Counter(episodes[s]["termination"] for s in sequences if s in episodes))
 
 
 def episode_records(out_dir: Path, seeds: list[int]) -> list[dict]:

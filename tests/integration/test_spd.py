@@ -45,6 +45,7 @@ def test_reading_and_targets_report_their_progress(spd):
 def test_layout(spd):
     for rel in ("vehicle-side/data_info.json", "cooperative/data_info.json", "infrastructure-side/data_info.json"):
         assert (spd / rel).exists()
+    assert json.loads((spd / "episodes.json").read_text()) == {"0000": {"scenario": "intersection-v1", "seed": 1, "termination": "route_end"}}
     rows = json.loads((spd / "vehicle-side/data_info.json").read_text())
     assert all(len(r["frame_id"]) == 6 and r["sequence_id"] == "0000" for r in rows)
     stamps = [int(r["pointcloud_timestamp"]) for r in rows]

@@ -204,7 +204,7 @@ def test_bench_openloop_puts_score_openloop_beside_the_closed_loop_on_the_same_s
     assert "side_by_side.json" in r.stdout.replace("\n", "")
     both = json.loads((out / "side_by_side.json").read_text())
     row = both["rows"]["constant-velocity"]
-    assert both["sequences"] == ["0000"] and both["agents"] == "log"
+    assert both["sequences"] == ["0000"] and both["agents"] == "log" and both["logged_outcomes"] == {"route_end": 1}
     ol = invoke("score-openloop", "--spd", small_spd, "--sequences", "0000", "--policy", "constant-velocity", "--out", tmp_path / "ol")
     assert ol.exit_code == 0, ol.stderr
     alone = json.loads((tmp_path / "ol" / "summary.json").read_text())
