@@ -712,8 +712,8 @@ def scenarios() -> None:
             seeds = ", ".join(f"{r.start}–{r.stop - 1}" for r in sp.seeds)
             maps = "the fixed road" if sp.maps is None else f"{sp.maps.start}–{sp.maps.stop - 1}"
             if replay:
-                maps = "each sequence's own (splits.json)"
-            splits.add_row(sid, sp.name, "one per sequence" if replay else str(sp.size), seeds, maps)
+                maps = "splits.json"  # each sequence's split is its root's splits.json
+            splits.add_row(sid, sp.name, "sequences" if replay else str(sp.size), seeds, maps)
     console.print(table)
     console.print(splits)
 

@@ -132,5 +132,5 @@ def test_backends_come_from_the_registry_and_an_unknown_one_is_named():
     assert type(make_backend(get_scenario("intersection-v2"))).__name__ == "HighwayBackend"
     assert type(make_backend(get_scenario("sumo-intersection-v1"))).__name__ == "SumoBackend"
     bad = dataclasses.replace(get_scenario("intersection-v2"), backend="carla")
-    with pytest.raises(ValueError, match=r"scenario intersection-v2: unknown backend 'carla'; valid: highway, sumo"):
+    with pytest.raises(ValueError, match=r"scenario intersection-v2: unknown backend 'carla'; valid: highway, replay, sumo"):
         make_backend(bad)
