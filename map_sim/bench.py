@@ -11,6 +11,7 @@ from typing import Callable
 
 import numpy as np
 
+from map_sim.events import route_progress_m
 from map_sim.metrics.aggregate import aggregate, score_episode
 from map_sim.metrics.facts import EpisodeFacts
 from map_sim.results import EpisodeWriter, config_dict, write_summary
@@ -19,7 +20,6 @@ from map_sim.runs.executors import Executor, run_jobs
 from map_sim.runs.jobs import EpisodeJob, PolicyRecipe, config_hash
 from map_sim.runs.sinks import RecordRerun
 from map_sim.scenarios import get_scenario
-from map_sim.events import route_progress_m
 from map_sim.types import COMMAND_NAMES, EpisodeLog
 
 CALIBRATION_POLICIES = ("expert", "constant-velocity")
@@ -54,7 +54,7 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
 def against_log(log: EpisodeLog) -> dict:
     """``{"log": {"sequence", "final_offset_m", "progress_m", "log_progress_m"}}`` for a replayed
     log: how far the ego ends from where the logged ego was at the same time, and how far each
-    got along the route (the logged path) by then; ``{}`` where the scenario replays no log."""
+    got along the route by then; ``{}`` where the scenario replays no log."""
     logged = log.context.logged_ego
     if logged is None:
         return {}

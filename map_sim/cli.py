@@ -112,7 +112,7 @@ def replay_options(
     try:
         chosen = split_sequences(spec.with_options(options)).get(split, [])
     except SpdFormatError as exc:
-        fail(f"{'--sequences' if 'not present' in str(exc) else '--spd'}: {exc}")
+        fail(f"{'--sequences' if exc.field == 'vehicle_sequence' else '--spd'}: {exc}")  # a chosen id missing
     if episodes is None:
         first = spec.split(split).first_seed if split in [s.name for s in spec.splits] else 0
         episodes = len(chosen) - ((seed - first) if seed is not None else 0)

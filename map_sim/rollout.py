@@ -136,6 +136,13 @@ class ClosedLoop:
         self.backend.close()
 
 
+def timed_act(policy: Policy, observation: Observation) -> tuple[object, float]:
+    """The policy's plan for ``observation`` and the wall time (ms) it took."""
+    start = _time.perf_counter()
+    plan = policy.act(observation)
+    return plan, (_time.perf_counter() - start) * 1e3
+
+
 def run_episode(
     spec: ScenarioSpec,
     policy: Policy,
@@ -169,9 +176,7 @@ def run_episode(
             sink.on_observation(observation)
         if not policy.needs_privileged:
             observation = replace(observation, privileged=None)
-        start = _time.perf_counter()
-        plan = policy.act(observation)
-        latency_ms = (_time.perf_counter() - start) * 1e3
+        plan, latency_ms = timed_act(policy, observation)
         if loop.advance(plan, latency_ms, sinks):
             log = loop.log(policy.name)
             for sink in sinks:

@@ -4,8 +4,8 @@ users come from the cooperative labels as tracks (``dair.tracks``), non-reactive
 (``replay_agents``).
 
 The road map is the sequence's HD map (the same RoadMap and cached rasters as open-loop
-scoring), the route is the path the logged ego drove and its command that path's overall
-turn. The episode lasts the log plus one second (the time limit), and the context carries the
+scoring), the route the map's lanes the logged ego drove through (``dair.replay``) and its
+command that route's overall turn. The episode lasts the log plus one second (the time limit), and the context carries the
 logged ego (``ScenarioContext.logged_ego``) for the log-replay policy and for the record's
 comparison with the log. Scenario options: ``spd_root`` (required), ``agents`` and
 ``sequences`` (comma-separated ids to replay; all by default).
@@ -128,7 +128,6 @@ class ReplayBackend:
 
     def close(self) -> None:
         self._agents = None
-
 
 
 class PinnedReplay:

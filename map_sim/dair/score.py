@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import pickle
-import time
 import zipfile
 from pathlib import Path
 
@@ -92,7 +91,7 @@ def policy_predictions(
     ground-truth-perception observations with the sample's own 2 Hz ego status; the plan the
     loop used is the prediction, the braking fallback where a plan was invalid (counted)."""
     from map_sim.backends.replay import PinnedReplay
-    from map_sim.rollout import ClosedLoop, RunConfig
+    from map_sim.rollout import ClosedLoop, RunConfig, timed_act
 
     policy = make_policy(policy_name, checkpoint)
     spec, config = get_scenario("spd-replay"), RunConfig(observation=REPLAY_OBSERVATION)
@@ -107,9 +106,7 @@ def policy_predictions(
         for i, following in zip(samples, samples[1:] + [samples[-1]]):
             k = index[replays.frames[seq][i].frame_id]
             obs = dataclasses.replace(loop.observe(policy.needs_privileged), can_bus=infos[k].can_bus)
-            t = time.perf_counter()
-            plan = policy.act(obs)
-            latency_ms = (time.perf_counter() - t) * 1e3
+            plan, latency_ms = timed_act(policy, obs)
             loop.advance(plan, latency_ms, steps=following - i)  # on to the next sample's frame
             call = loop.last_plan_call
             invalid += call.invalid

@@ -25,6 +25,11 @@ def sumo_spd(tmp_path_factory):
     return root
 
 
+def bench_dev_replay(root, *flags):
+    """``map-sim bench`` on the dev sequences of the SPD ``root``, no calibration runs."""
+    return invoke("bench", "--scenario", "spd-replay", "--spd", root, "--split", "dev", "--no-calibrate", *flags)
+
+
 def deviations(log) -> np.ndarray:
     """The ego's distance (m) from the logged ego at every frame the log covers."""
     logged = log.context.logged_ego
@@ -104,8 +109,7 @@ def test_options_a_scenario_does_not_declare_are_refused():
 
 def test_bench_runs_a_replay_and_records_its_root_agents_and_log_comparison(small_spd, tmp_path):
     out = tmp_path / "bench"
-    r = invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--agents", "reactive",
-               "--policy", "constant-velocity", "--no-calibrate", "--out", out)
+    r = bench_dev_replay(small_spd, "--agents", "reactive", "--policy", "constant-velocity", "--out", out)
     assert r.exit_code == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scenario_options"] == {"agents": "reactive", "spd_root": str(small_spd.resolve())}
@@ -198,8 +202,7 @@ def test_log_replay_scores_open_loop_too(small_spd, tmp_path):
 
 def test_bench_openloop_puts_score_openloop_beside_the_closed_loop_on_the_same_sequences(small_spd, tmp_path):
     out = tmp_path / "sbs"
-    r = invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--policy", "constant-velocity",
-               "--no-calibrate", "--openloop", "--out", out)
+    r = bench_dev_replay(small_spd, "--policy", "constant-velocity", "--openloop", "--out", out)
     assert r.exit_code == 0, r.stderr
     assert "side_by_side.json" in r.stdout.replace("\n", "")
     both = json.loads((out / "side_by_side.json").read_text())
@@ -222,15 +225,12 @@ def test_openloop_without_a_replay_is_a_one_line_error():
 
 def test_bench_replays_only_the_chosen_sequences_and_names_one_that_is_not_there(small_spd, tmp_path):
     out = tmp_path / "chosen"
-    r = invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--sequences", "0000",
-               "--policy", "constant-velocity", "--no-calibrate", "--out", out)
+    r = bench_dev_replay(small_spd, "--sequences", "0000", "--policy", "constant-velocity", "--out", out)
     assert r.exit_code == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scenario_options"]["sequences"] == "0000" and summary["episodes"] == 1
-    assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--sequences", "0042",
-                                 "--no-calibrate"), "--sequences", "sequence 0042 not present")
-    assert_one_line_error(invoke("bench", "--scenario", "spd-replay", "--spd", small_spd, "--split", "dev", "--official-val",
-                                 "--no-calibrate"), "--sequences", "not present")
+    assert_one_line_error(bench_dev_replay(small_spd, "--sequences", "0042"), "--sequences", "sequence 0042 not present")
+    assert_one_line_error(bench_dev_replay(small_spd, "--official-val"), "--sequences", "not present")
     assert_one_line_error(invoke("bench", "--scenario", "intersection", "--sequences", "0000", "--no-calibrate"),
                           "--sequences", "has no option 'sequences'")
 
