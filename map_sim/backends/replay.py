@@ -29,7 +29,7 @@ from map_sim.backends.slots import AgentSlots
 from map_sim.dair.reader import SpdReplays, read_spd
 from map_sim.dair.replay import AGENT_CAPACITY, replay_sequence
 from map_sim.dair.splits import sequence_splits
-from map_sim.dair.tracks import Track, sequence_tracks
+from map_sim.dair.tracks import Track, fitted_speed, sequence_tracks
 from map_sim.kinematics import bicycle_step
 from map_sim.observe.can_bus import turn_command
 from map_sim.scenarios import ScenarioSpec
@@ -39,14 +39,10 @@ TIME_MARGIN_S = 1.0  # past the log's end: time for an ego a little late to reac
 
 
 def logged_ego(sequence: str, worlds: list[WorldState]) -> LoggedEgo:
-    """The ego of a replayed sequence's frames (``dair.replay.replay_sequence``) as a log."""
-    return LoggedEgo(
-        sequence,
-        np.array([w.time for w in worlds]),
-        np.array([w.ego.xy for w in worlds]),
-        np.unwrap([w.ego.heading for w in worlds]),
-        np.array([w.ego.speed for w in worlds]),
-    )
+    """The ego of a replayed sequence's frames (``dair.replay.replay_sequence``) as a log, its
+    speeds fitted over several frames (``fitted_speed``)."""
+    times, xy = np.array([w.time for w in worlds]), np.array([w.ego.xy for w in worlds])
+    return LoggedEgo(sequence, times, xy, np.unwrap([w.ego.heading for w in worlds]), fitted_speed(times, xy))
 
 
 @lru_cache(maxsize=8)

@@ -6,7 +6,8 @@ Reactive agents follow Waymax's IDM agents: the path is the one the log drove, o
 speed along it is the controller's. An agent leaves its log when IDM would brake harder than
 the log did (by more than ``DIVERGE_MPS2``) and never returns to it: it is late from then on,
 and it leaves the scene at the end of its path. Who leads whom is judged in the follower's
-frame, on a straight line ahead (``LOOKAHEAD_M``), which is enough at the 10 Hz of a replay:
+path (its last segment run on straight), up to ``LOOKAHEAD_M`` ahead along it and within the
+two boxes' half widths of it:
 a leader is an agent off its log or the ego, never a logged agent (the logged ones are already
 consistent with each other, and IDM's spacing is not every logged driver's).
 """
@@ -117,15 +118,21 @@ class ReplayAgents:
         lead_len = np.concatenate([[ego.length], [self.tracks[j].length for j in k[self.diverged[k]]]])
         lead_wid = np.concatenate([[ego.width], [self.tracks[j].width for j in k[self.diverged[k]]]])
         lead_v = np.concatenate([[ego.speed], now.speed[self.diverged[k]]])
-        rel = lead_xy[None] - now.xy[:, None]  # (N, L, 2)
-        c, s = np.cos(now.heading)[:, None], np.sin(now.heading)[:, None]
-        ahead, side = rel[..., 0] * c + rel[..., 1] * s, -rel[..., 0] * s + rel[..., 1] * c
         own_len = np.array([self.tracks[j].length for j in k])
         own_wid = np.array([self.tracks[j].width for j in k])
-        gap = ahead - (own_len[:, None] + lead_len[None]) / 2
-        in_way = (ahead > 0) & (ahead < LOOKAHEAD_M) & (np.abs(side) < (own_wid[:, None] + lead_wid[None]) / 2 + LATERAL_MARGIN_M)
-        in_way &= ~np.isclose(rel, 0.0).all(-1)  # an agent does not lead itself
-        gap = np.where(in_way, gap, np.inf)
+        gap = np.full((len(k), len(lead_xy)), np.inf)
+        for n, j in enumerate(k):
+            if not self.moving[j]:
+                continue
+            # Along the follower's own path, which may bend: a leader on it round a corner is
+            # not straight ahead (judged on a straight line, a follower turning behind the ego
+            # never saw it, and drove into it at its free speed).
+            s_own = project_to_polyline(now.xy[n][None], self.paths[j], self.arcs[j])[0][0]
+            s_lead, lateral = project_to_polyline(lead_xy, self.paths[j], self.arcs[j])
+            ahead = s_lead - s_own
+            in_way = (ahead > 0) & (ahead < LOOKAHEAD_M) & (np.abs(lateral) < (own_wid[n] + lead_wid) / 2 + LATERAL_MARGIN_M)
+            in_way &= (np.abs(lead_xy - now.xy[n]) > 1e-6).any(-1)  # an agent does not lead itself
+            gap[n] = np.where(in_way, ahead - (own_len[n] + lead_len) / 2, np.inf)
         nearest = np.argmin(gap, axis=1)
         rows = np.arange(len(k))
         g, vl = gap[rows, nearest], lead_v[nearest]

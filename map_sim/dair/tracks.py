@@ -18,6 +18,7 @@ from map_sim.geometry import wrap_angle
 from map_sim.types import AGENT_PEDESTRIAN, AGENT_VEHICLE
 
 GAP_S = 0.35
+SPEED_FIT_S = 0.5  # a speed is fitted over the samples this close in time
 PEDESTRIAN_TYPES = frozenset({"Pedestrian"})  # every other labelled type moves like a vehicle
 
 
@@ -25,7 +26,7 @@ PEDESTRIAN_TYPES = frozenset({"Pedestrian"})  # every other labelled type moves 
 class Track:
     """One labelled object: its track ``key``, class (AGENT_*), box size (m, the median of its
     labels) and samples: times (N,) s from the sequence start, xy (N, 2) m world, heading (N,)
-    rad unwrapped (so interpolation never spins), speed (N,) m/s from the displacements."""
+    rad unwrapped (so interpolation never spins), speed (N,) m/s fitted to the displacements."""
 
     key: str
     kind: int
@@ -52,6 +53,30 @@ class Track:
         return xy, float(wrap_angle(heading)), float(self.speed[k] + w * (self.speed[k + 1] - self.speed[k]))
 
 
+def fitted_speed(times: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Speed (T,) m/s at each of ``times`` (T,) s (increasing) along positions ``xy`` (T, 2) m: the
+    slope of a quadratic fitted to distance travelled over a 2·SPEED_FIT_S window about each
+    sample, shifted to lie inside the samples at their ends.
+
+    One sample's displacement over one stamp difference is off by up to 20 % where stamps
+    jitter (by ±15 ms in an export): a replayed ego started from such a speed was off its log
+    by half a metre within its first plan, and reactive agents took their start from it. The
+    window is shifted rather than cut at the ends: a quadratic's slope at the edge of half a
+    window is off by metres per second. A track's samples are its labels and may have gaps;
+    a lone sample stands."""
+    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    speed = np.zeros(len(times))
+    if len(times) < 2:
+        return speed
+    for k, t in enumerate(times):
+        lo = float(np.clip(t - SPEED_FIT_S, times[0], max(times[-1] - 2 * SPEED_FIT_S, times[0])))
+        near = (times >= lo - 1e-9) & (times <= lo + 2 * SPEED_FIT_S + 1e-9)
+        degree = min(2, int(near.sum()) - 1)
+        if degree >= 1:  # else a label alone in its window (between gaps): it stands
+            speed[k] = max(float(np.polyfit(times[near] - t, travelled[near], degree)[-2]), 0.0)
+    return speed
+
+
 def sequence_tracks(frames: list[Frame]) -> list[Track]:
     """Tracks (ordered by first appearance) of a sequence's frames (sorted by time); an
     object's samples are its labels, in world coordinates, at the frames' times."""
@@ -68,11 +93,7 @@ def sequence_tracks(frames: list[Frame]) -> list[Track]:
         times = np.array([r[0] for r in rows])
         xy = np.array([r[1] for r in rows])
         heading = np.unwrap(np.array([r[2] for r in rows]))
-        if len(rows) > 1:
-            step = np.linalg.norm(np.diff(xy, axis=0), axis=1) / np.maximum(np.diff(times), 1e-6)
-            speed = np.concatenate([[step[0]], (step[:-1] + step[1:]) / 2, [step[-1]]]) if len(step) > 1 else np.repeat(step, 2)
-        else:
-            speed = np.zeros(1)
+        speed = fitted_speed(times, xy)
         kind = AGENT_PEDESTRIAN if types[key] in PEDESTRIAN_TYPES else AGENT_VEHICLE
         length = float(np.median([r[3] for r in rows]))
         width = float(np.median([r[4] for r in rows]))

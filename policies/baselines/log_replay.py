@@ -12,16 +12,21 @@ it by a few tenths (the logged path is already the tracker's cut of the expert's
 So the plan is made for the tracker. Its first two waypoints, the only ones the tracker reads
 before the next plan, and the offset across the logged path of the rest (the pure pursuit looks that
 far), are solved for such that the tracked ego is where the log was, heading and as fast as it
-was, one plan interval on: damped Gauss-Newton steps from the log's own waypoints, through a
-simulation of the tracker and the ego's motion (``control.track``,
-``kinematics.bicycle_step``, as the replay backend runs them). Where the log stands still the
-plan is to stand still (a waypoint beside a standing ego would be read as distance to drive,
-and it would creep). Past the log's end the logged ego is continued at its last speed: the
-expert was still driving when its episode ended at its route's end.
+was, one plan interval on: damped Gauss-Newton steps through a simulation of the tracker and
+the ego's motion (``control.track``, ``kinematics.bicycle_step``, as the replay backend runs
+them), from the log's own waypoints with the rest offset so that the pursuit turns as the log
+turns next (``LogPlanner.start``), and once more from a hard-braking start where that fit stays
+off by more than ``FIT_M``. Where the log stands still the plan is to stand still (a waypoint
+beside a standing ego would be read as distance to drive, and it would creep). Past the log's
+end the logged ego is continued at its last speed: the expert was still driving when its
+episode ended at its route's end.
 
-Measured on exported expert episodes (12 of intersection-v2, 6 of roundabout-v2, 2 of
-intersection-v1, with non-reactive agents): every route completed, no collision, the ego
-2–4 cm from the logged ego on average and never more than 0.4 m.
+Measured on exported expert episodes (150 of intersection-v2, 24 of roundabout-v2, 8 of
+sumo-intersection, dev seeds 100100 on, in both agent modes): every route completed, no
+collision, the ego 3 cm from the logged ego on average and never more than 0.3 m. Each part
+answers a dev failure: a slow log about to turn saturated the wheel (an at-fault contact),
+hard stops overshot by half a metre, and positions past the log's end all projected onto
+its last point (a plan to stop where the log drove on).
 """
 
 from __future__ import annotations
@@ -41,6 +46,12 @@ HOLD_M = 0.02  # a log ahead by less than this one plan interval on stands: so d
 SPEED_BASE_S = 0.6  # the time base (s) of the goal speed's difference
 HEADING_M = 2.0  # metres of position error that weigh as much as one radian of heading
 NEWTON_STEPS, EPS_M, STEP_MAX_M = 4, 0.01, 1.0
+FIT_M = 0.03  # a fit further off than this is tried again from a hard-braking start
+# The search's box: waypoints ahead of the ego (a distance clamped behind it has no gradient to
+# leave by), offsets of at most a metre (the ego is centimetres from the log: a plan a metre
+# beside it is the search running away, as it did where a stop could not be matched).
+PARAMS_MIN, PARAMS_MAX = np.array([0.0, 0.0, -1.0, -1.0, -1.0]), np.array([np.inf, np.inf, 1.0, 1.0, 1.0])
+CONTINUED_M = 200.0  # how far the logged path runs on past the log's end
 DAMPINGS = (1e-4, 1e-2, 1.0)
 
 
@@ -72,13 +83,8 @@ class LogPlanner:
         return self.along(s) + left * offset[:, None]
 
     def along(self, s: np.ndarray) -> np.ndarray:
-        """Points (N, 2) at arc lengths ``s`` (N,) m on the logged path, continued straight past
-        its end (the log's last pose, where the ego still moves on)."""
-        line, at = self.route.centreline, self.route.s
-        beyond = np.maximum(s - self.route.length, 0.0)[:, None]
-        direction = line[-1] - line[-2]
-        direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
-        return interpolate_polyline(line, at, np.clip(s, 0.0, self.route.length)) + beyond * direction
+        """Points (N, 2) at arc lengths ``s`` (N,) m on the logged path."""
+        return interpolate_polyline(self.route.centreline, self.route.s, np.clip(s, 0.0, self.route.length))
 
     def residual(self, params: np.ndarray) -> np.ndarray:
         """The tracked ego's state one plan interval on, minus the goal (4,)."""
@@ -89,9 +95,32 @@ class LogPlanner:
             state = bicycle_step(state, track(plan, state, k * SIM_DT, TRACKER), SIM_DT)
         return np.array([state.x, state.y, state.heading * HEADING_M, state.speed]) - self.goal
 
-    def solve(self, params: np.ndarray) -> np.ndarray:
-        """``params`` improved by damped Gauss-Newton steps (finite-difference Jacobian), each
-        the best of a few dampings and kept only where it lowers the squared residual."""
+    def start(self, s_ahead: np.ndarray) -> np.ndarray:
+        """Initial ``params`` from the log's own distances ``s_ahead`` (2,) m: on the log, but
+        for an offset of the rest that turns the pure pursuit as the log turns next.
+
+        The pursuit aims at the plan's point a lookahead (>= 3 m) ahead. Where the log is slow
+        that point lies seconds ahead, where the log may turn hard while it now holds its
+        heading: aimed there, the wheel is at its stop, and a saturated wheel gives the search
+        no gradient to leave by. So the rest of the plan starts offset such that the aim point
+        lies on the arc of the log's curvature over the next interval (pure pursuit steers the
+        curvature 2y/d² of a point y across at d ahead)."""
+        params = np.clip([*s_ahead, 0.0, 0.0, 0.0], PARAMS_MIN, PARAMS_MAX)
+        ego = self.ego
+        lookahead = float(np.clip(TRACKER.lookahead_s * ego.speed, TRACKER.lookahead_min_m, TRACKER.lookahead_max_m))
+        moved = float(np.linalg.norm(self.goal[:2] - ego.xy))
+        if moved < 1e-3:
+            return params
+        curvature = (self.goal[2] / HEADING_M - ego.heading) / moved
+        aim = to_local(self.along(np.array([self.s_ego + lookahead])), ego.xy, ego.heading)[0]
+        wanted = curvature * lookahead**2 / 2
+        params[4] = (wanted - aim[1]) / max(lookahead - s_ahead[1], 0.5)
+        return np.clip(params, PARAMS_MIN, PARAMS_MAX)
+
+    def solve(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``params`` improved by damped Gauss-Newton steps (finite-difference Jacobian, kept
+        inside PARAMS_MIN..PARAMS_MAX), each the best of a few dampings and kept only where it
+        lowers the squared residual; with the residual it leaves."""
         residual = self.residual(params)
         for _ in range(NEWTON_STEPS):
             if np.abs(residual).max() < 1e-3:
@@ -101,14 +130,14 @@ class LogPlanner:
             for damping in DAMPINGS:
                 step = np.linalg.solve(jac.T @ jac + damping * np.eye(len(params)), -jac.T @ residual)
                 step *= min(1.0, STEP_MAX_M / max(np.abs(step).max(), 1e-12))
-                trial = params + step
+                trial = np.clip(params + step, PARAMS_MIN, PARAMS_MAX)
                 trial_residual = self.residual(trial)
                 if trial_residual @ trial_residual < best[1] @ best[1]:
                     best = trial, trial_residual
             if best[0] is params:
                 break
             params, residual = best
-        return params
+        return params, residual
 
 
 class LogReplayPolicy:
@@ -127,7 +156,13 @@ class LogReplayPolicy:
         """The path the log drove (the plan's frame: distance along it, offset across it),
         built once per log; the scenario's route is the lanes', not this."""
         if self._path_for is not logged:
-            line = driven_path(logged.xy, float(logged.heading[0]))
+            # Continued past the log's end as ``continued`` continues it, so that positions
+            # there still have their own distance along the path (clamped to its end, they
+            # would all be one point, a plan to stop where the log drove on).
+            end, heading = logged.xy[-1], float(logged.heading[-1])
+            beyond = end + CONTINUED_M * np.array([np.cos(heading), np.sin(heading)])
+            line = np.concatenate([driven_path(logged.xy, float(logged.heading[0])), [end, beyond]])
+            line = line[np.concatenate([[True], np.linalg.norm(np.diff(line, axis=0), axis=1) > 1e-6])]
             self._path, self._path_for = Route((), line, polyline_arclength(line), 0), logged
         return self._path
 
@@ -155,5 +190,9 @@ class LogReplayPolicy:
             return Plan(np.zeros((len(PLAN_TIMES), 2)))
         s_future = on_path(future) - s_ego
         planner = LogPlanner(path, ego, s_ego, s_ego + s_future[2:], goal)
-        params = planner.solve(np.concatenate([s_future[:2], [0.0, 0.0, 0.0]]))
+        params, residual = planner.solve(planner.start(s_future[:2]))
+        if np.abs(residual).max() > FIT_M:  # e.g. a hard stop the log's own distances cannot reach
+            retry, retry_residual = planner.solve(planner.start(np.zeros(2)))
+            if retry_residual @ retry_residual < residual @ residual:
+                params = retry
         return Plan(to_local(planner.waypoints(params), ego.xy, ego.heading))
