@@ -29,6 +29,10 @@ class TrackerConfig:
     accel_max: float = 3.0
     steering_max: float = np.pi / 4
 
+    def lookahead_m(self, speed):
+        """The pure pursuit's lookahead (m) at ``speed`` (m/s, a float or an array)."""
+        return np.clip(self.lookahead_s * speed, self.lookahead_min_m, self.lookahead_max_m)
+
 
 @dataclass(frozen=True)
 class WorldPlan:
@@ -68,7 +72,7 @@ def track(plan: WorldPlan, ego: EgoState, time: float, config: TrackerConfig = T
 
     if plan.s[-1] < 0.5:  # a stop-in-place plan: hold the wheel straight
         return Control(accel, 0.0)
-    lookahead = float(np.clip(config.lookahead_s * ego.speed, config.lookahead_min_m, config.lookahead_max_m))
+    lookahead = float(config.lookahead_m(ego.speed))
     target = interpolate_polyline(plan.path, plan.s, s_ego + lookahead)[0]
     local = to_local(target, ego.xy, ego.heading)
     dist2 = max(float(local @ local), 1e-6)

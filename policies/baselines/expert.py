@@ -256,7 +256,7 @@ class ExpertPolicy:
             lateral = project_to_polyline(e.xy[None], route.centreline, route.s)[1][0]
             left = np.stack([-np.sin(ego_heading), np.cos(ego_heading)], -1)
             kappa = np.interp(flat, route.s, self._curvature).reshape(ss.shape)
-            chord = np.clip(TRACKER.lookahead_s * speed, TRACKER.lookahead_min_m, TRACKER.lookahead_max_m)
+            chord = TRACKER.lookahead_m(speed)
             cut = chord**2 * np.abs(kappa) / 8
             offset = lateral + np.sign(kappa) * cut / 2
             ego_bare = box_corners(centre + offset[..., None] * left, ego_heading, e.length, e.width + cut)

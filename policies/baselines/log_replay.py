@@ -69,17 +69,26 @@ class LogPlanner:
 
     def __init__(self, route: Route, ego: EgoState, s_ego: float, s_later: np.ndarray, goal: np.ndarray) -> None:
         self.route, self.ego, self.s_ego, self.s_later, self.goal = route, ego, s_ego, s_later, goal
+        # How far ahead of the ego the tracker can look within one plan interval: the
+        # distance it drives plus its pursuit's lookahead, at the faster of now and the goal.
+        fastest = max(ego.speed, float(goal[3])) + 1.0
+        self.reach = fastest * PLAN_DT + float(TRACKER.lookahead_m(fastest))
 
     def waypoints(self, params: np.ndarray) -> np.ndarray:
         """World waypoints (len(PLAN_TIMES), 2) for ``params`` = (s1, s2 m ahead of the ego,
-        l1, l2 m left of the logged path): the first at s1 and l1, the second at s2 and the rest at
-        the log's distances, all l2 to the left (the pure pursuit looks at them too)."""
+        l1, l2 m left of the logged path, l3 m/m): the first at s1 and l1, the second at s2 and
+        the rest at the log's distances, l2 + l3·(s − s2) to the left up to the first waypoint
+        past the tracker's reach this interval (its pure pursuit looks at them), on the log
+        beyond (the tracker never reads them, and open-loop scoring does)."""
         ahead = np.maximum.accumulate(np.maximum(params[:2], 0.0))  # never behind: the tracker cannot reverse
         s = np.concatenate([self.s_ego + ahead, self.s_later])
         tangent = self.along(s + 0.5) - self.along(s - 0.5)
         tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
         left = np.stack([-tangent[:, 1], tangent[:, 0]], 1)
         offset = np.where(np.arange(len(s)) == 0, params[2], params[3] + params[4] * (s - s[1]))
+        past = np.flatnonzero(s - self.s_ego >= self.reach)
+        if len(past):
+            offset[past[0] + 1 :] = 0.0
         return self.along(s) + left * offset[:, None]
 
     def along(self, s: np.ndarray) -> np.ndarray:
@@ -107,7 +116,7 @@ class LogPlanner:
         curvature 2y/d² of a point y across at d ahead)."""
         params = np.clip([*s_ahead, 0.0, 0.0, 0.0], PARAMS_MIN, PARAMS_MAX)
         ego = self.ego
-        lookahead = float(np.clip(TRACKER.lookahead_s * ego.speed, TRACKER.lookahead_min_m, TRACKER.lookahead_max_m))
+        lookahead = float(TRACKER.lookahead_m(ego.speed))
         moved = float(np.linalg.norm(self.goal[:2] - ego.xy))
         if moved < 1e-3:
             return params
