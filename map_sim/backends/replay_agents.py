@@ -71,6 +71,8 @@ class ReplayAgents:
         self.tracks, self.mode, self.config = tracks, mode, config
         self.paths = [t.xy for t in tracks]
         self.arcs = [polyline_arclength(t.xy) for t in tracks]
+        self.lengths = np.array([t.length for t in tracks])
+        self.widths = np.array([t.width for t in tracks])
         n = len(tracks)
         self.diverged = np.zeros(n, dtype=bool)
         self.s = np.zeros(n)  # arc length along the logged path, for agents off their log
@@ -115,14 +117,17 @@ class ReplayAgents:
         k = now.index
         # Leaders: the ego and every agent already off its log.
         lead_xy = np.concatenate([ego.xy[None], now.xy[self.diverged[k]]])
-        lead_len = np.concatenate([[ego.length], [self.tracks[j].length for j in k[self.diverged[k]]]])
-        lead_wid = np.concatenate([[ego.width], [self.tracks[j].width for j in k[self.diverged[k]]]])
+        lead_len = np.concatenate([[ego.length], self.lengths[k[self.diverged[k]]]])
+        lead_wid = np.concatenate([[ego.width], self.widths[k[self.diverged[k]]]])
         lead_v = np.concatenate([[ego.speed], now.speed[self.diverged[k]]])
-        own_len = np.array([self.tracks[j].length for j in k])
-        own_wid = np.array([self.tracks[j].width for j in k])
+        own_len, own_wid = self.lengths[k], self.widths[k]
         gap = np.full((len(k), len(lead_xy)), np.inf)
+        # A leader within LOOKAHEAD_M along a path and within half widths of it is at most
+        # that far (plus the half widths) in a straight line: only those followers project.
+        reach = LOOKAHEAD_M + (own_wid[:, None] + lead_wid[None]) / 2 + LATERAL_MARGIN_M
+        near = (np.linalg.norm(lead_xy[None] - now.xy[:, None], axis=-1) < reach).any(1)
         for n, j in enumerate(k):
-            if not self.moving[j]:
+            if not (self.moving[j] and near[n]):
                 continue
             # Along the follower's own path, which may bend: a leader on it round a corner is
             # not straight ahead (judged on a straight line, a follower turning behind the ego
