@@ -49,6 +49,7 @@ ROI_MARGIN_M = 80.0  # map kept around the route: beyond BEV range, so clipping 
 SAMPLE_STEP_M = 1.0
 CLOSING_M = 0.75  # gaps narrower than 2 × this between lanes are drivable
 SUCCESSOR_GAP_M = 1.0  # a lane continues into another only where their ends meet this closely
+SUCCESSOR_REACH_M = 8.0  # how far across highway-env moves a car switching lanes at a node (two lanes)
 CONNECT_MAX_M = 8.0  # lane ends this close to a successor's start are joined
 JUNCTION_HOLE_M2 = 100.0  # gaps between a generated junction's turn lanes are filled up to this
 _MARKED = (LineType.STRIPED, LineType.CONTINUOUS, LineType.CONTINUOUS_LINE)
@@ -179,8 +180,13 @@ def build_route(env, spec: ScenarioSpec, destination: str) -> Route:
     return Route(tuple(ids), centreline, s, turn_command(centreline))
 
 
-def build_road_map(network, roi: shapely.Polygon, env_name: str, fill_holes_m2: float = 0.0) -> RoadMap:
+def build_road_map(
+    network, roi: shapely.Polygon, env_name: str, fill_holes_m2: float = 0.0, switching: bool = True
+) -> RoadMap:
     """Lanes, drivable area, painted dividers and boundary of ``network`` clipped to ``roi``.
+
+    ``switching``: the env's traffic follows highway-env's lane switch at nodes (successors
+    include it, ``_with_successors``); False where it keeps to lanes that meet end to start.
 
     ``fill_holes_m2``: holes in the drivable area smaller than this (m²) are filled. A
     generated junction's turn lanes enclose small gaps that belong to the junction; the
@@ -220,7 +226,7 @@ def build_road_map(network, roi: shapely.Polygon, env_name: str, fill_holes_m2: 
         for s_ in starts.get(node, [])
         if np.linalg.norm(e.mean(0) - s_.mean(0)) < CONNECT_MAX_M
     ]
-    lanes = _with_successors(lanes, nodes)
+    lanes = _with_successors(lanes, nodes, network if switching else None)
     drivable = shapely.union_all([lane.polygon for lane in lanes] + connectors)
     drivable = drivable.buffer(CLOSING_M).buffer(-CLOSING_M)
     if fill_holes_m2 > 0:
@@ -242,17 +248,43 @@ def _fill_holes(area, below_m2: float):
     return shapely.union_all([fill(p) for p in getattr(area, "geoms", [area])])
 
 
-def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]]) -> list[Lane]:
+def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]], network) -> list[Lane]:
     """Each lane's successors: lanes leaving its end node (``nodes``: id -> start, end node)
-    whose start lies within SUCCESSOR_GAP_M of its (clipped) end."""
+    whose start lies within SUCCESSOR_GAP_M of its (clipped) end, and the lanes highway-env's
+    vehicles switch to at that node (``RoadNetwork.next_lane``: onto a road with another number
+    of lanes, the lane closest to where they are; a car on a roundabout's inner lane leaves by
+    the exit lane, across the outer one), where those start within SUCCESSOR_REACH_M; only the
+    first kind without ``network``."""
+    by_id = {lane.id: lane for lane in lanes}
+
+    def switched_to(lane: Lane) -> list[str]:
+        if network is None:
+            return []
+        a, b = nodes[lane.id]
+        end = shapely.Point(lane.centreline[-1])
+        out = []
+        for c, road in network.graph.get(b, {}).items():
+            ids = [f"{b}->{c}:{k}" for k in range(len(road))]
+            if len(road) == len(network.graph[a][b]) or not all(i in by_id for i in ids):
+                continue
+            closest = min(ids, key=lambda i: shapely.distance(end, shapely.LineString(by_id[i].centreline)))
+            if np.linalg.norm(by_id[closest].centreline[0] - lane.centreline[-1]) < SUCCESSOR_REACH_M:
+                out.append(closest)
+        return out
+
     return [
         dataclasses.replace(
             lane,
             successors=tuple(
-                o.id
-                for o in lanes
-                if nodes[o.id][0] == nodes[lane.id][1]
-                and np.linalg.norm(o.centreline[0] - lane.centreline[-1]) < SUCCESSOR_GAP_M
+                dict.fromkeys(
+                    [
+                        o.id
+                        for o in lanes
+                        if nodes[o.id][0] == nodes[lane.id][1]
+                        and np.linalg.norm(o.centreline[0] - lane.centreline[-1]) < SUCCESSOR_GAP_M
+                    ]
+                    + switched_to(lane)
+                )
             ),
         )
         for lane in lanes
@@ -300,7 +332,11 @@ class HighwayBackend:
         route = build_route(self._env, spec, destination)
         lo, hi = route.centreline.min(0) - ROI_MARGIN_M, route.centreline.max(0) + ROI_MARGIN_M
         road_map = build_road_map(
-            self._env.road.network, shapely.box(*lo, *hi), spec.env, JUNCTION_HOLE_M2 if spec.maps else 0.0
+            self._env.road.network,
+            shapely.box(*lo, *hi),
+            spec.env,
+            JUNCTION_HOLE_M2 if spec.maps else 0.0,
+            getattr(ENV_CLASSES[spec.env], "traffic_switches_lanes", True),
         )
         context = ScenarioContext(spec.id, int(seed), road_map, route, self._dt, spec.duration_s)
         return context, self._snapshot()

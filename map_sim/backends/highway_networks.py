@@ -265,6 +265,8 @@ class GeneratedIntersectionEnv(IntersectionEnv):
     connectors), and the ego starts in the lane its destination (``config["destination"]``)
     needs."""
 
+    traffic_switches_lanes = False  # each car is placed in its turn's lane (approach_lane)
+
     @property
     def layout(self) -> IntersectionLayout:
         return self.config["layout"]

@@ -102,6 +102,39 @@ def test_lane_successors_continue_where_the_lane_ends(backend):
     assert all(b in lanes[a].successors for a, b in zip(route, route[1:]))
 
 
+@pytest.mark.parametrize("name", ["roundabout-v1", "roundabout-v2"])
+def test_lane_successors_include_highway_envs_lane_switch(backend, name):
+    """Every lane highway-env moves a car to at a node (``RoadNetwork.next_lane`` with that
+    road as its route) is a successor: a car on a ring's inner lane leaves by the exit lane,
+    across the outer one (no lane end meets that exit's start)."""
+    ctx, _ = backend.reset(get_scenario(name), 100124, 10)
+    network = backend._env.unwrapped.road.network
+    lanes = {lane.id: lane for lane in ctx.road_map.lanes}
+    checked = 0
+    for lane_id, lane in lanes.items():
+        a, rest = lane_id.split("->")
+        b, k = rest.split(":")
+        for c in network.graph.get(b, {}):
+            here = network.get_lane((a, b, int(k)))
+            nxt = network.next_lane((a, b, int(k)), route=[(b, c, None)], position=here.position(here.length, 0))
+            nxt_id = f"{nxt[0]}->{nxt[1]}:{nxt[2]}"
+            if nxt_id in lanes and np.linalg.norm(lanes[nxt_id].centreline[0] - lane.centreline[-1]) < 8.0:
+                assert nxt_id in lane.successors, (lane_id, nxt_id)
+                checked += 1
+    assert checked > 20
+    inner = [i for i in lanes if i.endswith(":0") and i.split("->")[1].split(":")[0] in ("ex", "nx", "wx", "sx")]
+    assert inner and all(any("xs:" in s for s in lanes[i].successors) for i in inner)
+
+
+def test_generated_intersection_lanes_continue_only_end_to_start(backend):
+    """Generated-junction traffic is placed in its turn's lane, so no lane switch is a successor."""
+    ctx, _ = backend.reset(get_scenario("intersection-v2"), 100012, 10)
+    lanes = {lane.id: lane for lane in ctx.road_map.lanes}
+    pairs = [(lane, lanes[n]) for lane in lanes.values() for n in lane.successors]
+    assert len(pairs) > 20
+    assert all(np.linalg.norm(n.centreline[0] - lane.centreline[-1]) < 1.0 for lane, n in pairs)
+
+
 def _roundabout_track(backend, steps: int = 30) -> np.ndarray:
     """Agent positions (steps, A, 2) over the first seconds of one roundabout episode."""
     backend.reset(get_scenario("roundabout-v1"), 4, 10)
@@ -134,3 +167,25 @@ def test_backends_come_from_the_registry_and_an_unknown_one_is_named():
     bad = dataclasses.replace(get_scenario("intersection-v2"), backend="carla")
     with pytest.raises(ValueError, match=r"scenario intersection-v2: unknown backend 'carla'; valid: highway, replay, sumo"):
         make_backend(bad)
+
+
+def test_an_inner_ring_car_is_predicted_leaving_across_the_outer_lane(backend):
+    """The expert's prediction follows the switch: a car on the inner ring lane near an exit
+    has a hypothesis that ends on the exit lane (it had none, and three dev roundabouts ended
+    with the ego's front in the side of such a car)."""
+    import shapely
+
+    from policies.baselines.prediction import LaneGraph, predict_boxes
+    from tests.builders import agents_at
+
+    ctx, _ = backend.reset(get_scenario("roundabout-v1"), 0, 10)
+    road_map = ctx.road_map
+    lanes = {lane.id: lane for lane in road_map.lanes}
+    inner, exit_lane = lanes["se->ex:0"], lanes["ex->exs:0"]
+    start, ahead = inner.centreline[-6], inner.centreline[-5]
+    heading = float(np.arctan2(*(ahead - start)[::-1]))
+    agents = agents_at(4, [(0, 7, start[0], start[1], heading, 6.0)])
+    boxes, owner = predict_boxes(road_map, LaneGraph.from_map(road_map), agents, np.arange(1, 31) * 0.1, 0.0)
+    centres = boxes[-1].mean(1)  # (M, 2): each hypothesis 3 s on
+    on_exit = shapely.contains_xy(exit_lane.polygon, centres[:, 0], centres[:, 1])
+    assert (owner == 0).all() and on_exit.any() and not on_exit.all()
