@@ -1,7 +1,7 @@
 """Is the expert good enough to calibrate against? Its success, at-fault collision and
 time-out rates on a split of every generated family, against the protocol's targets.
 
-    python benchmarks/expert_calibration.py [--split test] [--episodes 200] [--workers 2]
+    python benchmarks/expert_calibration.py [--split test] [--episodes 200] [--workers 2] [--families F ...]
 
 Targets (issue 13, ``../shared/spec/benchmark-protocol.md``): success >= 95 %, at-fault
 collisions <= 1 %, time-outs <= 2 %. Episodes go to ``runs/expert-calibration/SCENARIO/SPLIT``
@@ -28,10 +28,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/expert-calibration"))
+    parser.add_argument("--families", nargs="+", choices=FAMILIES, default=list(FAMILIES))
     args = parser.parse_args()
     executor = make_executor("process" if args.workers > 1 else "local", args.workers)
     try:
-        for scenario in FAMILIES:
+        for scenario in args.families:
             run = BenchRun(PolicyRecipe("expert"), args.out / scenario / args.split)
             summary = run_bench(scenario, [run], args.episodes, None, executor, split=args.split)["expert"]
             records = [json.loads(line) for line in (run.out_dir / "episodes.jsonl").read_text().splitlines()]
