@@ -250,27 +250,27 @@ def _fill_holes(area, below_m2: float):
 
 def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]], network) -> list[Lane]:
     """Each lane's successors: lanes leaving its end node (``nodes``: id -> start, end node)
-    whose start lies within SUCCESSOR_GAP_M of its (clipped) end, and the lanes highway-env's
-    vehicles switch to at that node (``RoadNetwork.next_lane``: onto a road with another number
-    of lanes, the lane closest to where they are; a car on a roundabout's inner lane leaves by
-    the exit lane, across the outer one), where those start within SUCCESSOR_REACH_M; only the
-    first kind without ``network``."""
+    whose start lies within SUCCESSOR_GAP_M of its (clipped) end, and, given ``network``, the
+    lane highway-env's own ``RoadNetwork.next_lane`` moves a car to on each road with another
+    number of lanes leaving that node (the closest lane: a car on a roundabout's inner lane
+    leaves by the exit lane, across the outer one), where it starts within SUCCESSOR_REACH_M."""
     by_id = {lane.id: lane for lane in lanes}
 
     def switched_to(lane: Lane) -> list[str]:
         if network is None:
             return []
         a, b = nodes[lane.id]
-        end = shapely.Point(lane.centreline[-1])
-        out = []
-        for c, road in network.graph.get(b, {}).items():
-            ids = [f"{b}->{c}:{k}" for k in range(len(road))]
-            if len(road) == len(network.graph[a][b]) or not all(i in by_id for i in ids):
-                continue
-            closest = min(ids, key=lambda i: shapely.distance(end, shapely.LineString(by_id[i].centreline)))
-            if np.linalg.norm(by_id[closest].centreline[0] - lane.centreline[-1]) < SUCCESSOR_REACH_M:
-                out.append(closest)
-        return out
+        index = (a, b, int(lane.id.rsplit(":", 1)[1]))
+        here = network.get_lane(index)
+        ids = [  # same lane counts keep the lane id; those continuations are the first kind
+            "{}->{}:{}".format(*network.next_lane(index, route=[(b, c, None)], position=here.position(here.length, 0.0)))
+            for c, road in network.graph.get(b, {}).items()
+            if len(road) != len(network.graph[a][b])
+        ]
+        return [
+            i for i in ids
+            if i in by_id and np.linalg.norm(by_id[i].centreline[0] - lane.centreline[-1]) < SUCCESSOR_REACH_M
+        ]
 
     return [
         dataclasses.replace(

@@ -1,10 +1,13 @@
 import numpy as np
 import pytest
+import shapely
 
 from map_sim.backends.highway import HighwayBackend, highway_config
 from map_sim.observe.map_mask import MAP_LAYERS, map_layer_geometries
 from map_sim.scenarios import get_scenario
 from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, Control
+from policies.baselines.prediction import LaneGraph, predict_boxes
+from tests.builders import agents_at
 
 
 def test_highway_config_key_by_key():
@@ -36,7 +39,7 @@ def test_reset_gives_a_map_a_route_and_a_snapshot(backend):
     geoms = map_layer_geometries(ctx.road_map)
     assert list(geoms) == list(MAP_LAYERS)
     assert geoms["drivable"].area > 1000 and not geoms["divider"].is_empty and geoms["crosswalk"].is_empty
-    assert ctx.road_map.drivable.contains(__import__("shapely").Point(world.ego.x, world.ego.y))
+    assert ctx.road_map.drivable.contains(shapely.Point(world.ego.x, world.ego.y))
     assert ctx.route.length > 50 and ctx.route.s[0] == 0.0
     assert world.agents.valid.any() and (world.agents.ids[world.agents.valid] >= 0).all()
 
@@ -173,11 +176,6 @@ def test_an_inner_ring_car_is_predicted_leaving_across_the_outer_lane(backend):
     """The expert's prediction follows the switch: a car on the inner ring lane near an exit
     has a hypothesis that ends on the exit lane (it had none, and three dev roundabouts ended
     with the ego's front in the side of such a car)."""
-    import shapely
-
-    from policies.baselines.prediction import LaneGraph, predict_boxes
-    from tests.builders import agents_at
-
     ctx, _ = backend.reset(get_scenario("roundabout-v1"), 0, 10)
     road_map = ctx.road_map
     lanes = {lane.id: lane for lane in road_map.lanes}
