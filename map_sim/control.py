@@ -43,13 +43,23 @@ class WorldPlan:
     times: np.ndarray
     s: np.ndarray
     t0: float
+    v0: float = 0.0
 
     @classmethod
     def from_plan(cls, plan: Plan, ego: EgoState, t0: float) -> WorldPlan:
         local = np.concatenate([np.zeros((1, 2)), plan.waypoints])
         path = to_parent(local, ego.xy, ego.heading)
         times = np.arange(len(local)) * plan.dt
-        return cls(path, times, polyline_arclength(path), t0)
+        return cls(path, times, polyline_arclength(path), t0, float(ego.speed))
+
+    def profile_at(self, t: float) -> tuple[float, float]:
+        """Planned speed (m/s) and acceleration at ``t``: piecewise linear from the issue speed
+        through each segment's mean speed at its midpoint."""
+        mids = np.concatenate([[0.0], (self.times[1:] + self.times[:-1]) / 2])
+        speeds = np.concatenate([[self.v0], np.diff(self.s) / np.diff(self.times)])
+        k = int(np.clip(np.searchsorted(mids, t, side="right") - 1, 0, len(mids) - 2))
+        slope = (speeds[k + 1] - speeds[k]) / (mids[k + 1] - mids[k])
+        return float(np.interp(t, mids, speeds)), float(slope if t < mids[-1] else 0.0)
 
     def speed_at(self, t: float) -> float:
         """Planned speed (m/s) at ``t`` s after issue: the mean speed of the segment containing t."""
@@ -64,8 +74,8 @@ def track(plan: WorldPlan, ego: EgoState, time: float, config: TrackerConfig = T
     # Speed feedback plus a distance term, so the ego keeps to the plan's timing (and stops
     # where a stopping plan ends) rather than only matching its speeds.
     s_err = float(np.interp(tau, plan.times, plan.s)) - float(s_ego[0])
-    v_ref = plan.speed_at(tau + config.speed_preview_s)
-    accel = config.speed_gain * (v_ref - ego.speed) + config.distance_gain * s_err
+    v_ref, a_ff = plan.profile_at(tau + config.speed_preview_s)
+    accel = a_ff + config.speed_gain * (v_ref - ego.speed) + config.distance_gain * s_err
     if v_ref < 0.05 and s_err < 0.5:
         accel = min(accel, config.speed_gain * (0.0 - ego.speed))  # hold a stop, never creep
     accel = float(np.clip(accel, config.accel_min, config.accel_max))

@@ -29,6 +29,9 @@ from map_sim.types import AGENT_VEHICLE, PLAN_DT, PLAN_STEPS, Observation, Plan,
 
 
 STANDING_M_S = 0.2  # a pedestrian slower than this stands
+# The ego goes on amber only if it reaches the line within this: the shortest amber phase of
+# the SUMO maps (3 s) less 0.5 s of the tracker's lag behind the plan.
+GO_ON_AMBER_S = 2.5
 HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
 TRACKER = TrackerConfig()  # the closed loop's default tracker, whose corner cutting the expert allows for
 
@@ -142,7 +145,7 @@ class ExpertPolicy:
             accels.append(cfg.accels[1])
             envelopes.append(max(s0, ahead[0][0] - half - cfg.stop_gap_m))
         accels_arr, stop_at = np.array(accels), np.array(envelopes)
-        light = self._signal_stop(world, s0 + half, ego.speed)
+        light = self._signal_stop(world, route, s0, s0 + half, ego.speed)
         if light is not None:  # every candidate stops short of the line
             stop_at = np.minimum(stop_at, max(s0, light - half - cfg.signal_gap_m))
         n_steps = int(round(PLAN_STEPS * PLAN_DT / cfg.step_s))
@@ -164,7 +167,14 @@ class ExpertPolicy:
         blocking = np.array(
             [any(lo + cfg.zone_tolerance_m < se + half and se - half < hi for lo, hi in zones) for se in s[:, -1]]
         ) & (end_speed < 0.5)
-        acceptable = (first_conflict > cfg.check_horizon_s) & ~blocking
+        # Entering a zone not yet entered is done decisively, accelerating: a plan that drifts in
+        # at constant speed or braking (a crawl) is clear for 5 s only because it is slow, and
+        # once in, the ego can neither stop nor clear the junction in time.
+        entering = np.zeros(len(s), dtype=bool)
+        front = s0 + half
+        if ahead and front < ahead[0][0] + cfg.zone_tolerance_m:
+            entering = (s[:, -1] + half > ahead[0][0] + cfg.zone_tolerance_m) & (accels_arr < cfg.accels[1])
+        acceptable = (first_conflict > cfg.check_horizon_s) & ~blocking & ~entering
         if acceptable.any():
             best = int(np.flatnonzero(acceptable)[np.argmax(s[acceptable, -1])])
         else:  # everything conflicts: delay contact as long as possible, then brake hardest
@@ -188,13 +198,15 @@ class ExpertPolicy:
             },
         )
 
-    def _signal_stop(self, world, front_s: float, speed: float) -> float | None:
+    def _signal_stop(self, world, route: Route, s0: float, front_s: float, speed: float) -> float | None:
         """Route arc length (m) of the stop line the ego must stop at for a signal, or None.
 
         Decided once per red or amber phase of a route lane, then kept (a decision revised
         every replan flips between braking and going and ends in the junction on red): stop
         for red where braking at ``brake_max`` ends at most ``zone_tolerance_m`` past the line,
-        for amber where ``brake_comfort`` does; otherwise go on and clear the junction."""
+        for amber where ``brake_comfort`` does, or where ``brake_max`` does and the ego, held
+        to its speed cap, would not reach the line within ``GO_ON_AMBER_S``; otherwise go on and
+        clear the junction."""
         cfg = self.config
         for lane, light in world.signals:
             line = self._lane_starts.get(lane)
@@ -206,12 +218,28 @@ class ExpertPolicy:
             decision = self._signal_decisions.get(lane)
             if decision is None or (decision == "go" and light in "rRu" and front_s < line):
                 room = line - front_s + cfg.zone_tolerance_m
-                brake = cfg.brake_comfort if light in "yY" else cfg.brake_max
+                amber = light in "yY"
+                # Going on amber assumes the line is crossed before red; a turn's speed cap can
+                # slow the ego so that it reaches the line just as red comes (seen in SUMO).
+                late = amber and self._time_to(route, s0, line - front_s, speed) > GO_ON_AMBER_S
+                brake = cfg.brake_comfort if amber and not late else cfg.brake_max
                 decision = "stop" if room >= 0 and speed**2 / (2 * brake) <= room else "go"
                 self._signal_decisions[lane] = decision
             if decision == "stop":
                 return line
         return None
+
+    def _time_to(self, route: Route, s0: float, distance: float, speed: float) -> float:
+        """Time (s) for the ego at route arc length ``s0`` m and ``speed`` m/s to advance
+        ``distance`` m, accelerating at the hardest candidate rate but held to the route's speed
+        cap; inf if not within 10 s."""
+        cfg, s, v = self.config, s0, speed
+        for k in range(int(10.0 / cfg.step_s)):
+            if s - s0 >= distance:
+                return k * cfg.step_s
+            v = min(v + cfg.accels[0] * cfg.step_s, float(np.interp(s, route.s, self._cap)))
+            s += v * cfg.step_s
+        return np.inf
 
     def _first_conflict(self, s: np.ndarray, route: Route, world, road_map) -> np.ndarray:
         """(C,) time (s) of the first predicted overlap of each candidate; inf if none."""
