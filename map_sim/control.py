@@ -61,11 +61,6 @@ class WorldPlan:
         slope = (speeds[k + 1] - speeds[k]) / (mids[k + 1] - mids[k])
         return float(np.interp(t, mids, speeds)), float(slope if t < mids[-1] else 0.0)
 
-    def speed_at(self, t: float) -> float:
-        """Planned speed (m/s) at ``t`` s after issue: the mean speed of the segment containing t."""
-        k = int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2))
-        return float((self.s[k + 1] - self.s[k]) / (self.times[k + 1] - self.times[k]))
-
 
 def track(plan: WorldPlan, ego: EgoState, time: float, config: TrackerConfig = TrackerConfig()) -> Control:
     """Control that follows ``plan`` from state ``ego`` at simulation ``time`` (s)."""

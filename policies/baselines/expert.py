@@ -42,8 +42,8 @@ class ExpertConfig:
     the speed cap; check_horizon_s the conflict horizon; margins in m (front grows with speed);
     stop_gap_m: where to stop before a conflict zone; zone_tolerance_m: how far the front may
     reach into a zone (which starts CONFLICT_DISTANCE_M before the crossing lane) and still stop;
-    signal_gap_m: where the front stops before a stop line for a signal (the tracker overshoots
-    a stop by ~1.4 m; the line itself must not be crossed)."""
+    signal_gap_m: where the front stops before a stop line for a signal (the line itself must
+    not be crossed; 2 m was chosen when the tracker overshot stops by ~1.4 m, and kept)."""
 
     accels: tuple[float, ...] = (2.0, 1.0, 0.0, -1.0, -2.0, -3.5, -5.0, -8.0)
     lateral_accel_max: float = 2.5

@@ -37,6 +37,27 @@ def test_stop_plan_brakes_and_holds():
 
 
 def test_world_plan_speed_profile():
+    # x = 2 t issued standing: 0 m/s at issue, each 0.5 s segment's 2 m/s at its midpoint, so
+    # the profile ramps 0 -> 2 m/s over the first 0.25 s (8 m/s²) and then holds.
     ego = EgoState(0.0, 0.0, 0.0, 0.0)
     wp = WorldPlan.from_plan(plan_from(np.stack([2.0 * T, 0 * T], -1)), ego, 10.0)
-    assert wp.speed_at(0.2) == pytest.approx(2.0) and wp.s[-1] == pytest.approx(10.0)  # x = 2 t
+    assert wp.s[-1] == pytest.approx(10.0)
+    assert wp.profile_at(0.1) == pytest.approx((0.8, 8.0))
+    assert wp.profile_at(2.0) == pytest.approx((2.0, 0.0))
+    assert wp.profile_at(9.0) == pytest.approx((2.0, 0.0))  # past the plan's end: hold its speed
+
+
+def test_a_braking_plan_stops_where_it_ends():
+    # 8 m/s braking at 4 m/s² to a stop 8 m ahead, tracked on a point mass at 0.1 s: the
+    # feed-forward of the plan's deceleration stops it at the plan's end (within the 0.5 m short
+    # of it where the tracker holds a stop). Feedback alone lagged the braking and overshot such
+    # stops by 1-3 m (2.5 m here), into the junction the stop was for.
+    t = np.minimum(T, 2.0)
+    plan = plan_from(np.stack([8.0 * t - 2.0 * t**2, 0 * T], -1))
+    ego = EgoState(0.0, 0.0, 0.0, 8.0)
+    wp = WorldPlan.from_plan(plan, ego, 0.0)
+    for k in range(60):
+        a = track(wp, ego, k * 0.1).acceleration
+        speed = max(ego.speed + a * 0.1, 0.0)
+        ego = EgoState(ego.x + (ego.speed + speed) / 2 * 0.1, 0.0, 0.0, speed)
+    assert ego.speed < 0.05 and ego.x == pytest.approx(8.0, abs=0.5)

@@ -111,3 +111,35 @@ def test_a_standing_pedestrian_inside_a_turn_is_checked_against_the_corner_the_t
     assert np.linalg.norm(inside.waypoints[-1]) < 6.0 - 2.5  # in the cut: it stops short
     outside = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(+1.0, 0.3))
     assert np.linalg.norm(outside.waypoints[-1]) > 8.0  # clear: it drives on
+
+
+def _crawling_towards_a_car_standing_in_the_junction(observation, gap_m: float):
+    """``observation`` with the ego on its route at 2 m/s, its front 3 m before the route's
+    first conflict zone, and a car standing on the route ``gap_m`` beyond the zone's start."""
+    from policies.baselines.prediction import conflict_zones
+
+    priv = observation.privileged
+    route, ego = priv.context.route, priv.world.ego
+    zone = conflict_zones(priv.context.road_map, route)[0][0]
+    (x, y), h = _beside_route(route, zone - 3.0 - ego.length / 2, 0.0)
+    ego = replace(ego, x=float(x), y=float(y), heading=h, speed=2.0)
+    (cx, cy), ch = _beside_route(route, zone + gap_m, 0.0)
+    agents = agents_at(len(priv.world.agents.valid), [(0, 99, cx, cy, ch, 0.0)])
+    world = replace(priv.world, ego=ego, agents=agents)
+    return replace(observation, privileged=replace(priv, world=world)), zone - 3.0 - ego.length / 2
+
+
+def test_a_junction_is_entered_accelerating_or_not_at_all(intersection_observation):
+    # With a car standing 16 m into the junction, driving on at 2 m/s stays clear of it for the
+    # 5 s check only because it is slow: it would crawl in and stand inside the junction. The
+    # expert waits short of the zone instead (its plan ends before the zone's start).
+    from map_sim.geometry import project_to_polyline
+
+    observation, s_ego = _crawling_towards_a_car_standing_in_the_junction(intersection_observation, 16.0)
+    priv = observation.privileged
+    route, ego = priv.context.route, priv.world.ego
+    plan = ExpertPolicy().act(observation)
+    end = WorldPlan.from_plan(plan, ego, 0.0).path[-1]
+    s_end = float(project_to_polyline(end[None], route.centreline, route.s)[0][0])
+    assert plan.info["accel"] < 0.0 or plan.info["stop_line"]
+    assert s_end < s_ego + 3.0  # the front, 3 m before the zone, stays out of it
