@@ -37,13 +37,13 @@ class TrackerConfig:
 @dataclass(frozen=True)
 class WorldPlan:
     """A plan anchored in the world: path (11, 2) incl. the start pose, times (11,) s from issue,
-    arc lengths (11,) m, issued at ``t0`` s."""
+    arc lengths (11,) m, issued at ``t0`` s with the ego at ``v0`` m/s."""
 
     path: np.ndarray
     times: np.ndarray
     s: np.ndarray
     t0: float
-    v0: float = 0.0
+    v0: float
 
     @classmethod
     def from_plan(cls, plan: Plan, ego: EgoState, t0: float) -> WorldPlan:
