@@ -36,7 +36,9 @@ class MapPolicy:
     fusion = "adaptive"
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
-    shipped_recipe = "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only)"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), tracker with feed-forward"
+    )
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
         """``threads``: torch intra-op threads; None leaves the process's setting (an executor's
@@ -106,4 +108,7 @@ class Univ2xHeadPolicy(MapPolicy):
     """Baseline head: map queries and ego embedding concatenated, MLP-fused, then over BEV."""
 
     name, fusion = "univ2x-head", "univ2x"
-    shipped_recipe = "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only)"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), "
+        "tracker before its feed-forward (not like for like with map)"
+    )
