@@ -145,7 +145,7 @@ class ExpertPolicy:
             accels.append(cfg.accels[1])
             envelopes.append(max(s0, ahead[0][0] - half - cfg.stop_gap_m))
         accels_arr, stop_at = np.array(accels), np.array(envelopes)
-        light = self._signal_stop(world, route, s0, s0 + half, ego.speed)
+        light = self._signal_stop(world, route, s0)
         if light is not None:  # every candidate stops short of the line
             stop_at = np.minimum(stop_at, max(s0, light - half - cfg.signal_gap_m))
         n_steps = int(round(PLAN_STEPS * PLAN_DT / cfg.step_s))
@@ -198,8 +198,9 @@ class ExpertPolicy:
             },
         )
 
-    def _signal_stop(self, world, route: Route, s0: float, front_s: float, speed: float) -> float | None:
-        """Route arc length (m) of the stop line the ego must stop at for a signal, or None.
+    def _signal_stop(self, world, route: Route, s0: float) -> float | None:
+        """Route arc length (m) of the stop line the ego, at route arc length ``s0``, must stop at
+        for a signal, or None.
 
         Decided once per red or amber phase of a route lane, then kept (a decision revised
         every replan flips between braking and going and ends in the junction on red): stop
@@ -207,7 +208,8 @@ class ExpertPolicy:
         for amber where ``brake_comfort`` does, or where ``brake_max`` does and the ego, held
         to its speed cap, would not reach the line within ``GO_ON_AMBER_S``; otherwise go on and
         clear the junction."""
-        cfg = self.config
+        cfg, speed = self.config, world.ego.speed
+        front_s = s0 + world.ego.length / 2
         for lane, light in world.signals:
             line = self._lane_starts.get(lane)
             if line is None:
