@@ -123,10 +123,15 @@ def _sample_lane(lane: AbstractLane, s0: float, s1: float, lateral: float = 0.0)
     return np.array([lane.position(si, lateral) for si in s])
 
 
-def _lanes(network) -> list[tuple[str, str, str, AbstractLane]]:
-    """(id, start node, end node, lane) for every lane of the network."""
+def lane_id(index: tuple[str, str, int]) -> str:
+    """Our id of highway-env's lane index (start node, end node, lane number): "a->b:k"."""
+    return "{}->{}:{}".format(*index)
+
+
+def _lanes(network) -> list[tuple[str, tuple[str, str, int], AbstractLane]]:
+    """(id, highway-env lane index, lane) for every lane of the network."""
     return [
-        (f"{a}->{b}:{k}", a, b, lane)
+        (lane_id((a, b, k)), (a, b, k), lane)
         for a, tos in network.graph.items()
         for b, lanes in tos.items()
         for k, lane in enumerate(lanes)
@@ -171,7 +176,7 @@ def build_route(env, spec: ScenarioSpec, destination: str) -> Route:
             s1 = min(s1, s0 + spec.route.length_m)
         pts = _sample_lane(lane, s0, s1)
         pieces.append(pts if n == 0 else pts[1:])
-        ids.append(f"{a}->{b}:{k}")
+        ids.append(lane_id((a, b, k)))
     centreline = np.concatenate(pieces)
     s = polyline_arclength(centreline)
     if spec.route.length_m is not None:
@@ -196,8 +201,9 @@ def build_road_map(
     marked: list[shapely.LineString] = []
     ends: dict[str, list[np.ndarray]] = {}  # node -> end edges (2, 2) of lanes arriving there
     starts: dict[str, list[np.ndarray]] = {}  # node -> start edges of lanes leaving it
-    nodes: dict[str, tuple[str, str]] = {}  # lane id -> (start node, end node)
-    for lane_id, a, b, lane in _lanes(network):
+    nodes: dict[str, tuple[str, str, int]] = {}  # lane id -> highway-env index (start node, end node, k)
+    for id_, index, lane in _lanes(network):
+        a, b, _ = index
         centre = _sample_lane(lane, 0.0, lane.length)
         inside = shapely.contains_xy(roi, centre[:, 0], centre[:, 1])
         if inside.sum() < 2:
@@ -209,11 +215,11 @@ def build_road_map(
         left = _sample_lane(lane, s[0], s[-1], width / 2)
         right = _sample_lane(lane, s[0], s[-1], -width / 2)
         polygon = shapely.make_valid(shapely.Polygon(np.concatenate([left, right[::-1]])))
-        lanes.append(Lane(lane_id, centre[s_lo : s_hi + 1], width, float(lane.speed_limit), polygon))
+        lanes.append(Lane(id_, centre[s_lo : s_hi + 1], width, float(lane.speed_limit), polygon))
         for side, edge in ((0, right), (1, left)):
             if lane.line_types[side] in _MARKED:
                 marked.append(shapely.LineString(edge))
-        nodes[lane_id] = (a, b)
+        nodes[id_] = index
         ends.setdefault(b, []).append(np.stack([left[-1], right[-1]]))
         starts.setdefault(a, []).append(np.stack([left[0], right[0]]))
     # highway-env's lanes meet only roughly (a roundabout entry ends a few metres from where
@@ -248,8 +254,8 @@ def _fill_holes(area, below_m2: float):
     return shapely.union_all([fill(p) for p in getattr(area, "geoms", [area])])
 
 
-def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]], network) -> list[Lane]:
-    """Each lane's successors: lanes leaving its end node (``nodes``: id -> start, end node)
+def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str, int]], network) -> list[Lane]:
+    """Each lane's successors: lanes leaving its end node (``nodes``: id -> highway-env index)
     whose start lies within SUCCESSOR_GAP_M of its (clipped) end, and, given ``network``, the
     lane highway-env's own ``RoadNetwork.next_lane`` moves a car to on each road with another
     number of lanes leaving that node (the closest lane: a car on a roundabout's inner lane
@@ -259,11 +265,11 @@ def _with_successors(lanes: list[Lane], nodes: dict[str, tuple[str, str]], netwo
     def switched_to(lane: Lane) -> list[str]:
         if network is None:
             return []
-        a, b = nodes[lane.id]
-        index = (a, b, int(lane.id.rsplit(":", 1)[1]))
+        index = nodes[lane.id]
+        a, b, _ = index
         here = network.get_lane(index)
         ids = [  # same lane counts keep the lane id; those continuations are the first kind
-            "{}->{}:{}".format(*network.next_lane(index, route=[(b, c, None)], position=here.position(here.length, 0.0)))
+            lane_id(network.next_lane(index, route=[(b, c, None)], position=here.position(here.length, 0.0)))
             for c, road in network.graph.get(b, {}).items()
             if len(road) != len(network.graph[a][b])
         ]

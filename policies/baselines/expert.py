@@ -170,9 +170,9 @@ class ExpertPolicy:
         # Entering a zone not yet entered is done decisively, accelerating: a plan that drifts in
         # at constant speed or braking (a crawl) is clear for 5 s only because it is slow, and
         # once in, the ego can neither stop nor clear the junction in time.
+        # (``ahead`` holds only zones the front has not yet entered beyond zone_tolerance_m.)
         entering = np.zeros(len(s), dtype=bool)
-        front = s0 + half
-        if ahead and front < ahead[0][0] + cfg.zone_tolerance_m:
+        if ahead:
             entering = (s[:, -1] + half > ahead[0][0] + cfg.zone_tolerance_m) & (accels_arr < cfg.accels[1])
         acceptable = (first_conflict > cfg.check_horizon_s) & ~blocking & ~entering
         if acceptable.any():
