@@ -48,7 +48,8 @@ def main() -> None:
         history = [world]
         t0 = time.perf_counter()
         for step in range(args.steps):
-            world = backend.step(Control(-3.0, 0.0))
+            # brake at 3 m/s² to a standstill and hold it (highway-env's bicycle would reverse)
+            world = backend.step(Control(-min(3.0, max(world.ego.speed, 0.0) * 10), 0.0))
             history = history[-HISTORY + 1 :] + [world]
             if every and step % every == 0:
                 builder.build(history)

@@ -1,7 +1,9 @@
 """Trajectory tracker: pure pursuit for steering, a P controller with feed-forward for speed.
 
 The plan is fixed in the world frame when it is issued, then tracked at the simulator rate
-until the next plan. Gains suit highway-env's kinematic bicycle (wheelbase = box length).
+until the next plan. Gains suit highway-env's kinematic bicycle (wheelbase = box length),
+whose reference point is the box centre: it moves along heading + slip angle, not along the
+heading, and pure pursuit is solved in that direction of motion.
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ class TrackerConfig:
     lookahead_max_m: float = 15.0
     speed_gain: float = 1.5
     distance_gain: float = 0.5
-    speed_preview_s: float = 0.3
     accel_min: float = -6.0
     accel_max: float = 3.0
     steering_max: float = np.pi / 4
@@ -69,7 +70,9 @@ def track(plan: WorldPlan, ego: EgoState, time: float, config: TrackerConfig = T
     # Speed feedback plus a distance term, so the ego keeps to the plan's timing (and stops
     # where a stopping plan ends) rather than only matching its speeds.
     s_err = float(np.interp(tau, plan.times, plan.s)) - float(s_ego[0])
-    v_ref, a_ff = plan.profile_at(tau + config.speed_preview_s)
+    # Against the present planned speed: with the feed-forward, comparing against a later one
+    # (the 0.3 s preview used before it) tracked a planned 2 m/s² at ~2.8.
+    v_ref, a_ff = plan.profile_at(tau)
     accel = a_ff + config.speed_gain * (v_ref - ego.speed) + config.distance_gain * s_err
     if v_ref < 0.05 and s_err < 0.5:
         accel = min(accel, config.speed_gain * (0.0 - ego.speed))  # hold a stop, never creep
@@ -80,10 +83,27 @@ def track(plan: WorldPlan, ego: EgoState, time: float, config: TrackerConfig = T
     lookahead = float(config.lookahead_m(ego.speed))
     target = interpolate_polyline(plan.path, plan.s, s_ego + lookahead)[0]
     local = to_local(target, ego.xy, ego.heading)
-    dist2 = max(float(local @ local), 1e-6)
-    curvature = 2.0 * local[1] / dist2
-    # Kinematic bicycle as highway-env integrates it: yaw rate = v sin(beta) / (L/2),
-    # beta = atan(tan(delta) / 2), so curvature k needs sin(beta) = k L / 2.
-    sin_beta = np.clip(curvature * ego.length / 2.0, -0.99, 0.99)
-    steering = float(np.arctan(2.0 * np.tan(np.arcsin(sin_beta))))
+    steering = float(np.arctan(2.0 * np.tan(np.arcsin(slip_for_target(local, ego.length)))))
     return Control(accel, float(np.clip(steering, -config.steering_max, config.steering_max)))
+
+
+def slip_for_target(local: np.ndarray, length: float, iterations: int = 4) -> float:
+    """sin of the slip angle beta that takes the box centre on an arc to ``local`` (2,) m, the
+    target in the ego's heading frame, for highway-env's kinematic bicycle of wheelbase
+    ``length`` m (clipped to ±0.99).
+
+    The centre moves along heading + beta on an arc of curvature k = 2 sin(beta) / L (yaw rate
+    v sin(beta) / (L/2)). Pure pursuit's arc through the target, in the direction of motion, has
+    k = 2 y_beta / d², y_beta = y cos(beta) − x sin(beta) the target's lateral offset in that
+    direction: so k = 2 y cos(beta) / (d² + x L), solved by fixed-point iteration (each step
+    shrinks the error by ~k L / 2). Taking y in the heading frame instead overstates k by
+    (1 + L/d) on a turn and cut a 9 m radius corner by ~0.75 m.
+    """
+    x, y = float(local[0]), float(local[1])
+    dist2 = max(x * x + y * y, 1e-6)
+    sin_beta, cos_beta = 0.0, 1.0
+    for _ in range(iterations):
+        curvature = 2.0 * y * cos_beta / max(dist2 + x * length, 1e-6)
+        sin_beta = float(np.clip(curvature * length / 2.0, -0.99, 0.99))
+        cos_beta = float(np.sqrt(1.0 - sin_beta**2))
+    return sin_beta

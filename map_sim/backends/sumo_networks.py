@@ -100,7 +100,9 @@ def plain_xml(layout: SignalisedJunctionLayout | SignalisedNetworkLayout) -> dic
         "input": {"node-files": "junction.nod.xml", "edge-files": "junction.edg.xml", "connection-files": "junction.con.xml"},
         "output": {"output-file": NET_FILE},
         "processing": {"no-turnarounds": "true", "offset.disable-normalization": "true"},
-        "junctions": {"junctions.corner-detail": "5"},
+        # 20 points per junction lane (netconvert's default 5 made a right turn four chords
+        # meeting at up to 39°, a corner no car follows)
+        "junctions": {"junctions.corner-detail": "5", "junctions.internal-link-detail": "20"},
         "tls_building": {
             "tls.default-type": "static",
             "tls.cycle.time": str(first.cycle_s),

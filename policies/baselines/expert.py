@@ -22,7 +22,6 @@ from map_sim.geometry import (
     project_to_polyline,
     to_local,
 )
-from map_sim.control import TrackerConfig
 from map_sim.observe.signals import STOP_LIGHTS  # the expert stops for these (amber only where it comfortably can)
 from policies.baselines.prediction import LaneGraph, conflict_zones, predict_boxes
 from map_sim.types import AGENT_VEHICLE, PLAN_DT, PLAN_STEPS, Observation, Plan, Route, ScenarioContext
@@ -33,7 +32,6 @@ STANDING_M_S = 0.2  # a pedestrian slower than this stands
 # the SUMO maps (3 s) less 0.5 s of the tracker's lag behind the plan.
 GO_ON_AMBER_S = 2.5
 HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
-TRACKER = TrackerConfig()  # the closed loop's default tracker, whose corner cutting the expert allows for
 
 
 @dataclass(frozen=True)
@@ -281,13 +279,13 @@ class ExpertPolicy:
         if bare.any():
             # With no margin, a few tenths of a metre decide: the ego's box is placed where the
             # ego is, off the centreline by its present lateral error, and widened on the inside
-            # of a turn by the corner the tracker's pure pursuit cuts there: the sagitta L²κ/8
-            # of its lookahead chord L (~0.3 m at 8 m/s on a 10 m radius), at each pose's speed.
+            # of a turn by its off-tracking: the bicycle's reference is the box centre, its rear
+            # axle the box's rear, which runs L²κ/8 inside the centre's path (0.35 m for a 5 m
+            # box on a 9 m radius).
             lateral = project_to_polyline(e.xy[None], route.centreline, route.s)[1][0]
             left = np.stack([-np.sin(ego_heading), np.cos(ego_heading)], -1)
             kappa = np.interp(flat, route.s, self._curvature).reshape(ss.shape)
-            chord = TRACKER.lookahead_m(speed)
-            cut = chord**2 * np.abs(kappa) / 8
+            cut = e.length**2 * np.abs(kappa) / 8
             offset = lateral + np.sign(kappa) * cut / 2
             ego_bare = box_corners(centre + offset[..., None] * left, ego_heading, e.length, e.width + cut)
             hit[..., bare] = boxes_overlap(ego_bare[:, :, None], agent_boxes[None][:, :, bare])

@@ -52,6 +52,20 @@ def test_every_passage_is_a_chain_of_lanes_each_starting_where_the_last_ends():
             assert np.hypot(*(lanes[a].centreline[-1] - lanes[b].centreline[0])) < 0.1
 
 
+def test_every_passage_turns_smoothly_through_its_junction():
+    # netconvert's default 5 points per junction lane made a right turn four chords meeting at
+    # 27-39°: the ego cannot follow such a corner and cut inside it, off the road (dev 100040).
+    # With 20 points no vertex of any passage turns by more than 12°.
+    network = load_network(draw_signalised_junction(SPEC.map_id(100040)))
+    lanes = {lane.id: lane for lane in network.road_map.lanes}
+    for passage in network.passages:
+        line = np.concatenate([lanes[lane].centreline for lane in passage.lanes])
+        step = np.diff(line, axis=0)
+        step = step[np.hypot(*step.T) > 1e-6]  # the joints repeat a point
+        heading = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+        assert np.degrees(np.abs(np.diff(heading))).max() < 12.0, passage.direction
+
+
 def test_the_sidewalk_corners_of_a_junction_are_not_drivable():
     import sumolib
 

@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from map_sim.control import WorldPlan, track
+from map_sim.control import WorldPlan, slip_for_target, track
+from map_sim.geometry import interpolate_polyline, polyline_arclength, project_to_polyline, to_local
+from map_sim.kinematics import bicycle_step
 from map_sim.types import EgoState, Plan
 
 T = np.arange(1, 11) * 0.5
@@ -61,3 +63,51 @@ def test_a_braking_plan_stops_where_it_ends():
         speed = max(ego.speed + a * 0.1, 0.0)
         ego = EgoState(ego.x + (ego.speed + speed) / 2 * 0.1, 0.0, 0.0, speed)
     assert ego.speed < 0.05 and ego.x == pytest.approx(8.0, abs=0.5)
+
+
+def test_a_planned_acceleration_is_tracked_as_planned():
+    # Plans of 2 m/s² from the ego's own speed every 0.5 s, as the expert issues them, on a
+    # point mass: the tracker commands the plan's 2 m/s². Comparing against the planned speed
+    # 0.3 s ahead, as before, commanded ~2.9 after every replan.
+    ego, accels = EgoState(0.0, 0.0, 0.0, 5.0), []
+    for k in range(30):
+        if k % 5 == 0:
+            wp = WorldPlan.from_plan(plan_from(np.stack([ego.speed * T + T**2, 0 * T], -1)), ego, k * 0.1)
+        accels.append(track(wp, ego, k * 0.1).acceleration)
+        speed = ego.speed + accels[-1] * 0.1
+        ego = EgoState(ego.x + (ego.speed + speed) / 2 * 0.1, 0.0, 0.0, speed)
+    assert np.mean(accels) == pytest.approx(2.0, abs=0.15)
+
+
+def test_pursuit_is_exact_on_a_circle_for_a_centre_referenced_bicycle():
+    # The box centre on a circle of radius 9 m, moving along its tangent: the bicycle turns
+    # with curvature 1/9 when sin(beta) = L / (2 R), its heading beta behind the tangent. A
+    # target on the circle ahead must give exactly that slip.
+    radius, length = 9.0, 5.0
+    beta = np.arcsin(length / (2 * radius))
+    ego = EgoState(radius, 0.0, np.pi / 2 - beta, 5.0, length)
+    for chord_angle in (0.2, 0.4, 0.8):
+        target = radius * np.array([np.cos(chord_angle), np.sin(chord_angle)])
+        local = to_local(target, ego.xy, ego.heading)
+        assert slip_for_target(local, length) == pytest.approx(length / (2 * radius), rel=1e-3)
+
+
+def test_a_right_angle_turn_is_tracked_within_a_quarter_metre():
+    # A 90° left turn of radius 9 m between straights, driven at 5 m/s on highway-env's
+    # bicycle and replanned along it every 0.5 s. Pursuit in the heading frame cut it by 0.75 m.
+    arc = np.linspace(0, np.pi / 2, 200)
+    path = np.concatenate([
+        np.stack([np.linspace(-10, 20, 60), np.zeros(60)], 1)[:-1],
+        np.stack([20 + 9 * np.sin(arc), 9 - 9 * np.cos(arc)], 1),
+        np.stack([np.full(40, 29.0), 9 + np.linspace(0, 30, 41)[1:]], 1),
+    ])
+    s = polyline_arclength(path)
+    ego, worst = EgoState(0.0, 0.0, 0.0, 5.0), 0.0
+    for k in range(100):
+        if k % 5 == 0:
+            ahead = interpolate_polyline(path, s, project_to_polyline(ego.xy[None], path, s)[0] + 5.0 * T)
+            wp = WorldPlan.from_plan(Plan(to_local(ahead, ego.xy, ego.heading)), ego, k * 0.1)
+        ego = bicycle_step(ego, track(wp, ego, k * 0.1), 0.1)
+        worst = max(worst, abs(float(project_to_polyline(ego.xy[None], path, s)[1][0])))
+    assert ego.y > 20  # through the turn
+    assert worst < 0.3

@@ -101,14 +101,17 @@ def _pedestrian_at_the_apex_of_a_right_turn(side: float, clear_m: float):
     return replace(observation, privileged=replace(priv, world=world))
 
 
-def test_a_standing_pedestrian_inside_a_turn_is_checked_against_the_corner_the_tracker_cuts():
-    # SUMO dev: five right turns hit a pedestrian standing at the crossing after the turn, the
-    # ego 0.2-0.3 m inside its route where pure pursuit cuts the corner. Here that cut is
-    # 0.09-0.13 m (lookahead 3-3.6 m): 0.15 m inside is passed without it, not with it. On the
-    # outside the boxes' corners already sweep further, and 0.3 m there stays clear only if the
-    # widening is on the inside alone.
-    inside = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(-1.0, 0.15))
-    assert np.linalg.norm(inside.waypoints[-1]) < 6.0 - 2.5  # in the cut: it stops short
+def test_a_standing_pedestrian_inside_a_turn_is_checked_against_the_box_s_off_tracking():
+    # SUMO dev: right turns hit a pedestrian standing at the crossing after the turn. The
+    # bicycle's reference is the box centre and its rear axle the box's rear, which runs
+    # L²κ/8 inside the centre's path: 0.24 m for the 5 m box on this ~13 m radius. So 0.25 m
+    # inside is too close (the widening by the tracker's lookahead chord used before, 0.13 m,
+    # drove on), 0.4 m inside is clear, and on the outside, where the box's ends already sweep
+    # further, 0.3 m stays clear only if the widening is on the inside alone.
+    inside = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(-1.0, 0.25))
+    assert np.linalg.norm(inside.waypoints[-1]) < 6.0 - 2.5  # in the swept path: it stops short
+    clear = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(-1.0, 0.4))
+    assert np.linalg.norm(clear.waypoints[-1]) > 8.0
     outside = ExpertPolicy().act(_pedestrian_at_the_apex_of_a_right_turn(+1.0, 0.3))
     assert np.linalg.norm(outside.waypoints[-1]) > 8.0  # clear: it drives on
 
