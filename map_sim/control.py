@@ -16,10 +16,19 @@ from map_sim.geometry import interpolate_polyline, polyline_arclength, project_t
 from map_sim.types import Control, EgoState, Plan
 
 
+# The control law ``track`` implements, recorded in every run's config (and so in its hash) so
+# that a resumed run or a dataset never mixes episodes tracked by different laws. v1: pure
+# pursuit in the heading frame, P control on the planned speed 0.3 s ahead; v2 (sixteenth
+# session): + the plan's acceleration fed forward; v3: pursuit in the direction of motion
+# (slip-compensated), feedback on the present planned speed. Change it with the law.
+TRACKER_LAW = "v3"
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """lookahead = clip(lookahead_s × speed, min, max) m; speed_gain 1/s, distance_gain 1/s²
-    (on the arc-length error against the plan's timing); limits m/s², rad."""
+    (on the arc-length error against the plan's timing); limits m/s², rad; ``law``: the control
+    law's version (only ``TRACKER_LAW``, the one implemented, is accepted)."""
 
     lookahead_s: float = 0.6
     lookahead_min_m: float = 3.0
@@ -29,6 +38,11 @@ class TrackerConfig:
     accel_min: float = -6.0
     accel_max: float = 3.0
     steering_max: float = np.pi / 4
+    law: str = TRACKER_LAW
+
+    def __post_init__(self) -> None:
+        if self.law != TRACKER_LAW:
+            raise ValueError(f"tracker law {self.law!r} is not the one implemented here ({TRACKER_LAW!r})")
 
     def lookahead_m(self, speed):
         """The pure pursuit's lookahead (m) at ``speed`` (m/s, a float or an array)."""

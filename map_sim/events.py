@@ -54,7 +54,8 @@ def ego_collides(world: WorldState) -> bool:
     if not near.any():
         return False
     ego = box_corners(e.xy, e.heading, e.length, e.width)
-    return bool(overlaps(ego[None], a.corners()[near], True).any())
+    others = box_corners(a.xy[near], a.heading[near], a.length[near], a.width[near])
+    return bool(boxes_overlap(ego[None], others).any())
 
 
 def corner_offroad_m(road_map: RoadMap, corners: np.ndarray) -> np.ndarray:

@@ -2,8 +2,7 @@ import numpy as np
 import pytest
 
 from map_sim.control import WorldPlan, slip_for_target, track
-from map_sim.geometry import interpolate_polyline, polyline_arclength, project_to_polyline, to_local
-from map_sim.kinematics import bicycle_step
+from map_sim.geometry import to_local
 from map_sim.types import EgoState, Plan
 
 T = np.arange(1, 11) * 0.5
@@ -92,22 +91,31 @@ def test_pursuit_is_exact_on_a_circle_for_a_centre_referenced_bicycle():
         assert slip_for_target(local, length) == pytest.approx(length / (2 * radius), rel=1e-3)
 
 
+def _tracker_turns():
+    """benchmarks/tracker_turns.py, which drives the turn the tests below check."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "benchmarks" / "tracker_turns.py"
+    spec = importlib.util.spec_from_file_location("tracker_turns", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_a_right_angle_turn_is_tracked_within_a_quarter_metre():
-    # A 90° left turn of radius 9 m between straights, driven at 5 m/s on highway-env's
-    # bicycle and replanned along it every 0.5 s. Pursuit in the heading frame cut it by 0.75 m.
-    arc = np.linspace(0, np.pi / 2, 200)
-    path = np.concatenate([
-        np.stack([np.linspace(-10, 20, 60), np.zeros(60)], 1)[:-1],
-        np.stack([20 + 9 * np.sin(arc), 9 - 9 * np.cos(arc)], 1),
-        np.stack([np.full(40, 29.0), 9 + np.linspace(0, 30, 41)[1:]], 1),
-    ])
-    s = polyline_arclength(path)
-    ego, worst = EgoState(0.0, 0.0, 0.0, 5.0), 0.0
-    for k in range(100):
-        if k % 5 == 0:
-            ahead = interpolate_polyline(path, s, project_to_polyline(ego.xy[None], path, s)[0] + 5.0 * T)
-            wp = WorldPlan.from_plan(Plan(to_local(ahead, ego.xy, ego.heading)), ego, k * 0.1)
-        ego = bicycle_step(ego, track(wp, ego, k * 0.1), 0.1)
-        worst = max(worst, abs(float(project_to_polyline(ego.xy[None], path, s)[1][0])))
-    assert ego.y > 20  # through the turn
-    assert worst < 0.3
+    # A 90° turn of radius 9 m between straights, driven at 5 m/s on highway-env's bicycle and
+    # replanned along it every 0.5 s. Pursuit in the heading frame cut it by 0.75 m.
+    assert _tracker_turns().worst_lateral_error(9.0, 5.0) < 0.3
+
+
+def test_the_control_law_is_part_of_the_run_config_and_only_the_implemented_one_is_accepted():
+    from map_sim.control import TRACKER_LAW, TrackerConfig
+    from map_sim.rollout import RunConfig
+    from map_sim.runs.jobs import config_hash
+    from map_sim.results import config_dict
+
+    assert config_dict(RunConfig())["tracker"]["law"] == TRACKER_LAW
+    with pytest.raises(ValueError, match="tracker law 'v1' is not the one implemented"):
+        TrackerConfig(law="v1")
+    assert config_hash(RunConfig()) != config_hash(RunConfig(tracker=TrackerConfig(lookahead_s=0.5)))
