@@ -4,7 +4,9 @@
 # the expert labels every state it visits with its own plan, and the model is retrained (rounds
 # 1-2) or fine-tuned (rounds 3-8) on everything collected so far. The last round's weights,
 # WORKDIR/round8.safetensors, are the shipped file.
-# Usage: [FUSION=adaptive|no_pom|no_ep|univ2x] [SCENARIO=intersection-v2] [WORKERS=2] scripts/train_map_intersection.sh [WORKDIR]
+# Usage: [FUSION=adaptive|no_pom|no_ep|univ2x] [SCENARIO=intersection-v2] [WORKERS=2] [BEV_SIGNALS=1] scripts/train_map_intersection.sh [WORKDIR]
+# BEV_SIGNALS=1 collects (and so trains and drives) with the BEV's signals channel, for SUMO's
+# signalised junctions (SCENARIO=sumo-intersection); such a head is benched with --bev-signals.
 # Every seed below is in SCENARIO's train split (collect refuses test episodes); on the generated
 # intersection-v2 the train seeds drive train maps only, so no test map is ever seen in training.
 # Collection runs on WORKERS processes; the data is identical on any executor and worker count.
@@ -23,7 +25,9 @@ D=$W/data
 mkdir -p "$W"
 SCENARIO=${SCENARIO:-intersection-v2}
 WORKERS=${WORKERS:-2}
-collect() { map-sim collect --scenario "$SCENARIO" --workers "$WORKERS" "$@"; }
+SIGNALS=()
+if [ -n "${BEV_SIGNALS:-}" ]; then SIGNALS=(--bev-signals); fi
+collect() { map-sim collect --scenario "$SCENARIO" --workers "$WORKERS" "${SIGNALS[@]}" "$@"; }
 collect_to() {  # collect_to OUT ARGS...: collect ARGS into OUT unless OUT is already complete
   local out=$1; shift
   if [ -e "$out/COMPLETE" ]; then echo "kept $out (complete)"; return; fi

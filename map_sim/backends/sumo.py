@@ -22,6 +22,7 @@ one backend at a time may hold it; the executors run SUMO episodes in worker pro
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import sys
 from dataclasses import dataclass
@@ -69,9 +70,8 @@ PED_START_M = (5.0, 30.0)  # pedestrians appear this far from the junction along
 PEDESTRIAN_BOX_M = 0.5  # a pedestrian's box (m, square): SUMO's 0.215 × 0.478 m is a torso
 TURNS = {"r": COMMAND_RIGHT, "s": COMMAND_FORWARD, "l": COMMAND_LEFT}
 # libsumo's variable ids (the values of libsumo.VAR_*, fixed by the TraCI protocol), read by subscription
-POSITION, ANGLE, SPEED, LENGTH, WIDTH = 0x42, 0x43, 0x40, 0x44, 0x4D
-VEHICLE_VARS = (POSITION, ANGLE, SPEED, LENGTH, WIDTH)
-PERSON_VARS = (POSITION, ANGLE, SPEED)
+POSITION, ANGLE, SPEED = 0x42, 0x43, 0x40
+AGENT_VARS = (POSITION, ANGLE, SPEED)  # a vehicle's length and width are read once, when it departs
 
 _holder: SumoBackend | None = None  # the backend whose simulation libsumo runs now
 
@@ -266,6 +266,7 @@ class SumoBackend:
         self._driving: set[str] = set()
         self._entered_red = False
         self._in_contact: set[str] = set()  # SUMO ids SUMO reported touching the ego last step
+        self._sizes: dict[str, tuple[float, float]] = {}  # vehicle id -> (length, width) m
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
         global _holder
@@ -284,6 +285,7 @@ class SumoBackend:
         self._dt = 1.0 / sim_hz
         ts.start(sumo_command(network.path, self._dt, seed))
         _holder, self._running = self, True
+        self._sizes = {}
         self._spawn_traffic(ts, network, spec, seed)
         self._spawn_pedestrians(ts, network, layout, spec, seed)
         for _ in range(int(round(WARM_UP_S / self._dt))):
@@ -422,27 +424,32 @@ class SumoBackend:
 
     def _subscribe(self, ts, vehicles, persons) -> None:
         """Subscribe to the variables the snapshot reads: one call per step then returns them
-        for every agent (per-agent getters cost ~5x more with 100 vehicles)."""
+        for every agent (per-agent getters cost ~5x more with 100 vehicles). A vehicle's size
+        never changes, so it is read here, once."""
         for v in vehicles:
             if v != EGO_ID:
-                ts.vehicle.subscribe(v, VEHICLE_VARS)
+                ts.vehicle.subscribe(v, AGENT_VARS)
+                self._sizes[v] = (ts.vehicle.getLength(v), ts.vehicle.getWidth(v))
         for p in persons:
-            ts.person.subscribe(p, PERSON_VARS)
+            ts.person.subscribe(p, AGENT_VARS)
 
     def _snapshot(self, ts, onsets: tuple[tuple[str, str], ...]) -> WorldState:
         vehicles = ts.vehicle.getAllSubscriptionResults()  # {id: {var: value}}, departed ones gone
         persons = ts.person.getAllSubscriptionResults()
-        keys = list(vehicles) + list(persons)
-        rows = [vehicles[v] for v in vehicles] + [persons[p] for p in persons]
+        keys = [*vehicles, *persons]
         n_vehicles = len(vehicles)
-        front = np.array([r[POSITION] for r in rows], float).reshape(-1, 2)
-        heading = np.radians(90.0 - np.array([r[ANGLE] for r in rows], float))
-        speed = np.array([r[SPEED] for r in rows], float)
-        length = np.array([r[LENGTH] for r in rows[:n_vehicles]] + [PEDESTRIAN_BOX_M] * len(persons), float)
-        width = np.array([r[WIDTH] for r in rows[:n_vehicles]] + [PEDESTRIAN_BOX_M] * len(persons), float)
+        # one row per agent: x, y (a vehicle's front bumper, a person's centre), SUMO's angle, speed
+        rows = np.array(
+            [(*r[POSITION], r[ANGLE], r[SPEED]) for r in itertools.chain(vehicles.values(), persons.values())], float
+        ).reshape(-1, 4)
+        size = np.array([self._sizes[v] for v in vehicles] + [(PEDESTRIAN_BOX_M, PEDESTRIAN_BOX_M)] * len(persons), float).reshape(-1, 2)
+        length, width = size[:, 0], size[:, 1]
+        heading = np.radians(90.0 - rows[:, 2])
+        speed = rows[:, 3]
         kind = np.array([AGENT_VEHICLE] * n_vehicles + [AGENT_PEDESTRIAN] * len(persons))
-        # SUMO gives a vehicle's front bumper and a person's centre
-        centre = front - (kind == AGENT_VEHICLE)[:, None] * length[:, None] / 2 * np.stack([np.cos(heading), np.sin(heading)], -1)
+        centre = rows[:, :2].copy()
+        ahead = length[:n_vehicles] / 2
+        centre[:n_vehicles] -= ahead[:, None] * np.stack([np.cos(heading[:n_vehicles]), np.sin(heading[:n_vehicles])], -1)
         keep = np.arange(len(keys))
         if len(keys) > AGENT_CAPACITY:  # the nearest, in SUMO's order among equals
             keep = np.sort(np.argsort(np.hypot(*(centre - self._ego.xy).T), kind="stable")[:AGENT_CAPACITY])
