@@ -8,7 +8,7 @@ closed loop builds it, or at every step. The ego brakes to a stop on its approac
 episode never ends and traffic keeps queueing. ``--demand`` sets each approach's vehicle rate.
 Target: ours >= 50 % of bare.
 
-    python benchmarks/bench_sumo.py [--steps 600] [--seed 100000] [--demand 0.9]
+    python benchmarks/bench_sumo.py [--steps 600] [--seed 100000] [--demand 0.9] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -29,57 +29,79 @@ from map_sim.types import Control
 HISTORY = 11  # world states the observation builder needs (1 s of agent history at 10 Hz)
 
 
+VARIANTS = (("backend only", 0), ("backend + observe at 2 Hz", 5), ("backend + observe every step", 1))
+
+
+def ours_rate(backend: SumoBackend, spec, seed: int, steps: int, every: int) -> tuple[float, int]:
+    """Steps/s of ``backend`` with the termination checks, observing every ``every`` steps (0:
+    never), and the vehicles in the network at the end."""
+    ctx, world = backend.reset(spec, seed, 10)
+    builder = ObservationBuilder()
+    builder.reset(ctx)
+    history = [world]
+    t0 = time.perf_counter()
+    for step in range(steps):
+        # brake at 3 m/s² to a standstill and hold it (highway-env's bicycle would reverse)
+        world = backend.step(Control(-min(3.0, max(world.ego.speed, 0.0) * 10), 0.0))
+        history = history[-HISTORY + 1 :] + [world]
+        if every and step % every == 0:
+            builder.build(history)
+        events.termination(world, ctx.road_map, ctx.route, ctx.time_limit_s, True)
+    rate = steps / (time.perf_counter() - t0)
+    count = _libsumo().vehicle.getIDCount()
+    backend.close()
+    return rate, count
+
+
+def bare_rate(backend: SumoBackend, spec, seed: int, steps: int) -> tuple[float, list[int]]:
+    """Steps/s of libsumo alone on the same network, options and demand, and its vehicle counts."""
+    ts = _libsumo()
+    layout = as_network(GENERATORS[spec.maps](spec.map_id(seed)))
+    network = load_network(layout)
+    ts.start(sumo_command(network.path, 0.1, seed))  # the same options, collision checks included
+    backend._spawn_traffic(ts, network, spec, seed)  # the benchmark alone reaches in
+    backend._spawn_pedestrians(ts, network, layout, spec, seed)
+    for _ in range(int(20.0 / 0.1)):  # the backend's warm-up
+        ts.simulationStep()
+    counts = []
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        ts.simulationStep()
+        counts.append(ts.vehicle.getIDCount())
+    rate = steps / (time.perf_counter() - t0)
+    ts.close()
+    return rate, counts
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sumo-intersection-v1")
     parser.add_argument("--seed", type=int, default=100000, help="a dev episode")
     parser.add_argument("--steps", type=int, default=600, help="timed steps of each")
     parser.add_argument("--demand", type=float, default=0.9, help="vehicles/s per approach")
+    parser.add_argument("--rounds", type=int, default=3, help="each variant's best of this many, interleaved")
     args = parser.parse_args()
     spec = get_scenario(args.scenario)
     backend = SumoBackend(demand_veh_s=(args.demand, args.demand))
+    # Interleaved rounds, each variant's fastest kept: load from other processes on a shared
+    # machine then slows every variant alike instead of whichever ran while it peaked.
+    best, counts, bare_counts = {name: 0.0 for name, _ in VARIANTS}, [], []
+    best["bare"] = 0.0
+    for _ in range(args.rounds):
+        rate, bare_counts = bare_rate(backend, spec, args.seed, args.steps)
+        best["bare"] = max(best["bare"], rate)
+        for name, every in VARIANTS:
+            rate, count = ours_rate(backend, spec, args.seed, args.steps, every)
+            best[name] = max(best[name], rate)
+            counts.append(count)
 
-    ts = _libsumo()
-    ours, counts = {}, []
-    for name, every in (("backend only", 0), ("backend + observe at 2 Hz", 5), ("backend + observe every step", 1)):
-        ctx, world = backend.reset(spec, args.seed, 10)
-        builder = ObservationBuilder()
-        builder.reset(ctx)
-        history = [world]
-        t0 = time.perf_counter()
-        for step in range(args.steps):
-            # brake at 3 m/s² to a standstill and hold it (highway-env's bicycle would reverse)
-            world = backend.step(Control(-min(3.0, max(world.ego.speed, 0.0) * 10), 0.0))
-            history = history[-HISTORY + 1 :] + [world]
-            if every and step % every == 0:
-                builder.build(history)
-            events.termination(world, ctx.road_map, ctx.route, ctx.time_limit_s, True)
-        ours[name] = args.steps / (time.perf_counter() - t0)
-        counts.append(ts.vehicle.getIDCount())
-        backend.close()
-
-    # Bare: the same network and demand, libsumo stepping alone.
-    layout = as_network(GENERATORS[spec.maps](spec.map_id(args.seed)))
-    network = load_network(layout)
-    ts.start(sumo_command(network.path, 0.1, args.seed))  # the same options, collision checks included
-    backend._spawn_traffic(ts, network, spec, args.seed)  # the benchmark alone reaches in
-    backend._spawn_pedestrians(ts, network, layout, spec, args.seed)
-    for _ in range(int(20.0 / 0.1)):  # the backend's warm-up
-        ts.simulationStep()
-    bare_counts = []
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        ts.simulationStep()
-        bare_counts.append(ts.vehicle.getIDCount())
-    bare_s = time.perf_counter() - t0
-    ts.close()
-
-    bare_rate = args.steps / bare_s
-    print(f"{spec.id} seed {args.seed}, map {spec.map_id(args.seed)}, {args.steps} steps each, demand {args.demand}/s per approach")
+    bare = best.pop("bare")
+    print(f"{spec.id} seed {args.seed}, map {spec.map_id(args.seed)}, {args.steps} steps each, demand "
+          f"{args.demand}/s per approach, best of {args.rounds} interleaved rounds")
     print(f"vehicles while timed: bare {np.mean(bare_counts):.0f} mean, {max(bare_counts)} max; ours {min(counts)}-{max(counts)} at the end")
-    print(f"{'bare libsumo':30s} {bare_rate:7.0f} steps/s")
-    for name, rate in ours.items():
-        print(f"{name:30s} {rate:7.0f} steps/s  = {rate / bare_rate:.2f} of bare (target >= 0.50)")
+    print(f"{'bare libsumo':30s} {bare:7.0f} steps/s")
+    for name, rate in best.items():
+        print(f"{name:30s} {rate:7.0f} steps/s  = {rate / bare:.2f} of bare (target >= 0.50)")
 
 
 if __name__ == "__main__":
