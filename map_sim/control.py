@@ -8,6 +8,7 @@ heading, and pure pursuit is solved in that direction of motion.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,8 +117,8 @@ def slip_for_target(local: np.ndarray, length: float, iterations: int = 4) -> fl
     x, y = float(local[0]), float(local[1])
     dist2 = max(x * x + y * y, 1e-6)
     sin_beta, cos_beta = 0.0, 1.0
-    for _ in range(iterations):
+    for _ in range(iterations):  # plain floats: this runs at every simulator step
         curvature = 2.0 * y * cos_beta / max(dist2 + x * length, 1e-6)
-        sin_beta = float(np.clip(curvature * length / 2.0, -0.99, 0.99))
-        cos_beta = float(np.sqrt(1.0 - sin_beta**2))
+        sin_beta = min(max(curvature * length / 2.0, -0.99), 0.99)
+        cos_beta = math.sqrt(1.0 - sin_beta**2)
     return sin_beta
