@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -68,11 +69,18 @@ class WorldPlan:
         times = np.arange(len(local)) * plan.dt
         return cls(path, times, polyline_arclength(path), t0, float(ego.speed))
 
+    @cached_property
+    def _profile(self) -> tuple[np.ndarray, np.ndarray]:
+        """(knot times, speeds) of the speed profile, each (11,): built once per plan, read at
+        every simulator step."""
+        mids = np.concatenate([[0.0], (self.times[1:] + self.times[:-1]) / 2])
+        speeds = np.concatenate([[self.v0], np.diff(self.s) / np.diff(self.times)])
+        return mids, speeds
+
     def profile_at(self, t: float) -> tuple[float, float]:
         """Planned speed (m/s) and acceleration at ``t``: piecewise linear from the issue speed
         through each segment's mean speed at its midpoint."""
-        mids = np.concatenate([[0.0], (self.times[1:] + self.times[:-1]) / 2])
-        speeds = np.concatenate([[self.v0], np.diff(self.s) / np.diff(self.times)])
+        mids, speeds = self._profile
         k = int(np.clip(np.searchsorted(mids, t, side="right") - 1, 0, len(mids) - 2))
         slope = (speeds[k + 1] - speeds[k]) / (mids[k + 1] - mids[k])
         return float(np.interp(t, mids, speeds)), float(slope if t < mids[-1] else 0.0)
