@@ -22,7 +22,6 @@ one backend at a time may hold it; the executors run SUMO episodes in worker pro
 from __future__ import annotations
 
 import contextlib
-import itertools
 import os
 import sys
 from dataclasses import dataclass
@@ -72,6 +71,11 @@ TURNS = {"r": COMMAND_RIGHT, "s": COMMAND_FORWARD, "l": COMMAND_LEFT}
 # libsumo's variable ids (the values of libsumo.VAR_*, fixed by the TraCI protocol), read by subscription
 POSITION, ANGLE, SPEED = 0x42, 0x43, 0x40
 AGENT_VARS = (POSITION, ANGLE, SPEED)  # a vehicle's length and width are read once, when it departs
+VEHICLES, PERSONS = 0xA4, 0xAE  # libsumo.CMD_GET_VEHICLE_VARIABLE, CMD_GET_PERSON_VARIABLE: context domains
+# The world state holds the agents within this range of the ego's front bumper (SUMO's
+# context subscription, so neither SUMO nor we pay for the rest of the network): the BEV sees
+# 50 m, and the expert's 5 s check horizon reaches agents up to ~5 s × (14 + 10) m/s away.
+SENSING_RANGE_M = 120.0
 
 _holder: SumoBackend | None = None  # the backend whose simulation libsumo runs now
 
@@ -293,7 +297,9 @@ class SumoBackend:
         route = _route(network, passage)
         self._driving = {lane.id for lane in network.road_map.lanes}
         self._insert_ego(ts, route, passage)
-        self._subscribe(ts, ts.vehicle.getIDList(), ts.person.getIDList())
+        self._read_sizes(ts, ts.vehicle.getIDList())
+        for domain in (VEHICLES, PERSONS):  # one result dict holds both, keyed by id
+            ts.vehicle.subscribeContext(EGO_ID, domain, SENSING_RANGE_M, AGENT_VARS)
         self._route = route
         starts = {lane.id: lane.centreline[0] for lane in network.road_map.lanes}
         at = project_to_polyline(np.array([starts[lane] for _, _, lane in passage.stops]), route.centreline, route.s)[0]
@@ -395,7 +401,7 @@ class SumoBackend:
         self._ego = bicycle_step(self._ego, control, dt)
         self._place_ego(ts)
         ts.simulationStep()
-        self._subscribe(ts, ts.simulation.getDepartedIDList(), ts.simulation.getDepartedPersonIDList())
+        self._read_sizes(ts, ts.simulation.getDepartedIDList())
         self._step += 1
         self._time = self._step * dt
         before, self._front = self._front, self._front_s()
@@ -422,26 +428,22 @@ class SumoBackend:
         s = project_to_polyline(e.xy[None], route.centreline, route.s)[0][0]
         return float(s) + e.length / 2
 
-    def _subscribe(self, ts, vehicles, persons) -> None:
-        """Subscribe to the variables the snapshot reads: one call per step then returns them
-        for every agent (per-agent getters cost ~5x more with 100 vehicles). A vehicle's size
-        never changes, so it is read here, once."""
+    def _read_sizes(self, ts, vehicles) -> None:
+        """Note the length and width of each vehicle in ``vehicles`` (just departed): a
+        vehicle's size never changes, so it is read once, and the id's presence here is what
+        tells a vehicle from a person in the context results."""
         for v in vehicles:
             if v != EGO_ID:
-                ts.vehicle.subscribe(v, AGENT_VARS)
                 self._sizes[v] = (ts.vehicle.getLength(v), ts.vehicle.getWidth(v))
-        for p in persons:
-            ts.person.subscribe(p, AGENT_VARS)
 
     def _snapshot(self, ts, onsets: tuple[tuple[str, str], ...]) -> WorldState:
-        vehicles = ts.vehicle.getAllSubscriptionResults()  # {id: {var: value}}, departed ones gone
-        persons = ts.person.getAllSubscriptionResults()
-        keys = [*vehicles, *persons]
+        found = ts.vehicle.getContextSubscriptionResults(EGO_ID)  # {id: {var: value}} in range, in id order
+        vehicles = [k for k in found if k in self._sizes]
+        persons = [k for k in found if k not in self._sizes and k != EGO_ID]
+        keys = vehicles + persons
         n_vehicles = len(vehicles)
         # one row per agent: x, y (a vehicle's front bumper, a person's centre), SUMO's angle, speed
-        rows = np.array(
-            [(*r[POSITION], r[ANGLE], r[SPEED]) for r in itertools.chain(vehicles.values(), persons.values())], float
-        ).reshape(-1, 4)
+        rows = np.array([(*found[k][POSITION], found[k][ANGLE], found[k][SPEED]) for k in keys], float).reshape(-1, 4)
         size = np.array([self._sizes[v] for v in vehicles] + [(PEDESTRIAN_BOX_M, PEDESTRIAN_BOX_M)] * len(persons), float).reshape(-1, 2)
         length, width = size[:, 0], size[:, 1]
         heading = np.radians(90.0 - rows[:, 2])

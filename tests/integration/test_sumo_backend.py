@@ -252,3 +252,30 @@ def test_the_expert_drives_an_arterial_through_two_junctions_without_running_a_r
     assert sum(1 for a, b in zip(log.context.route.lane_ids, log.context.route.lane_ids[1:]) if b.startswith(":") and not a.startswith(":")) == 2
     assert log.termination == "route_end"
     assert not any(frame.world.ego_entered_red for frame in log.frames)
+
+
+def test_the_world_state_holds_every_agent_within_the_sensing_range_and_none_beyond():
+    from map_sim.backends.sumo import EGO_ID, SENSING_RANGE_M
+
+    backend = SumoBackend(demand_veh_s=(0.4, 0.4))  # an arterial with traffic well beyond the range
+    try:
+        ctx, world = backend.reset(ARTERIAL, DEV, 10)
+        ts = libsumo()
+        beyond = 0
+        for step in range(30):
+            world = backend.step(Control(0.0, 0.0))
+            front = np.array(ts.vehicle.getPosition(EGO_ID))
+            # SUMO's positions: a vehicle's front bumper, a person's centre
+            positions = {v: ts.vehicle.getPosition(v) for v in ts.vehicle.getIDList() if v != EGO_ID}
+            positions |= {p: ts.person.getPosition(p) for p in ts.person.getIDList()}
+            distance = {k: np.hypot(*(np.array(xy) - front)) for k, xy in positions.items()}
+            near = sorted(k for k, d in distance.items() if d < SENSING_RANGE_M - 0.5)
+            far = [k for k, d in distance.items() if d > SENSING_RANGE_M + 0.5]
+            beyond += len(far)
+            held = set(world.agents.ids[world.agents.valid].tolist())
+            assert len(near) <= world.agents.capacity
+            assert {backend._slots.id_of(k) for k in near} <= held  # every near agent, with its id
+            assert not held & {backend._slots.id_of(k) for k in far}  # and none far
+    finally:
+        backend.close()
+    assert beyond > 20  # the range did leave agents out
