@@ -66,9 +66,11 @@ def occlusion_ranges(corners_ego: np.ndarray) -> np.ndarray:
     rel = np.angle(np.exp(1j * (bearing - centre[:, None])))  # spans never wrap relative to centre
     lo = np.floor((centre + rel.min(1) + np.pi) / (2 * np.pi) * BEARING_BINS).astype(np.int64)
     hi = np.floor((centre + rel.max(1) + np.pi) / (2 * np.pi) * BEARING_BINS).astype(np.int64)
-    for a, b, r in zip(lo, hi, near):
-        idx = np.arange(a, b + 1) % BEARING_BINS
-        occ[idx] = np.minimum(occ[idx], r)
+    # Every box's bins lo..hi in one index array: box k's run starts where box k-1's ends.
+    span = hi - lo + 1
+    start = np.repeat(lo - np.cumsum(span) + span, span)
+    idx = (np.arange(span.sum()) + start) % BEARING_BINS
+    np.minimum.at(occ, idx, np.repeat(near, span))  # the nearest box wins a shared bin
     return occ
 
 

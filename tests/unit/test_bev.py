@@ -35,6 +35,20 @@ def test_shadow_across_the_bearing_wraparound():
     assert not vis[_cell(-20.0, 0.0)] and vis[_cell(20.0, 0.0)]
 
 
+def test_each_bearing_keeps_the_range_of_its_nearest_occluder():
+    # a 2 m wide box whose near face is 10 m ahead, and a 6 m wide one 20 m ahead behind it
+    near = box_corners(np.array([11.0, 0.0]), 0.0, 2.0, 2.0)
+    far = box_corners(np.array([21.0, 0.0]), 0.0, 2.0, 6.0)
+    occ = occlusion_ranges(np.stack([near, far]))
+    bins = np.arange(len(occ))
+    bearing = (bins + 0.5) / len(occ) * 2 * np.pi - np.pi  # each bin's centre
+    tol = 2 * np.pi / len(occ)  # a bin's width: a box shadows every bin its bearings touch
+    assert np.allclose(occ[np.abs(bearing) < np.arctan2(1.0, 12.0) - tol], np.hypot(10.0, 1.0))
+    wide = (np.abs(bearing) > np.arctan2(1.0, 10.0) + tol) & (np.abs(bearing) < np.arctan2(3.0, 22.0) - tol)
+    assert np.allclose(occ[wide], np.hypot(20.0, 3.0))
+    assert np.isinf(occ[np.abs(bearing) > np.arctan2(3.0, 20.0) + tol]).all()
+
+
 def test_vehicle_wholly_behind_another_is_hidden():
     near = box_corners(np.array([10.0, 0.0]), 0.0, 5.0, 3.0)
     far = box_corners(np.array([25.0, 0.0]), 0.0, 5.0, 2.0)
