@@ -22,6 +22,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from functools import lru_cache
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -137,6 +138,7 @@ def cache_root() -> Path:
     return Path(base) / "sumo-networks"
 
 
+@lru_cache(maxsize=None)  # a subprocess per call: ~0.14 s, paid once per binary and process
 def _netconvert_version(binary: str) -> str:
     out = subprocess.run([binary, "--version"], capture_output=True, text=True, check=True).stdout
     return out.splitlines()[0].strip()
