@@ -107,7 +107,7 @@ class ClosedLoop:
             sink.on_plan(call)
         anchored = WorldPlan.from_plan(used, world.ego, world.time)
         ctx, collisions_end = self.context, self.config.on_collision == "end"
-        pinned = getattr(self.backend, "pinned", False)
+        pinned = self.backend.pinned
         for _ in range(self.config.steps_per_plan if steps is None else steps):
             control = track(anchored, self.history[-1].ego, self.history[-1].time, self.config.tracker)
             try:

@@ -21,8 +21,11 @@ class Backend(Protocol):
     ``reset`` builds the scene for ``seed`` and returns the fixed context and the first state;
     ``step`` applies ``control`` to the ego for one simulator step (``context.sim_dt``) and
     returns the new state, or raises ``BackendError`` if the simulator failed. Returned
-    objects never alias simulator state.
+    objects never alias simulator state. ``pinned``: the ego follows a log whatever the
+    control (open-loop scoring), so no event of the episode ends it.
     """
+
+    pinned: bool
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]: ...
 

@@ -301,6 +301,8 @@ class HighwayBackend:
     """Backend over highway-env's intersection, roundabout, merge and highway scenes, fixed
     or generated (``highway_networks.py``)."""
 
+    pinned = False
+
     def __init__(self) -> None:
         self._env = None
         self._spec: ScenarioSpec | None = None

@@ -78,6 +78,8 @@ def sequence_for(spec: ScenarioSpec, seed: int) -> str:
 class ReplayBackend:
     """A replayed sequence behind the Backend interface (see module docstring)."""
 
+    pinned = False
+
     def __init__(self) -> None:
         self._agents: ReplayAgents | None = None
 

@@ -254,6 +254,8 @@ def sumo_command(network: Path, dt: float, seed: int) -> list[str]:
 class SumoBackend:
     """Backend over generated signalised junctions in SUMO (see module docstring)."""
 
+    pinned = False
+
     def __init__(self, demand_veh_s: tuple[float, float] = DEMAND_VEH_S) -> None:
         """``demand_veh_s``: the range each approach's vehicle rate (1/s) is drawn from per
         episode (a benchmark raises it to fill the roads)."""

@@ -15,6 +15,8 @@ from tests.builders import agents_at, straight_road, straight_route
 class FailingBackend:
     """A straight road; the ego rolls at its speed and the simulator fails at step ``fail_at``."""
 
+    pinned = False
+
     def __init__(self, fail_at: int) -> None:
         self.fail_at, self.steps, self.closed = fail_at, 0, False
 
