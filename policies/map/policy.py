@@ -37,7 +37,7 @@ class MapPolicy:
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
     shipped_recipe = (
-        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), tracker law v2"
+        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
     )
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
@@ -94,14 +94,14 @@ class MapNoPomPolicy(MapPolicy):
     """Ablation: without Plan-enhancing Online Mapping (alpha = 1)."""
 
     name, fusion = "map-no-pom", "no_pom"
-    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2"
+    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2 (not like for like with map's round 0, law v3)"
 
 
 class MapNoEpPolicy(MapPolicy):
     """Ablation: without Ego-status-guided Planning (alpha = 0)."""
 
     name, fusion = "map-no-ep", "no_ep"
-    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2"
+    shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2 (not like for like with map's round 0, law v3)"
 
 
 class Univ2xHeadPolicy(MapPolicy):
@@ -110,5 +110,5 @@ class Univ2xHeadPolicy(MapPolicy):
     name, fusion = "univ2x-head", "univ2x"
     shipped_recipe = (
         "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), "
-        "tracker law v1, before the feed-forward (not like for like with map)"
+        "tracker law v1, before the feed-forward (not like for like with map, law v3)"
     )
