@@ -8,6 +8,7 @@ them holds a reference back to a simulator.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Mapping
@@ -36,6 +37,22 @@ class EgoState:
     @property
     def xy(self) -> np.ndarray:
         return np.array([self.x, self.y])
+
+    def corners(self) -> np.ndarray:
+        """(4, 2) box corners in the world frame, as ``geometry.box_corners`` orders and computes
+        them (the same float operations, bit for bit), in Python floats: it runs every step,
+        where numpy's per-call cost on a single box is most of the work."""
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        hl, hw = self.length / 2, self.width / 2
+        x, y = self.x, self.y
+        return np.array(
+            [
+                (c * hl - s * hw + x, s * hl + c * hw + y),
+                (c * -hl - s * hw + x, s * -hl + c * hw + y),
+                (c * -hl - s * -hw + x, s * -hl + c * -hw + y),
+                (c * hl - s * -hw + x, s * hl + c * -hw + y),
+            ]
+        )
 
 
 @dataclass(frozen=True)
@@ -149,6 +166,12 @@ class Route:
     @property
     def length(self) -> float:
         return float(self.s[-1])
+
+    @cached_property
+    def line(self) -> shapely.LineString:
+        """The centreline as a shapely line, built once per route (progress is measured on it
+        every step)."""
+        return shapely.LineString(self.centreline)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ one backend at a time may hold it; the executors run SUMO episodes in worker pro
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ import shapely
 from map_sim.backends import BackendError
 from map_sim.backends.slots import AgentSlots
 from map_sim.backends.sumo_networks import as_network, build_network, leg_edges, leg_nodes
+from map_sim.events import route_progress_m
 from map_sim.kinematics import bicycle_step
 from map_sim.geometry import polyline_arclength, project_to_polyline, resample_polyline
 from map_sim.maps import GENERATORS, SignalisedJunctionLayout, SignalisedNetworkLayout
@@ -385,8 +387,9 @@ class SumoBackend:
 
     def _place_ego(self, ts) -> None:
         e = self._ego
-        front = e.xy + e.length / 2 * np.array([np.cos(e.heading), np.sin(e.heading)])
-        ts.vehicle.moveToXY(EGO_ID, "", -1, float(front[0]), float(front[1]), angle=float(90.0 - np.degrees(e.heading)), keepRoute=2)
+        ahead = e.length / 2  # SUMO places a vehicle by its front bumper
+        x, y = e.x + ahead * math.cos(e.heading), e.y + ahead * math.sin(e.heading)
+        ts.vehicle.moveToXY(EGO_ID, "", -1, x, y, angle=90.0 - math.degrees(e.heading), keepRoute=2)
         ts.vehicle.setSpeed(EGO_ID, max(e.speed, 0.0))
 
     def step(self, control: Control) -> WorldState:
@@ -426,9 +429,8 @@ class SumoBackend:
 
     def _front_s(self) -> float:
         """Arc length (m) of the ego's front bumper along its route."""
-        e, route = self._ego, self._route
-        s = project_to_polyline(e.xy[None], route.centreline, route.s)[0][0]
-        return float(s) + e.length / 2
+        e = self._ego
+        return float(route_progress_m(self._route, e.xy)[0]) + e.length / 2
 
     def _read_sizes(self, ts, vehicles) -> None:
         """Note the length and width of each vehicle in ``vehicles`` (just departed): a

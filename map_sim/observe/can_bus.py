@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from map_sim.geometry import interpolate_polyline, project_to_polyline, to_local, wrap_angle
+from map_sim.events import route_progress_m
+from map_sim.geometry import interpolate_polyline, to_local, wrap_angle
 from map_sim.types import COMMAND_FORWARD, COMMAND_LEFT, COMMAND_RIGHT, CanBus, Route
 
 COMMAND_LATERAL_M = 2.0  # UniV2X/nuScenes rule: lateral offset of the target beyond ±2 m
@@ -27,7 +28,7 @@ def turn_command(line: np.ndarray) -> int:
 
 def route_command(route: Route, x: float, y: float, heading: float, speed: float) -> int:
     """Command (COMMAND_*) from the route point one planning horizon ahead, in the ego frame."""
-    s0, _ = project_to_polyline(np.array([[x, y]]), route.centreline, route.s)
+    s0 = route_progress_m(route, np.array([[x, y]]))
     lookahead = max(COMMAND_MIN_LOOKAHEAD_M, COMMAND_HORIZON_S * speed)
     target = interpolate_polyline(route.centreline, route.s, np.minimum(s0 + lookahead, route.length))
     lateral = float(to_local(target, np.array([x, y]), heading)[0, 1])

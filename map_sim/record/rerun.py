@@ -18,7 +18,7 @@ import rerun as rr
 import shapely
 
 from map_sim import events
-from map_sim.geometry import box_corners, to_parent
+from map_sim.geometry import to_parent
 from map_sim.observe.signals import stop_bar_corners
 from map_sim.sinks import EpisodeSink
 from map_sim.types import EpisodeLog, Observation, Plan, RoadMap
@@ -196,7 +196,7 @@ def record_replay(path: Path, context, worlds, samples: list[int], predictions: 
         rec.log("world/agents", rr.LineStrips2D(_closed(w.agents.corners()[valid]), colors=AGENT_COLOUR,
                                                 labels=[str(i) for i in w.agents.ids[valid]]))
         e = w.ego
-        rec.log("world/ego/box", rr.LineStrips2D(_closed(box_corners(e.xy, e.heading, e.length, e.width)[None]), colors=EGO_COLOUR))
+        rec.log("world/ego/box", rr.LineStrips2D(_closed(e.corners()[None]), colors=EGO_COLOUR))
         rec.log("world/ego/position", rr.Points2D([[e.x, e.y]], colors=EGO_COLOUR))
         rec.log("world/ego/path", rr.LineStrips2D([path_xy[: t + 1]], colors=EGO_COLOUR))
         if t in sample_of:

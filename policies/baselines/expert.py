@@ -272,7 +272,7 @@ class ExpertPolicy:
 
         # Agents already overlapping the ego now (a crash in progress) would block every plan.
         e = world.ego
-        touching = boxes_overlap(box_corners(e.xy, e.heading, e.length, e.width)[None], agents.corners())
+        touching = boxes_overlap(e.corners()[None], agents.corners())
         bare = standing[owner]  # (M,) hypotheses checked against the ego's bare box
         hit = np.zeros((*ss.shape, len(owner)), dtype=bool)  # (C, K, M)
         hit[..., ~bare] = boxes_overlap(ego_boxes[:, :, None], agent_boxes[None][:, :, ~bare])
