@@ -454,6 +454,10 @@ def train(
     seed: int = typer.Option(0, min=0),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
     shift_px: int = typer.Option(0, min=0, help="Lateral shift augmentation: up to this many BEV cells either way (half the samples)."),
+    collision_loss: str = typer.Option(
+        "single",
+        help="single: one box-overlap term at weight 0.1 | univ2x: UniV2X's three, the ego box enlarged by 0, 0.5 and 1.0 m at weights 2.5, 1.0 and 0.25.",
+    ),
     resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out checkpoint (without it, an existing one is refused)."),
     init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
@@ -484,7 +488,7 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, shift_px=shift_px, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
+                threads=threads, shift_px=shift_px, collision_loss=collision_loss, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
                 overwrite=overwrite, allow_test_split=allow_test_split,
             )
         except FileExistsError as exc:

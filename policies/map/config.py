@@ -9,13 +9,23 @@ from dataclasses import dataclass
 FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x")
 
 
+# (ego box enlargement in m, added to its length and to its width; weight) per collision term
+# (``losses.collision_loss``): UniV2X keeps UniAD's three CollisionLoss terms (deltas 0, 0.5 and
+# 1.0 m; weights 2.5, 1.0 and 0.25).
+COLLISION_TERMS = {"single": ((0.0, 1.0),), "univ2x": ((0.0, 2.5), (0.5, 1.0), (1.0, 0.25))}
+# The training objectives a run can choose (map-sim train --collision-loss): LossWeights fields set.
+COLLISION_LOSSES = {"single": {}, "univ2x": {"collision": 1.0, "collision_terms": "univ2x"}}
+
+
 @dataclass(frozen=True)
 class LossWeights:
     """Weights of the training objective (``losses.py``).
 
     map: Dice + focal mapping loss (every decoder layer); ade: masked ADE of the fused
     trajectory; collision: differentiable box-overlap area; adaptive_l2 / adaptive_col /
-    adaptive_off: the paper's α, β, γ of the adaptive loss.
+    adaptive_off: the paper's α, β, γ of the adaptive loss. ``collision_terms``: "single", the
+    overlap of the ego box as it is; "univ2x", UniV2X's (UniAD's) three terms, the ego box
+    enlarged by 0, 0.5 and 1.0 m, weighted 2.5, 1.0 and 0.25 (``COLLISION_TERMS``).
     """
 
     map: float = 1.0
@@ -26,6 +36,11 @@ class LossWeights:
     adaptive_l2: float = 0.1
     adaptive_col: float = 1.0
     adaptive_off: float = 1.0
+    collision_terms: str = "single"
+
+    def __post_init__(self) -> None:
+        if self.collision_terms not in COLLISION_TERMS:
+            raise ValueError(f"collision_terms must be one of {', '.join(COLLISION_TERMS)}, got {self.collision_terms!r}")
 
 
 @dataclass(frozen=True)

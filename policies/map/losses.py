@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from policies.map.config import LossWeights
+from policies.map.config import COLLISION_TERMS, LossWeights
 from policies.map.model import MapOutput
 
 EGO_LENGTH, EGO_WIDTH = 5.0, 2.0
@@ -73,14 +73,21 @@ def convex_intersection_area(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
 
 
 def collision_loss(
-    traj: torch.Tensor, gt_yaw: torch.Tensor, valid: torch.Tensor, obstacles: torch.Tensor, obstacles_valid: torch.Tensor
+    traj: torch.Tensor,
+    gt_yaw: torch.Tensor,
+    valid: torch.Tensor,
+    obstacles: torch.Tensor,
+    obstacles_valid: torch.Tensor,
+    margin_m: float = 0.0,
 ) -> torch.Tensor:
-    """Σ_t m_t Σ_j Ω(B(x̂_t, ŷ_t, θ_gt,t), B_j,t), averaged over the batch.
+    """Σ_t m_t Σ_j Ω(B(x̂_t, ŷ_t, θ_gt,t), B_j,t), averaged over the batch; the ego box B is
+    enlarged by ``margin_m`` in length and in width.
 
     traj (B, T, 2) predicted; gt_yaw (B, T); valid (B, T); obstacles (B, T, K, 5) as x, y,
     yaw, length, width; obstacles_valid (B, T, K).
     """
-    ego = box_corners(traj, gt_yaw, torch.full_like(gt_yaw, EGO_LENGTH), torch.full_like(gt_yaw, EGO_WIDTH))
+    length, width = torch.full_like(gt_yaw, EGO_LENGTH + margin_m), torch.full_like(gt_yaw, EGO_WIDTH + margin_m)
+    ego = box_corners(traj, gt_yaw, length, width)
     other = box_corners(obstacles[..., :2], obstacles[..., 2], obstacles[..., 3], obstacles[..., 4])
     area = convex_intersection_area(ego.unsqueeze(2).expand_as(other), other)  # (B, T, K)
     mask = obstacles_valid & valid.unsqueeze(-1)
@@ -173,8 +180,12 @@ def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: fl
     terms = {
         "map": map_loss(out, batch["masks"], weights),
         "ade": ade_loss(out.traj, batch["future_xy"], batch["future_valid"]),
-        "collision": collision_loss(
-            out.traj, batch["future_yaw"], batch["future_valid"], batch["obstacles"], batch["obstacles_valid"]
+        "collision": sum(
+            weight
+            * collision_loss(
+                out.traj, batch["future_yaw"], batch["future_valid"], batch["obstacles"], batch["obstacles_valid"], margin
+            )
+            for margin, weight in COLLISION_TERMS[weights.collision_terms]
         ),
     }
     terms.update(adaptive_loss(out, batch, weights, resolution))

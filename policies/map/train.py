@@ -17,7 +17,7 @@ import torch
 
 from map_sim.dataset import SampleSet, test_split_datasets
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
-from policies.map.config import get_config
+from policies.map.config import COLLISION_LOSSES, get_config
 from policies.map.losses import map_targets, total_loss
 from policies.map.model import MapNet
 
@@ -35,6 +35,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     shift_px: int = 0  # lateral shift augmentation: up to this many BEV cells either way
     shift_probability: float = 0.5
+    collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
 
 
 def _names(data: Path | list[Path]) -> str:
@@ -133,6 +134,8 @@ def train(
     An existing ``out`` is never silently replaced: it is resumed with ``resume`` or
     overwritten with ``overwrite``, else FileExistsError. Data holding test-split episodes is
     refused (ValueError) unless ``allow_test_split``, which the checkpoint then records."""
+    if cfg.collision_loss not in COLLISION_LOSSES:
+        raise ValueError(f"--collision-loss: {cfg.collision_loss!r} is not one of {', '.join(COLLISION_LOSSES)}")
     if Path(out).exists() and not (resume or overwrite):
         raise FileExistsError(f"{out} exists: pass --resume to continue its training or --overwrite to replace it")
     roots = list(data_dir) if isinstance(data_dir, (list, tuple)) else [data_dir]
@@ -147,6 +150,7 @@ def train(
     if len(train_set) == 0 or len(val_set) == 0:
         raise ValueError(f"{_names(data_dir)}: need training and validation episodes (seed % 10 == 9 is validation)")
     model_cfg = get_config(config_name, fusion)
+    model_cfg = dataclasses.replace(model_cfg, loss=dataclasses.replace(model_cfg.loss, **COLLISION_LOSSES[cfg.collision_loss]))
     meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
     if meta_channels[-1:] == ["signals"]:  # collected with --bev-signals: one input channel more
         model_cfg = dataclasses.replace(model_cfg, bev_channels=model_cfg.bev_channels + 1)
@@ -162,7 +166,7 @@ def train(
     if init_from is not None:
         model, _ = load_checkpoint(init_from)
         if model.cfg != model_cfg:
-            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion")
+            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss")
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -173,7 +177,7 @@ def train(
             raise FileNotFoundError(f"{out}.state.pt: no training state to resume from")
         model, _ = load_checkpoint(out)
         if model.cfg != model_cfg:
-            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion")
+            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss")
         optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])

@@ -163,3 +163,15 @@ def test_a_signals_channel_dataset_trains_a_model_that_asks_for_it(tmp_path):
     builder.reset(ctx)
     with pytest.raises(ValueError, match="needs --bev-signals"):
         MapPolicy(checkpoint=out).act(builder.build([world]))
+
+
+def test_the_collision_loss_choice_is_the_checkpoints_objective(dataset, tmp_path):
+    out = tmp_path / "u.safetensors"
+    train(dataset, "small", out, cfg=TrainConfig(epochs=1, batch_size=16, threads=1, collision_loss="univ2x"))
+    model, info = load_checkpoint(out)
+    assert (model.cfg.loss.collision_terms, model.cfg.loss.collision) == ("univ2x", 1.0)
+    assert info["train_config"]["collision_loss"] == "univ2x"
+    with pytest.raises(ValueError, match="resume with the same --config/--fusion/--collision-loss"):
+        train(dataset, "small", out, cfg=TrainConfig(epochs=2, batch_size=16, threads=1), resume=True)
+    with pytest.raises(ValueError, match="--collision-loss: 'uniad' is not one of single, univ2x"):
+        train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(collision_loss="uniad"))

@@ -78,6 +78,34 @@ def test_collision_loss_counts_masked_overlap_only():
     assert float(loss) == 0.0
 
 
+def test_a_collision_margin_enlarges_the_ego_box_in_length_and_width():
+    # A 1 x 1 m box centred 3 m ahead touches the 5 x 2 m ego box: no overlap. The ego box grown
+    # by 0.5 m (5.5 m long) overlaps it by 0.25 x 1 m, by 1.0 m (6 m long) by 0.5 x 1 m.
+    batch = _batch(b=1, t=1, k=1)
+    batch["obstacles"][0, 0, 0] = torch.tensor([3.0, 0.0, 0.0, 1.0, 1.0])
+    args = (torch.zeros(1, 1, 2), batch["future_yaw"], batch["future_valid"], batch["obstacles"], batch["obstacles_valid"])
+    assert [float(collision_loss(*args, margin_m=m)) for m in (0.0, 0.5, 1.0)] == pytest.approx([0.0, 0.25, 0.5], abs=1e-5)
+    # A 1 x 1 box 1.75 m to the side: the width grows too (2.5 m wide: touching; 3 m wide: 0.25 x 1)
+    batch["obstacles"][0, 0, 0] = torch.tensor([0.0, 1.75, 0.0, 1.0, 1.0])
+    assert [float(collision_loss(*args, margin_m=m)) for m in (0.5, 1.0)] == pytest.approx([0.0, 0.25], abs=1e-5)
+
+
+def test_the_univ2x_collision_objective_is_three_weighted_margins():
+    torch.manual_seed(0)
+    batch = _batch(b=1, t=10, k=1)
+    batch["obstacles"][0, :, 0] = torch.tensor([3.0, 0.0, 0.0, 1.0, 1.0])
+    batch["future_valid"][0, 1:] = False  # one future step counts
+    model = MapNet(get_config("small"))
+    out = model(batch["bev"], batch["ego_status"], batch["command"])
+    out.traj.data.zero_()  # the ego at its origin
+    single = total_loss(out, batch, LossWeights(), 0.512)["collision"]
+    univ2x = total_loss(out, batch, LossWeights(collision=1.0, collision_terms="univ2x"), 0.512)["collision"]
+    assert float(single) == pytest.approx(0.0, abs=1e-5)
+    assert float(univ2x) == pytest.approx(2.5 * 0.0 + 1.0 * 0.25 + 0.25 * 0.5, abs=1e-5)
+    with pytest.raises(ValueError, match="collision_terms must be one of single, univ2x"):
+        LossWeights(collision_terms="uniad")
+
+
 def test_ade_uses_the_validity_mask():
     gt = torch.zeros(1, 4, 2)
     pred = torch.tensor([[[3.0, 4.0], [0, 0], [0, 0], [100.0, 0]]])
