@@ -458,6 +458,9 @@ def train(
         "single",
         help="single: one box-overlap term at weight 0.1 | univ2x: UniV2X's three, the ego box enlarged by 0, 0.5 and 1.0 m at weights 2.5, 1.0 and 0.25.",
     ),
+    gaussian_nll: float = typer.Option(
+        0.0, min=0.0, help="Weight of the decoder's bivariate-Gaussian NLL on each step's displacement (0: sigma and rho unsupervised, as UniV2X)."
+    ),
     resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out checkpoint (without it, an existing one is refused)."),
     init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
@@ -488,7 +491,7 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, shift_px=shift_px, collision_loss=collision_loss, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
+                threads=threads, shift_px=shift_px, collision_loss=collision_loss, gaussian_nll=gaussian_nll, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
                 overwrite=overwrite, allow_test_split=allow_test_split,
             )
         except FileExistsError as exc:

@@ -23,7 +23,9 @@ class LossWeights:
 
     map: Dice + focal mapping loss (every decoder layer); ade: masked ADE of the fused
     trajectory; collision: differentiable box-overlap area; adaptive_l2 / adaptive_col /
-    adaptive_off: the paper's α, β, γ of the adaptive loss. ``collision_terms``: "single", the
+    adaptive_off: the paper's α, β, γ of the adaptive loss; gaussian_nll: the negative
+    log-likelihood of each step's displacement under the decoder's bivariate Gaussian (σ, ρ),
+    0 leaving σ and ρ unsupervised as UniV2X does. ``collision_terms``: "single", the
     overlap of the ego box as it is; "univ2x", UniV2X's (UniAD's) three terms, the ego box
     enlarged by 0, 0.5 and 1.0 m, weighted 2.5, 1.0 and 0.25 (``COLLISION_TERMS``).
     """
@@ -37,6 +39,7 @@ class LossWeights:
     adaptive_col: float = 1.0
     adaptive_off: float = 1.0
     collision_terms: str = "single"
+    gaussian_nll: float = 0.0
 
     def __post_init__(self) -> None:
         if self.collision_terms not in COLLISION_TERMS:

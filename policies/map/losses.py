@@ -6,6 +6,8 @@ Shapes: B batch, T future steps, K obstacles, Q map classes.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch.nn import functional as F
 
@@ -101,6 +103,24 @@ def ade_loss(traj: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch
     return ((dist * m).sum(1) / m.sum(1).clamp(min=1)).mean()
 
 
+def gaussian_nll_loss(
+    mu: torch.Tensor, sigma: torch.Tensor, rho: torch.Tensor, target: torch.Tensor, valid: torch.Tensor
+) -> torch.Tensor:
+    """Negative log-likelihood of each step's displacement under the decoder's bivariate
+    Gaussian, averaged over the valid steps of each sample, then over the batch.
+
+    mu (B, T, 2) predicted displacements, sigma (B, T, 2) > 0, rho (B, T) in (-1, 1), target
+    (B, T, 2) ground-truth displacements (m); valid (B, T): both ends of the step are known.
+    """
+    d = (target - mu) / sigma
+    r = rho.clamp(-0.99, 0.99)
+    one = 1 - r**2
+    z = (d[..., 0] ** 2 + d[..., 1] ** 2 - 2 * r * d[..., 0] * d[..., 1]) / (2 * one)
+    nll = math.log(2 * math.pi) + torch.log(sigma).sum(-1) + 0.5 * torch.log(one) + z
+    m = valid.to(nll.dtype)
+    return ((nll * m).sum(1) / m.sum(1).clamp(min=1)).mean()
+
+
 def points_in_boxes(points: torch.Tensor, obstacles: torch.Tensor, obstacles_valid: torch.Tensor) -> torch.Tensor:
     """(B, T): the point (B, T, 2) lies in some valid obstacle box (B, T, K, 5) of its step."""
     boxes = box_corners(obstacles[..., :2], obstacles[..., 2], obstacles[..., 3], obstacles[..., 4])
@@ -189,7 +209,19 @@ def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: fl
         ),
     }
     terms.update(adaptive_loss(out, batch, weights, resolution))
+    # The decoder's Gaussian is over each step's displacement (traj is their running sum).
+    start = out.traj.new_zeros(out.traj[:, :1].shape)
+    valid = batch["future_valid"]
+    terms["gaussian_nll"] = gaussian_nll_loss(
+        torch.diff(out.traj, dim=1, prepend=start),
+        out.sigma,
+        out.rho,
+        torch.diff(batch["future_xy"], dim=1, prepend=start),
+        valid & torch.cat([valid[:, :1], valid[:, :-1]], dim=1),
+    )
     terms["loss"] = (
         weights.map * terms["map"] + weights.ade * terms["ade"] + weights.collision * terms["collision"] + terms["adaptive"]
     )
+    if weights.gaussian_nll:  # 0: σ and ρ unsupervised (and an overflowing σ harmless)
+        terms["loss"] = terms["loss"] + weights.gaussian_nll * terms["gaussian_nll"]
     return terms

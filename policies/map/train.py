@@ -36,6 +36,7 @@ class TrainConfig:
     shift_px: int = 0  # lateral shift augmentation: up to this many BEV cells either way
     shift_probability: float = 0.5
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
+    gaussian_nll: float = 0.0  # weight of the decoder's Gaussian NLL (0: σ and ρ unsupervised)
 
 
 def _names(data: Path | list[Path]) -> str:
@@ -150,7 +151,8 @@ def train(
     if len(train_set) == 0 or len(val_set) == 0:
         raise ValueError(f"{_names(data_dir)}: need training and validation episodes (seed % 10 == 9 is validation)")
     model_cfg = get_config(config_name, fusion)
-    model_cfg = dataclasses.replace(model_cfg, loss=dataclasses.replace(model_cfg.loss, **COLLISION_LOSSES[cfg.collision_loss]))
+    loss = dataclasses.replace(model_cfg.loss, **COLLISION_LOSSES[cfg.collision_loss], gaussian_nll=cfg.gaussian_nll)
+    model_cfg = dataclasses.replace(model_cfg, loss=loss)
     meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
     if meta_channels[-1:] == ["signals"]:  # collected with --bev-signals: one input channel more
         model_cfg = dataclasses.replace(model_cfg, bev_channels=model_cfg.bev_channels + 1)
@@ -166,7 +168,7 @@ def train(
     if init_from is not None:
         model, _ = load_checkpoint(init_from)
         if model.cfg != model_cfg:
-            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss")
+            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll")
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -177,7 +179,7 @@ def train(
             raise FileNotFoundError(f"{out}.state.pt: no training state to resume from")
         model, _ = load_checkpoint(out)
         if model.cfg != model_cfg:
-            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss")
+            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll")
         optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])

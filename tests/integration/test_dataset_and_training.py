@@ -171,7 +171,7 @@ def test_the_collision_loss_choice_is_the_checkpoints_objective(dataset, tmp_pat
     model, info = load_checkpoint(out)
     assert (model.cfg.loss.collision_terms, model.cfg.loss.collision) == ("univ2x", 1.0)
     assert info["train_config"]["collision_loss"] == "univ2x"
-    with pytest.raises(ValueError, match="resume with the same --config/--fusion/--collision-loss"):
+    with pytest.raises(ValueError, match="resume with the same --config/--fusion/--collision-loss/--gaussian-nll"):
         train(dataset, "small", out, cfg=TrainConfig(epochs=2, batch_size=16, threads=1), resume=True)
     with pytest.raises(ValueError, match="--collision-loss: 'uniad' is not one of single, univ2x"):
         train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(collision_loss="uniad"))

@@ -15,6 +15,7 @@ from policies.map.losses import (
     box_corners,
     collision_loss,
     convex_intersection_area,
+    gaussian_nll_loss,
     points_in_boxes,
     total_loss,
     undrivable,
@@ -104,6 +105,41 @@ def test_the_univ2x_collision_objective_is_three_weighted_margins():
     assert float(univ2x) == pytest.approx(2.5 * 0.0 + 1.0 * 0.25 + 0.25 * 0.5, abs=1e-5)
     with pytest.raises(ValueError, match="collision_terms must be one of single, univ2x"):
         LossWeights(collision_terms="uniad")
+
+
+def test_the_gaussian_nll_of_a_step_is_the_bivariate_normal_density():
+    one = torch.ones(1, 1, 2)
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    log2pi = math.log(2 * math.pi)
+    # on the mean, unit sigmas, no correlation: -log(1 / 2pi)
+    assert float(gaussian_nll_loss(one, one, torch.zeros(1, 1), one, valid)) == pytest.approx(log2pi)
+    # 1 m off in x with sigma (2, 1): log(2pi) + log 2 + (1/2)^2 / 2
+    got = gaussian_nll_loss(torch.zeros(1, 1, 2), torch.tensor([[[2.0, 1.0]]]), torch.zeros(1, 1), torch.tensor([[[1.0, 0.0]]]), valid)
+    assert float(got) == pytest.approx(log2pi + math.log(2.0) + 0.125)
+    # correlation 0.5, residual (1, 1), unit sigmas: 0.5 log(0.75) + (1 + 1 - 1) / (2 * 0.75)
+    got = gaussian_nll_loss(torch.zeros(1, 1, 2), torch.ones(1, 1, 2), torch.full((1, 1), 0.5), torch.ones(1, 1, 2), valid)
+    assert float(got) == pytest.approx(log2pi + 0.5 * math.log(0.75) + 1 / 1.5)
+    # a step without ground truth does not count
+    two = torch.tensor([[[0.0, 0.0], [5.0, 5.0]]])
+    got = gaussian_nll_loss(torch.zeros(1, 2, 2), torch.ones(1, 2, 2), torch.zeros(1, 2), two, torch.tensor([[True, False]]))
+    assert float(got) == pytest.approx(log2pi)
+
+
+def test_the_gaussian_nll_enters_the_objective_only_with_a_weight():
+    torch.manual_seed(0)
+    batch = _batch()
+    model = MapNet(get_config("small"))
+    last = [m for m in model.decoder.modules() if isinstance(m, torch.nn.Linear)][-1]
+    sigma_rho = torch.arange(last.out_features).view(-1, 5)[:, 2:].flatten()  # each step: mu x, y, sigma x, y, rho
+    grads = []
+    for weight in (0.0, 0.5):
+        model.zero_grad()
+        terms = total_loss(model(batch["bev"], batch["ego_status"], batch["command"]), batch, LossWeights(gaussian_nll=weight), 0.512)
+        terms["loss"].backward()
+        grads.append((float(terms["loss"]), float(terms["gaussian_nll"]), float(last.weight.grad[sigma_rho].abs().sum())))
+    (off, nll, off_grad), (on, _, on_grad) = grads
+    assert on == pytest.approx(off + 0.5 * nll, rel=1e-5)
+    assert off_grad == 0.0 and on_grad > 0.0  # sigma and rho learn only from the NLL
 
 
 def test_ade_uses_the_validity_mask():
