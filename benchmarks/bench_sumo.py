@@ -60,8 +60,7 @@ def bare_rate(backend: SumoBackend, spec, seed: int, steps: int) -> tuple[tuple[
     layout = as_network(GENERATORS[spec.maps](spec.map_id(seed)))
     network = load_network(layout)
     ts.start(sumo_command(network.path, 0.1, seed))  # the same options, collision checks included
-    backend._spawn_traffic(ts, network, spec, seed)  # the benchmark alone reaches in
-    backend._spawn_pedestrians(ts, network, layout, spec, seed)
+    backend.spawn_demand(ts, network, layout, spec, seed)
     for _ in range(int(20.0 / 0.1)):  # the backend's warm-up
         ts.simulationStep()
     counts = []

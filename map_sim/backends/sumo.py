@@ -294,8 +294,7 @@ class SumoBackend:
         ts.start(sumo_command(network.path, self._dt, seed))
         _holder, self._running = self, True
         self._sizes = {}
-        self._spawn_traffic(ts, network, spec, seed)
-        self._spawn_pedestrians(ts, network, layout, spec, seed)
+        self.spawn_demand(ts, network, layout, spec, seed)
         for _ in range(int(round(WARM_UP_S / self._dt))):
             ts.simulationStep()
         route = _route(network, passage)
@@ -319,6 +318,12 @@ class SumoBackend:
         self._time, self._step = 0.0, 0
         context = ScenarioContext(spec.id, int(seed), network.road_map, route, self._dt, spec.duration_s)
         return context, self._snapshot(ts, ())
+
+    def spawn_demand(self, ts, network: SumoNetwork, layout: SignalisedNetworkLayout, spec: ScenarioSpec, seed: int) -> None:
+        """Add the episode's seeded vehicles and pedestrians to the running simulation ``ts``
+        (public for ``benchmarks/bench_sumo.py``, whose bare reference runs the same demand)."""
+        self._spawn_traffic(ts, network, spec, seed)
+        self._spawn_pedestrians(ts, network, layout, spec, seed)
 
     def _spawn_traffic(self, ts, network: SumoNetwork, spec: ScenarioSpec, seed: int) -> None:
         """Seeded demand: per end leg a Poisson stream over warm-up and episode, each car to a
