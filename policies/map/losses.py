@@ -98,9 +98,13 @@ def collision_loss(
 
 def ade_loss(traj: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """Masked average displacement error (m) over valid steps, averaged over the batch."""
-    dist = torch.linalg.norm(traj - gt, dim=-1)  # (B, T)
-    m = valid.to(dist.dtype)
-    return ((dist * m).sum(1) / m.sum(1).clamp(min=1)).mean()
+    return _mean_over_valid_steps(torch.linalg.norm(traj - gt, dim=-1), valid)
+
+
+def _mean_over_valid_steps(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """values (B, T) averaged over each sample's valid (B, T) steps, then over the batch."""
+    m = valid.to(values.dtype)
+    return ((values * m).sum(1) / m.sum(1).clamp(min=1)).mean()
 
 
 def gaussian_nll_loss(
@@ -117,8 +121,7 @@ def gaussian_nll_loss(
     one = 1 - r**2
     z = (d[..., 0] ** 2 + d[..., 1] ** 2 - 2 * r * d[..., 0] * d[..., 1]) / (2 * one)
     nll = math.log(2 * math.pi) + torch.log(sigma).sum(-1) + 0.5 * torch.log(one) + z
-    m = valid.to(nll.dtype)
-    return ((nll * m).sum(1) / m.sum(1).clamp(min=1)).mean()
+    return _mean_over_valid_steps(nll, valid)
 
 
 def points_in_boxes(points: torch.Tensor, obstacles: torch.Tensor, obstacles_valid: torch.Tensor) -> torch.Tensor:
