@@ -1,14 +1,17 @@
 """SUMO backend steps/s against bare libsumo stepping, with about 200 vehicles, in one process.
 
 Bare: libsumo alone runs the scenario's network, SUMO options and seeded vehicle and
-pedestrian demand (no ego, no reads) and only ``simulationStep`` is timed. Ours: ``SumoBackend.step`` (the ego placed with ``moveToXY``,
-every vehicle and pedestrian read into the snapshot) and the termination checks at every
-step, plus the full observation (BEV, map crop, CAN bus) either at the planner's 2 Hz, as the
-closed loop builds it, or at every step. The ego brakes to a stop on its approach, so the
-episode never ends and traffic keeps queueing. ``--demand`` sets each approach's vehicle rate.
-Target: ours >= 50 % of bare.
+pedestrian demand (no ego, no reads) and only ``simulationStep`` is timed. Ours:
+``SumoBackend.step`` (the ego placed with ``moveToXY``, every agent within the sensing range
+read into the snapshot) and the termination checks at every step, plus the full observation
+(BEV, map crop, CAN bus) either at the planner's 2 Hz, as the closed loop builds it, or at
+every step. The ego brakes to a stop on its approach, so the episode never ends and traffic
+keeps queueing. ``--demand`` sets each approach's vehicle rate; ``--maps`` benches that many
+consecutive seeds, one map each, since how many vehicles a map holds (~100 to ~260 on the
+arterial's dev maps) moves the ratio. Target: ours >= 50 % of bare with about 200 vehicles.
 
-    python benchmarks/bench_sumo.py [--steps 600] [--seed 100000] [--demand 0.9] [--rounds 3]
+    python benchmarks/bench_sumo.py [--scenario sumo-intersection-v1] [--seed 100000] [--maps 1]
+        [--steps 600] [--demand 0.9] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ def ours_rate(backend: SumoBackend, spec, seed: int, steps: int, every: int) -> 
     builder = ObservationBuilder()
     builder.reset(ctx)
     history = [world]
+    builder.build(history)  # untimed: the first build in a process loads the compiled raster loops
     t0, c0 = time.perf_counter(), time.process_time()
     for step in range(steps):
         # brake at 3 m/s² to a standstill and hold it (highway-env's bicycle would reverse)
@@ -73,38 +77,45 @@ def bare_rate(backend: SumoBackend, spec, seed: int, steps: int) -> tuple[tuple[
     return rate, counts
 
 
+def bench_map(backend: SumoBackend, spec, seed: int, steps: int, rounds: int) -> tuple[dict, list[int]]:
+    """Each variant's best (wall, CPU) steps/s on ``seed``'s map over ``rounds`` interleaved
+    rounds, and bare libsumo's vehicle counts while timed.
+
+    Interleaved, each variant's fastest kept: load from other processes on a shared machine
+    then slows every variant alike instead of whichever ran while it peaked. The CPU time of
+    this process (libsumo steps in it, on one thread) is what load disturbs least."""
+    best = {name: (0.0, 0.0) for name in ("bare", *(name for name, _ in VARIANTS))}
+    counts: list[int] = []
+    for _ in range(rounds):
+        rate, counts = bare_rate(backend, spec, seed, steps)
+        best["bare"] = tuple(map(max, best["bare"], rate))
+        for name, every in VARIANTS:
+            rate, _ = ours_rate(backend, spec, seed, steps, every)
+            best[name] = tuple(map(max, best[name], rate))
+    return best, counts
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sumo-intersection-v1")
-    parser.add_argument("--seed", type=int, default=100000, help="a dev episode")
+    parser.add_argument("--seed", type=int, default=100000, help="a dev episode (its map and demand)")
+    parser.add_argument("--maps", type=int, default=1, help="bench this many consecutive seeds from --seed, one map each")
     parser.add_argument("--steps", type=int, default=600, help="timed steps of each")
     parser.add_argument("--demand", type=float, default=0.9, help="vehicles/s per approach")
     parser.add_argument("--rounds", type=int, default=3, help="each variant's best of this many, interleaved")
     args = parser.parse_args()
     spec = get_scenario(args.scenario)
     backend = SumoBackend(demand_veh_s=(args.demand, args.demand))
-    # Interleaved rounds, each variant's fastest kept: load from other processes on a shared
-    # machine then slows every variant alike instead of whichever ran while it peaked. The CPU
-    # time of this process (libsumo steps in it, on one thread) is what load disturbs least.
-    best = {name: (0.0, 0.0) for name, _ in VARIANTS}
-    best["bare"] = (0.0, 0.0)
-    counts, bare_counts = [], []
-    for _ in range(args.rounds):
-        rate, bare_counts = bare_rate(backend, spec, args.seed, args.steps)
-        best["bare"] = tuple(map(max, best["bare"], rate))
-        for name, every in VARIANTS:
-            rate, count = ours_rate(backend, spec, args.seed, args.steps, every)
-            best[name] = tuple(map(max, best[name], rate))
-            counts.append(count)
-
-    bare = best.pop("bare")
-    print(f"{spec.id} seed {args.seed}, map {spec.map_id(args.seed)}, {args.steps} steps each, demand "
-          f"{args.demand}/s per approach, best of {args.rounds} interleaved rounds")
-    print(f"vehicles while timed: bare {np.mean(bare_counts):.0f} mean, {max(bare_counts)} max; ours {min(counts)}-{max(counts)} at the end")
-    print(f"{'':30s} {'wall steps/s':>12s} {'of bare':>8s} {'CPU steps/s':>12s} {'of bare':>8s}  (target >= 0.50)")
-    print(f"{'bare libsumo':30s} {bare[0]:12.0f} {1:8.2f} {bare[1]:12.0f} {1:8.2f}")
-    for name, (wall, cpu) in best.items():
-        print(f"{name:30s} {wall:12.0f} {wall / bare[0]:8.2f} {cpu:12.0f} {cpu / bare[1]:8.2f}")
+    print(f"{spec.id}, {args.steps} steps each, demand {args.demand}/s per approach, best of {args.rounds} "
+          f"interleaved rounds; CPU steps/s of this process as a fraction of bare (wall clock in brackets); target >= 0.50")
+    names = [name for name, _ in VARIANTS]
+    print(f"{'seed':>7s} {'map':>5s} {'junctions':>9s} {'vehicles':>8s} {'bare CPU steps/s':>16s}  " + "  ".join(f"{n:>16s}" for n in names))
+    for seed in range(args.seed, args.seed + args.maps):
+        best, counts = bench_map(backend, spec, seed, args.steps, args.rounds)
+        bare = best.pop("bare")
+        junctions = len(as_network(GENERATORS[spec.maps](spec.map_id(seed))).junctions)
+        ratios = "  ".join(f"{best[n][1] / bare[1]:9.2f} ({best[n][0] / bare[0]:.2f})" for n in names)
+        print(f"{seed:7d} {spec.map_id(seed):5d} {junctions:9d} {np.mean(counts):8.0f} {bare[1]:16.0f}  {ratios}", flush=True)
 
 
 if __name__ == "__main__":

@@ -168,35 +168,20 @@ def rasterize_boxes(
     grid: Grid, corners: np.ndarray, layer: np.ndarray | None = None, n_layers: int | None = None
 ) -> np.ndarray:
     """Fill convex quadrilaterals (N, 4, 2, ego frame, counter-clockwise) into a bool raster:
-    a cell is set where its centre lies inside.
+    a cell is set where its centre lies inside (left of or on every edge).
 
     Returns (H, W), or (n_layers, H, W) with box k drawn into layer ``layer[k]`` when given.
-    Every box is tested over the same small window of cells around its centre, sized for the
-    largest box, so all boxes are rasterised in one vectorised pass.
+    Each box tests only the cells of its bounding box, in one compiled loop
+    (``raster_kernels.fill_boxes``).
     """
+    from map_sim import raster_kernels  # numba: imported on first use
+
     layered = layer is not None
     out = np.zeros((n_layers if layered else 1, grid.size, grid.size), dtype=bool)
-    if len(corners) == 0:
-        return out if layered else out[0]
-    layer = np.asarray(layer if layered else np.zeros(len(corners), dtype=np.int64))
-    centre = corners.mean(axis=1)  # (N, 2)
-    radius = float(np.linalg.norm(corners - centre[:, None], axis=-1).max())
-    k = int(np.ceil(radius / grid.resolution)) + 1
-    offsets = np.arange(-k, k + 1)
-    row_c, col_c, _ = grid.index(centre)
-    rows = row_c[:, None, None] + offsets[None, :, None]  # (N, K, 1)
-    cols = col_c[:, None, None] + offsets[None, None, :]  # (N, 1, K)
-    x = grid.half_extent - (rows + 0.5) * grid.resolution
-    y = grid.half_extent - (cols + 0.5) * grid.resolution
-    inside = np.ones((len(corners), len(offsets), len(offsets)), dtype=bool)
-    edges = np.roll(corners, -1, axis=1) - corners  # (N, 4, 2)
-    for e in range(4):  # left of every edge of a counter-clockwise polygon
-        ex, ey = edges[:, e, 0, None, None], edges[:, e, 1, None, None]
-        px, py = corners[:, e, 0, None, None], corners[:, e, 1, None, None]
-        inside &= ex * (y - py) - ey * (x - px) >= 0
-    rows, cols, lay = np.broadcast_arrays(rows, cols, layer[:, None, None])
-    inside &= (rows >= 0) & (rows < grid.size) & (cols >= 0) & (cols < grid.size)
-    out[lay[inside], rows[inside], cols[inside]] = True
+    if len(corners):
+        layer = np.zeros(len(corners), dtype=np.int64) if layer is None else np.asarray(layer, dtype=np.int64)
+        box = np.ascontiguousarray(corners, dtype=float)
+        raster_kernels.fill_boxes(out, box, layer, float(grid.half_extent), float(grid.resolution))
     return out if layered else out[0]
 
 
@@ -220,7 +205,8 @@ class WorldRaster:
         return self.sample_xy(points[..., 0], points[..., 1])
 
     def sample_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """As ``sample`` for coordinate arrays x, y of one shape (the per-step hot path)."""
+        """As ``sample`` for coordinate arrays x, y of one shape (``map_mask.crop_bits`` is this at
+        every cell of a grid, compiled)."""
         h, w = self.bits.shape
         inv = 1.0 / self.resolution
         # Truncation, not floor: they differ only on (-1, 0), which the clip sends to 0 either way.

@@ -96,8 +96,17 @@ class Agents:
         return self.speed[:, None] * np.stack([np.cos(self.heading), np.sin(self.heading)], -1)
 
     def corners(self) -> np.ndarray:
-        """(A, 4, 2) box corners in the world frame (garbage in invalid slots)."""
-        return box_corners(self.xy, self.heading, self.length, self.width)
+        """(A, 4, 2) box corners in the world frame (garbage in invalid slots), read-only.
+
+        Computed on first call and kept: a backend fills the arrays before it hands the
+        snapshot on, and the BEV draws each snapshot at several planner calls (as the current
+        frame, then as history)."""
+        kept = self.__dict__.get("_corners")
+        if kept is None:
+            kept = box_corners(self.xy, self.heading, self.length, self.width)
+            kept.flags.writeable = False
+            object.__setattr__(self, "_corners", kept)
+        return kept
 
 
 @dataclass(frozen=True)

@@ -37,9 +37,11 @@ class AgentSlots:
         live = set(uid)
         for gone in [u for u in self._slots if u not in live]:
             del self._slots[gone]
-        free = iter(sorted(set(range(self.capacity)) - set(self._slots.values())))
-        slots = [self._slots.setdefault(u, next(free)) if u not in self._slots else self._slots[u] for u in uid]
-        return np.array(uid, dtype=np.int64), np.array(slots, dtype=int)
+        newcomers = [u for u in uid if u not in self._slots]
+        if newcomers:  # most steps have none: the free slots are only listed when needed
+            free = sorted(set(range(self.capacity)) - set(self._slots.values()))
+            self._slots.update(zip(newcomers, free))
+        return np.array(uid, dtype=np.int64), np.array([self._slots[u] for u in uid], dtype=int)
 
     def id_of(self, key: Hashable) -> int:
         """The id given to ``key``, or -1 for an agent never placed (never in view)."""

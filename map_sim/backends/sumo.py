@@ -447,26 +447,35 @@ class SumoBackend:
 
     def _snapshot(self, ts, onsets: tuple[tuple[str, str], ...]) -> WorldState:
         found = ts.vehicle.getContextSubscriptionResults(EGO_ID)  # {id: {var: value}} in range, in id order
-        vehicles = [k for k in found if k in self._sizes]
-        persons = [k for k in found if k not in self._sizes and k != EGO_ID]
+        # One row per agent, vehicles first: x, y (a vehicle's front bumper, a person's
+        # centre), SUMO's angle, speed, length, width. A vehicle is what has a size noted.
+        sizes, vehicles, persons, vehicle_rows, person_rows = self._sizes, [], [], [], []
+        for key, v in found.items():
+            size = sizes.get(key)
+            if size is not None:
+                vehicles.append(key)
+                vehicle_rows.append((*v[POSITION], v[ANGLE], v[SPEED], *size))
+            elif key != EGO_ID:
+                persons.append(key)
+                person_rows.append((*v[POSITION], v[ANGLE], v[SPEED], PEDESTRIAN_BOX_M, PEDESTRIAN_BOX_M))
         keys = vehicles + persons
         n_vehicles = len(vehicles)
-        # one row per agent: x, y (a vehicle's front bumper, a person's centre), SUMO's angle, speed
-        rows = np.array([(*found[k][POSITION], found[k][ANGLE], found[k][SPEED]) for k in keys], float).reshape(-1, 4)
-        size = np.array([self._sizes[v] for v in vehicles] + [(PEDESTRIAN_BOX_M, PEDESTRIAN_BOX_M)] * len(persons), float).reshape(-1, 2)
-        length, width = size[:, 0], size[:, 1]
+        rows = np.array(vehicle_rows + person_rows, float).reshape(-1, 6)
+        length, width = rows[:, 4], rows[:, 5]
         heading = np.radians(90.0 - rows[:, 2])
         speed = rows[:, 3]
-        kind = np.array([AGENT_VEHICLE] * n_vehicles + [AGENT_PEDESTRIAN] * len(persons))
+        kind = np.repeat(np.array([AGENT_VEHICLE, AGENT_PEDESTRIAN]), [n_vehicles, len(persons)])
         centre = rows[:, :2].copy()
         ahead = length[:n_vehicles] / 2
-        centre[:n_vehicles] -= ahead[:, None] * np.stack([np.cos(heading[:n_vehicles]), np.sin(heading[:n_vehicles])], -1)
-        keep = np.arange(len(keys))
+        centre[:n_vehicles, 0] -= ahead * np.cos(heading[:n_vehicles])
+        centre[:n_vehicles, 1] -= ahead * np.sin(heading[:n_vehicles])
+        keep, kept = slice(None), keys
         if len(keys) > AGENT_CAPACITY:  # the nearest, in SUMO's order among equals
             keep = np.sort(np.argsort(np.hypot(*(centre - self._ego.xy).T), kind="stable")[:AGENT_CAPACITY])
+            kept = [keys[k] for k in keep]
         agents = Agents.empty(AGENT_CAPACITY)
-        uid, slots = self._slots.place([keys[k] for k in keep])
-        if len(keep):
+        uid, slots = self._slots.place(kept)
+        if len(uid):
             agents.ids[slots] = uid
             agents.xy[slots] = centre[keep]
             agents.heading[slots] = heading[keep]

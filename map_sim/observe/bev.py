@@ -48,7 +48,16 @@ class PerceptionConfig:
 @lru_cache(maxsize=8)
 def _bearing_bins(grid: Grid) -> np.ndarray:
     _, bearing = grid.polar
-    return ((bearing + np.pi) / (2 * np.pi) * BEARING_BINS).astype(np.int64) % BEARING_BINS
+    return (((bearing + np.pi) / (2 * np.pi) * BEARING_BINS).astype(np.int64) % BEARING_BINS).astype(np.intp)
+
+
+@lru_cache(maxsize=8)
+def _within(grid: Grid, range_m: float) -> np.ndarray:
+    """(H, W) bool, read-only: cells within ``range_m`` of the ego."""
+    r, _ = grid.polar
+    near = r <= range_m
+    near.flags.writeable = False
+    return near
 
 
 def occlusion_ranges(corners_ego: np.ndarray) -> np.ndarray:
@@ -77,7 +86,7 @@ def occlusion_ranges(corners_ego: np.ndarray) -> np.ndarray:
 def visible_mask(grid: Grid, occ: np.ndarray, range_m: float) -> np.ndarray:
     """(H, W) bool: cells within range and not behind an occluder."""
     r, _ = grid.polar
-    return (r <= range_m) & (r <= occ[_bearing_bins(grid)])
+    return _within(grid, range_m) & (r <= occ.take(_bearing_bins(grid)))
 
 
 def visible_agents(corners_ego: np.ndarray, occ: np.ndarray, range_m: float) -> np.ndarray:
@@ -92,7 +101,8 @@ def dropout_mask(grid: Grid, p: float, block: int, rng: np.random.Generator) -> 
     """(H, W) bool: True where cells survive block dropout with probability 1 - p."""
     n = -(-grid.size // block)
     keep = rng.random((n, n)) >= p
-    return np.repeat(np.repeat(keep, block, 0), block, 1)[: grid.size, : grid.size]
+    blocks = np.broadcast_to(keep[:, None, :, None], (n, block, n, block)).reshape(n * block, n * block)
+    return blocks[: grid.size, : grid.size]
 
 
 def agent_layers(

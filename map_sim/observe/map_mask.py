@@ -42,14 +42,17 @@ def world_raster(road_map: RoadMap, resolution: float) -> WorldRaster:
 
 
 def crop_bits(raster: WorldRaster, grid: Grid, x: float, y: float, heading: float) -> np.ndarray:
-    """Packed layer bits (H, W) uint8 of the ego-centred grid at pose (x, y, heading), world."""
-    a = grid.axis  # a cell's ego x is a[row], its ego y is a[col]
+    """Packed layer bits (H, W) uint8 of the ego-centred grid at pose (x, y, heading), world:
+    ``raster.sample_xy`` at every cell centre, in one compiled loop (``raster_kernels``).
+
+    A cell's ego x is ``grid.axis[row]`` and its ego y ``grid.axis[col]``; its world point is
+    x + c·ex − s·ey, y + s·ex + c·ey, summed left to right."""
+    from map_sim import raster_kernels  # numba: imported on first use
+
     c, s = np.cos(heading), np.sin(heading)
-    # World x = x + c·ex − s·ey and y = y + s·ex + c·ey, summed left to right as per cell, but
-    # the row and column terms are computed once per axis and broadcast: the same floats.
-    wx = (x + c * a)[:, None] - (s * a)[None, :]
-    wy = (y + s * a)[:, None] + (c * a)[None, :]
-    return raster.sample_xy(wx, wy)
+    return raster_kernels.crop_bits(
+        raster.bits, raster.x0, raster.y0, 1.0 / raster.resolution, grid.axis, float(x), float(y), float(c), float(s)
+    )
 
 
 def unpack(bits: np.ndarray, layers: range | list[int]) -> np.ndarray:

@@ -102,6 +102,51 @@ def test_rasterize_boxes_area_and_position():
     assert layered[1].sum() == 2 * r.sum()
 
 
+def _cells_inside(grid, corners):
+    """Reference: every cell of the grid tested against every box by the half-plane rule."""
+    x, y = grid.cell_centres
+    edges = corners[:, [1, 2, 3, 0]] - corners
+    inside = np.ones((len(corners), grid.size, grid.size), dtype=bool)
+    for e in range(4):
+        ex, ey = edges[:, e, 0, None, None], edges[:, e, 1, None, None]
+        px, py = corners[:, e, 0, None, None], corners[:, e, 1, None, None]
+        inside &= ex * (y - py) - ey * (x - px) >= 0
+    return inside
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(-70, 70), st.floats(-70, 70), angle, st.floats(0.2, 15), st.floats(0.2, 4)), min_size=1, max_size=12),
+    st.integers(1, 3),
+)
+def test_rasterize_boxes_sets_exactly_the_cells_whose_centre_is_inside(boxes, n_layers):
+    # boxes anywhere: inside, straddling the edge of and wholly outside the 51.2 m grid
+    g = Grid()
+    b = np.array(boxes)
+    corners = box_corners(b[:, :2], b[:, 2], b[:, 3], b[:, 4])
+    layer = np.arange(len(b)) % n_layers
+    expected = np.zeros((n_layers, g.size, g.size), dtype=bool)
+    for k, cells in enumerate(_cells_inside(g, corners)):
+        expected[layer[k]] |= cells
+    assert np.array_equal(rasterize_boxes(g, corners, layer, n_layers), expected)
+    assert np.array_equal(rasterize_boxes(g, corners), expected.any(0))
+
+
+def test_crop_bits_is_the_raster_sampled_at_every_rotated_cell_centre():
+    from map_sim.observe.map_mask import crop_bits
+
+    rng = np.random.default_rng(7)
+    layers = {"a": shapely.Point(0, 0).buffer(30), "b": shapely.box(-40, -5, 40, 5), "c": shapely.box(10, 10, 12, 60)}
+    raster = rasterize_world(layers, (-40.0, -30.0, 40.0, 60.0), 0.5)
+    g = Grid(64, 0.8)
+    a = g.axis
+    for x, y, h in zip(rng.uniform(-80, 80, 40), rng.uniform(-80, 80, 40), rng.uniform(-7, 7, 40)):
+        c, s = np.cos(h), np.sin(h)
+        wx = (x + c * a)[:, None] - (s * a)[None, :]
+        wy = (y + s * a)[:, None] + (c * a)[None, :]
+        assert np.array_equal(crop_bits(raster, g, x, y, h), raster.sample_xy(wx, wy))
+
+
 def test_rasterize_world_packs_layers():
     layers = {"a": shapely.box(0, 0, 10, 10), "b": shapely.box(5, 5, 20, 20), "c": shapely.Polygon()}
     r = rasterize_world(layers, (0.0, 0.0, 20.0, 20.0), 1.0)
