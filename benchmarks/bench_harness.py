@@ -4,7 +4,7 @@ Runs the expert closed loop on intersection-v1 and splits wall time into: the ba
 highway-env simulation (``road.act`` + ``road.step`` + the env's traffic spawning, timed by
 wrapping exactly those calls), the planner (``policy.act``, excluded), and everything else:
 snapshots, observation synthesis, tracker, termination checks and logging. Prints the
-overhead as a fraction of the bare simulation step (target <= 15 %).
+overhead as a fraction of the bare simulation step (target <= 5 %, issue 15).
 
     python benchmarks/bench_harness.py [--episodes 5]
 """
@@ -46,6 +46,8 @@ def main() -> None:
     sim, planner = Stopwatch(), Stopwatch()
     act = planner.wrap(policy.act)
     steps, wall = 0, 0.0
+    loop.reset(0)
+    loop.observe(True)  # untimed: the first observation in a process loads the compiled raster loops
     for seed in range(args.episodes):
         loop.reset(seed)
         env = loop.backend._env  # the benchmark alone reaches in, to time the bare simulation
@@ -68,7 +70,7 @@ def main() -> None:
     print(f"bare highway-env simulation: {sim.total / steps * 1e3:6.3f} ms/step")
     print(f"planner (excluded):          {planner.total / steps * 1e3:6.3f} ms/step")
     print(f"harness:                     {harness / steps * 1e3:6.3f} ms/step")
-    print(f"overhead (harness / bare simulation): {harness / sim.total:6.1%}  (target <= 15 %)")
+    print(f"overhead (harness / bare simulation): {harness / sim.total:6.1%}  (target <= 5 %, issue 15)")
 
 
 if __name__ == "__main__":

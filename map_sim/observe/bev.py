@@ -101,8 +101,7 @@ def dropout_mask(grid: Grid, p: float, block: int, rng: np.random.Generator) -> 
     """(H, W) bool: True where cells survive block dropout with probability 1 - p."""
     n = -(-grid.size // block)
     keep = rng.random((n, n)) >= p
-    blocks = np.broadcast_to(keep[:, None, :, None], (n, block, n, block)).reshape(n * block, n * block)
-    return blocks[: grid.size, : grid.size]
+    return np.repeat(np.repeat(keep, block, 0), block, 1)[: grid.size, : grid.size]
 
 
 def agent_layers(
