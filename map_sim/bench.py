@@ -14,11 +14,12 @@ import numpy as np
 from map_sim.events import route_progress_m
 from map_sim.metrics.aggregate import aggregate, score_episode
 from map_sim.metrics.facts import EpisodeFacts
+from map_sim.planner_trace import info_by_situation
 from map_sim.results import EpisodeWriter, config_dict, write_summary
 from map_sim.rollout import RunConfig
 from map_sim.runs.executors import Executor, run_jobs
 from map_sim.runs.jobs import EpisodeJob, PolicyRecipe, config_hash
-from map_sim.runs.sinks import RecordRerun
+from map_sim.runs.sinks import RecordRerun, TracePlanner
 from map_sim.scenarios import get_scenario
 from map_sim.types import COMMAND_NAMES, EpisodeLog
 
@@ -146,6 +147,7 @@ def run_bench(
     on_episode: Callable[[str, dict | None], None] | None = None,
     on_recovered: Callable[[str], None] | None = None,
     scenario_options: dict[str, str] | None = None,
+    trace_planner: bool = False,
 ) -> dict[str, dict]:
     """Run every policy of ``runs`` on ``episodes`` seeds (``seed`` … ``seed + episodes - 1``,
     all in ``split``, else ValueError; ``seed`` None starts at the split's first) as one list of jobs on ``executor``; returns
@@ -157,7 +159,8 @@ def run_bench(
     ``failures``. ``on_episode(label, record)`` is called for every episode, resumed or new
     (record None for a failure); ``on_recovered`` with each truncated line that was dropped.
     With ``record_dir`` every new episode is also written there as a rerun ``.rrd`` (its path
-    in the record's ``recording``). ``scenario_options`` set the scenario's options (an SPD
+    in the record's ``recording``); with ``trace_planner`` its planner calls are kept in the
+    record's ``planner_trace`` (``map_sim.planner_trace``). ``scenario_options`` set the scenario's options (an SPD
     replay's root and agent mode) in every job and in the run's description.
     """
     if episodes < 1:
@@ -176,7 +179,10 @@ def run_bench(
         for record in writer.records:
             if on_episode and record["seed"] in seeds:
                 on_episode(run.policy.label, record)
-    sinks = (RecordRerun(str(record_dir), config_dict(config)),) if record_dir is not None else ()
+    products = {"recording": RecordRerun(str(record_dir), config_dict(config))} if record_dir is not None else {}
+    if trace_planner:
+        products["planner_trace"] = TracePlanner()
+    sinks = tuple(products.values())
     jobs = [
         EpisodeJob(spec.id, s, run.policy, config, sinks, scenario_options=tuple(sorted(options.items())))
         for run in runs
@@ -187,9 +193,7 @@ def run_bench(
     for outcome in run_jobs(jobs, executor, retries):
         label = outcome.job.policy.label
         if outcome.ok:
-            record = outcome.record
-            if record_dir is not None:
-                record["recording"] = outcome.products[0]
+            record = {**outcome.record, **dict(zip(products, outcome.products))}
             writers[label].append(record)
         else:
             record = None
@@ -251,4 +255,14 @@ def bench_summary(
         "metrics": aggregate([r["metrics"] for r in chosen]) if chosen else {},
         "terminations": count_terminations(chosen),
         "by_command": by_route_command(chosen),
+        **planner_info(chosen),
     }
+
+
+def planner_info(records: list[dict]) -> dict:
+    """``{"planner_info": {scalar: {command: {speed band: {"calls", "mean", "sd"}}}}}`` over
+    the records' planner traces (MAP's ``alpha`` by command and speed); ``{}`` where none was
+    traced. Each group counts planner calls, not episodes."""
+    traces = [r["planner_trace"] for r in records if "planner_trace" in r]
+    names = sorted({name for t in traces for name in t["info"]})
+    return {"planner_info": {name: info_by_situation(traces, name) for name in names}} if traces else {}

@@ -185,6 +185,12 @@ def stopped(done: int, total: int, where: str) -> None:
     raise typer.Exit(130)
 
 
+def resumable_stop(root: Path) -> None:
+    """Report an interrupted multi-step run (a chain, a study) and exit 130."""
+    err.print(f"interrupted: everything finished is kept in {root}; rerun the same command to resume", highlight=False)
+    raise typer.Exit(130)
+
+
 @app.command()
 def bench(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name (newest version)."),
@@ -211,6 +217,7 @@ def bench(
     episode_timeout: Optional[float] = typer.Option(None, help="Seconds after which an episode is stopped and counted failed."),
     bev_signals: bool = typer.Option(False, "--bev-signals", help="Add the BEV's signals channel (stop bars of red and amber lights; SUMO scenarios)."),
     openloop: bool = typer.Option(False, "--openloop", help="spd-replay: also score each policy open loop on the same sequences (score-openloop) and print both side by side."),
+    trace_planner: bool = typer.Option(False, "--trace-planner", help="Keep every planner call's command, speed and reported scalars (MAP's alpha) in episodes.jsonl; summarised by command and speed."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, BenchRun, finished_episodes, run_bench
@@ -274,7 +281,7 @@ def bench(
             summaries = run_bench(
                 spec.id, runs, episodes, seed, pool, config, split=split, retries=retries, record_dir=record,
                 on_episode=episode_done, on_recovered=lambda line: progress.console.print(f"recovered: {line}", highlight=False, soft_wrap=True),
-                scenario_options=options,
+                scenario_options=options, trace_planner=trace_planner,
             )
         except EpisodeFileError as exc:
             fail(f"--out: {exc}")
@@ -289,6 +296,8 @@ def bench(
         console.print(result_table(spec.id, split, episodes, seed, completed))
         if any(s["by_command"] for s in completed.values()):
             console.print(command_table(completed))
+        if any(s.get("planner_info") for s in completed.values()):
+            console.print(planner_info_table(completed))
     if openloop and completed:
         side_by_side(spec.with_options(options), seeds, runs, completed, root)
     for run in runs:
@@ -366,6 +375,19 @@ def command_table(summaries: dict[str, dict]) -> Table:
         for command, group in s["by_command"].items():
             means = [f"{group['metrics'][m]['mean']:.3g}" for m in COMMAND_COLUMNS]
             table.add_row(name, command, str(group["episodes"]), *means)
+    return table
+
+
+def planner_info_table(summaries: dict[str, dict]) -> Table:
+    """Each traced scalar's mean ± sd over planner calls, by command and speed band."""
+    table = Table(title="planner outputs by command and speed (mean ± sd over planner calls)")
+    for column in ("policy", "output", "command", "situation", "calls", "value"):
+        table.add_column(column, justify="right" if column in ("calls", "value") else "left")
+    for name, s in summaries.items():
+        for output, commands in s.get("planner_info", {}).items():
+            for command, bands in commands.items():
+                for band, g in bands.items():
+                    table.add_row(name, output, command, band, str(g["calls"]), f"{g['mean']:.3f} ± {g['sd']:.3f}")
     return table
 
 
@@ -499,6 +521,134 @@ def train(
         except (FileNotFoundError, ValueError) as exc:
             fail(str(exc))
     console.print(f"checkpoint: {out}", highlight=False)
+
+
+@contextmanager
+def recipe_progress():
+    """Callbacks for a training recipe's run: its steps and each epoch's validation L2 printed
+    above a bar counting the episodes collected."""
+    with progress_bar() as progress:
+        task = progress.add_task("collecting", total=None)
+
+        def say(line) -> None:
+            progress.console.print(str(line), highlight=False)
+
+        yield {
+            "on_event": say,
+            "on_episode": lambda seed, n: progress.advance(task),
+            "on_epoch": lambda epoch, r: say(f"    epoch {epoch}: val L2 avg {r['l2_avg_m']:.3f} m"),
+        }
+
+
+@app.command()
+def chain(
+    out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
+    recipe: str = typer.Option("dagger-8", help="Recipe (map_sim/study/recipe.py): dagger-8 (the shipped map's) | tiny."),
+    scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
+    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head."),
+    seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
+    threads: int = typer.Option(2, min=1, help="torch CPU threads."),
+    executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
+    workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
+    ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
+    retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
+    bev_signals: bool = typer.Option(False, "--bev-signals", help="Collect, train and drive with the BEV's signals channel (SUMO scenarios)."),
+) -> None:
+    """Train a head by a recipe's DAgger chain: expert data and a first model, then rounds in
+    which the latest model drives, the expert labels what it visits and the model is trained
+    again; the last round's checkpoint is the result.
+
+    Rerunning resumes: finished collections are kept, an unfinished one is collected again,
+    and each training resumes from its last finished epoch."""
+    from map_sim.registry import UnknownNameError
+    from map_sim.scenarios import get_scenario
+    from map_sim.study.recipe import RECIPES, run_recipe
+    from map_sim.study.suites import HEADS
+
+    if recipe not in RECIPES:
+        fail(f"--recipe: unknown recipe {recipe!r}; valid: {', '.join(RECIPES)}")
+    if head not in HEADS:
+        fail(f"--head: unknown head {head!r}; valid: {', '.join(HEADS)}")
+    try:
+        get_scenario(scenario)
+    except UnknownNameError as exc:
+        fail(f"--scenario: {exc}")
+    root = check_out_dir(out, "--out")
+    chosen = RECIPES[recipe]
+    pool = open_executor(executor, workers, ray_address, None, max(c.episodes for c in chosen.collections))
+    try:
+        with stop_on_sigterm(), recipe_progress() as callbacks:
+            last = run_recipe(chosen, root, scenario, HEADS[head].fusion, head, seed=seed, executor=pool,
+                              retries=retries, bev_signals=bev_signals, threads=threads, **callbacks)
+    except KeyboardInterrupt:
+        resumable_stop(root)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        fail(one_line(str(exc)))
+    finally:
+        pool.close()
+    console.print(f"checkpoint: {last}", highlight=False)
+
+
+STUDY_PHASES = ("train", "closed", "open", "report", "all")
+
+
+@app.command()
+def study(
+    suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick."),
+    quick: bool = typer.Option(False, "--quick", help="The quick suite, a run of minutes (same as --suite quick)."),
+    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open (evaluation) | report | all."),
+    out: Optional[Path] = typer.Option(None, help="Results root (default runs/study/SUITE); rerun to resume."),
+    report: Optional[Path] = typer.Option(None, help="Where STUDY.md goes (default OUT/STUDY.md), its figures beside it."),
+    executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
+    workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
+    ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
+    retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
+    threads: int = typer.Option(2, min=1, help="torch CPU threads of the training phase."),
+) -> None:
+    """Train the suite's heads, evaluate them and the baselines closed and open loop, write STUDY.md.
+
+    Every phase resumes: finished collections, epochs, episodes and open-loop scores are kept,
+    and evaluation never trains (a missing checkpoint names the train phase)."""
+    from map_sim.results import package_versions
+    from map_sim.study import runner
+    from map_sim.study.report import write_report
+    from map_sim.study.suites import SUITES
+
+    name = "quick" if quick else suite
+    if name not in SUITES:
+        fail(f"--suite: unknown suite {name!r}; valid: {', '.join(SUITES)}")
+    if phase not in STUDY_PHASES:
+        fail(f"--phase: unknown phase {phase!r}; valid: {', '.join(STUDY_PHASES)}")
+    chosen = SUITES[name]
+    root = check_out_dir(out or Path("runs") / "study" / name, "--out")
+    phases = ("train", "closed", "open", "report") if phase == "all" else (phase,)
+    pool = open_executor(executor, workers, ray_address, None, chosen.episodes) if set(phases) - {"report"} else None
+    try:
+        with stop_on_sigterm():
+            if "train" in phases:
+                with recipe_progress() as callbacks:
+                    runner.train_phase(chosen, root, pool, threads, retries, **callbacks)
+            if "closed" in phases:
+                with progress_bar() as progress:
+                    task = progress.add_task("closed loop", total=None)
+                    runner.closed_phase(chosen, root, pool, retries, on_episode=lambda *a: progress.advance(task))
+            if "open" in phases:
+                with progress_bar() as progress:
+                    task = progress.add_task("open loop", total=None)
+                    runner.open_phase(chosen, root, pool, on_row=lambda *a: progress.advance(task))
+            if "report" in phases:
+                path = write_report(
+                    chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),
+                    [f"map-sim study --suite {name} --out {root}"], package_versions(),
+                )
+                console.print(f"report: {path}", highlight=False)
+    except KeyboardInterrupt:
+        resumable_stop(root)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        fail(one_line(str(exc)))
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 @app.command("export-spd")

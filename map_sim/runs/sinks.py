@@ -35,3 +35,14 @@ class CollectSamples:
         from map_sim.dataset import SampleCollector
 
         return SampleCollector(policies(self.labeller) if self.labeller is not None else None)
+
+
+@dataclass(frozen=True)
+class TracePlanner:
+    """Keep each planner call's command, speed and reported scalars (product: the trace of
+    ``map_sim.planner_trace``)."""
+
+    def make(self, policies):
+        from map_sim.planner_trace import PlannerTraceSink
+
+        return PlannerTraceSink()

@@ -1,0 +1,201 @@
+"""Training recipes as data: DAgger chains of collection and training rounds, run resumably.
+
+A recipe is a list of rounds. Round 0 collects expert episodes and trains a first model; each
+later round lets the previous round's model drive (the expert labels every state it visits
+with its own plan), then trains a fresh model or fine-tunes the previous one on everything
+collected so far. ``run_recipe`` runs one for one head and training seed in a working
+directory laid out as ``scripts/train_map_intersection.sh`` always did (``data/<name>/`` per
+collection, ``round<k>.safetensors`` per round), so a chain started by the script resumes here.
+
+Resuming: a collection marked ``COMPLETE`` is kept and an unfinished one collected again from
+scratch (collection is deterministic); every training resumes from its last finished epoch
+(a finished one is left as it is). Every seed a recipe names must be in the scenario's train
+split (collection refuses test episodes).
+
+The trainer is reached through the ``map_sim.trainers`` entry point, so this module imports no
+torch.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+COMPLETE = "COMPLETE"  # marker file of a finished collection
+PIN = "recipe.json"  # what a working directory is being trained by
+
+
+@dataclass(frozen=True)
+class Collection:
+    """``episodes`` train-split episodes from ``seed``, into ``data/<name>``."""
+
+    name: str
+    episodes: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class Round:
+    """Collect (round 0: the expert drives; later: the previous round's model), then train on
+    every collection so far for ``epochs`` at peak ``lr`` with lateral shifts of up to
+    ``shift_px`` cells, from scratch or (``fine_tune``) from the previous round's weights."""
+
+    collections: tuple[Collection, ...]
+    epochs: int
+    lr: float
+    shift_px: int = 0
+    fine_tune: bool = False
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    rounds: tuple[Round, ...]
+    config: str = "small"  # the model config (policies/map/config.py)
+
+    def __post_init__(self) -> None:
+        if not self.rounds or self.rounds[0].fine_tune:
+            raise ValueError(f"recipe {self.name}: round 0 must train from scratch")
+
+    @property
+    def collections(self) -> tuple[Collection, ...]:
+        return tuple(c for r in self.rounds for c in r.collections)
+
+
+def _dagger_rounds(first_seed: int, episodes: int, rounds: range) -> tuple[Round, ...]:
+    """Fine-tuning rounds: each drives ``episodes`` from the seed after the last, 2 epochs in
+    its first round, 1 after, at lr 3e-4 with 3-cell shifts."""
+    return tuple(
+        Round((Collection(f"dagger-{r}", episodes, first_seed + episodes * k),), 2 if k == 0 else 1, 3e-4, 3, True)
+        for k, r in enumerate(rounds)
+    )
+
+
+# The shipped `map` checkpoint's recipe (policies/map/checkpoints/MODEL_CARD.md, "Recipe"):
+# 200 expert episodes and a first model (8 epochs); round 1 drives 120 episodes and trains a
+# fresh model (4 epochs) that only drives round 2; round 2 a fresh model with shifts (8 epochs),
+# the base of every fine-tune; rounds 3-8 fine-tune the previous one.
+DAGGER_8 = Recipe(
+    "dagger-8",
+    (
+        Round((Collection("expert", 200, 1000),), 8, 1e-3),
+        Round((Collection("dagger-1a", 60, 1400), Collection("dagger-1b", 60, 1460)), 4, 1e-3),
+        Round((Collection("dagger-2", 120, 1520),), 8, 1e-3, 3),
+        *_dagger_rounds(1640, 120, range(3, 9)),
+    ),
+)
+
+# Small enough for CI and `map-sim study --quick`: an expert round and one fine-tuning round
+# (seed 1009 is the validation episode: seed % 10 == 9, map_sim/dataset.py).
+TINY = Recipe(
+    "tiny",
+    (
+        Round((Collection("expert", 6, 1004),), 1, 1e-3),
+        Round((Collection("dagger-1", 3, 1010),), 1, 3e-4, 3, True),
+    ),
+)
+
+RECIPES = {r.name: r for r in (DAGGER_8, TINY)}
+
+
+@dataclass(frozen=True)
+class RecipeEvent:
+    """Progress of a recipe run: ``kind`` is "kept" (a finished collection or training left
+    as it was), "collect" or "train", before the step runs."""
+
+    kind: str
+    round: int
+    what: str
+
+    def __str__(self) -> str:
+        return f"round {self.round}: {self.kind} {self.what}"
+
+
+def round_checkpoint(workdir: Path, k: int) -> Path:
+    return Path(workdir) / f"round{k}.safetensors"
+
+
+def pin_workdir(workdir: Path, run: dict) -> None:
+    """Record in ``workdir`` what trains there (``run``: recipe, scenario, head, seed, ...), or
+    refuse a directory another run made: resuming it would mix two runs' rounds."""
+    path = Path(workdir) / PIN
+    run = json.loads(json.dumps(run))  # tuples as the JSON lists they come back as
+    if path.exists():
+        found = json.loads(path.read_text())
+        if found != run:
+            changed = sorted(k for k in run.keys() | found.keys() if run.get(k) != found.get(k))
+            raise ValueError(f"{path}: this directory was trained with other {', '.join(changed)}; "
+                             f"use another directory, or remove {workdir} to train it again")
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(run, indent=2))
+
+
+def run_recipe(
+    recipe: Recipe,
+    workdir: Path,
+    scenario: str,
+    fusion: str,
+    driver: str,
+    *,
+    seed: int = 0,
+    executor=None,
+    retries: int = 1,
+    bev_signals: bool = False,
+    threads: int = 2,
+    shared_data: Path | None = None,
+    trainer: str = "map",
+    on_event: Callable[[RecipeEvent], None] | None = None,
+    on_episode: Callable[[int, int], None] | None = None,
+    on_epoch: Callable[[int, dict], None] | None = None,
+) -> Path:
+    """Run ``recipe`` for the head ``fusion`` (driven in DAgger rounds as policy ``driver``)
+    with training seed ``seed`` in ``workdir``; returns the last round's checkpoint.
+
+    ``shared_data``: where round 0's expert collections live instead of ``workdir/data`` (the
+    expert's episodes are the same for every head and training seed, so a study collects them
+    once). The directory is pinned to this run (``recipe.json``, ``pin_workdir``).
+    ``executor`` runs the collections (default: in this process), each episode rerun up
+    to ``retries`` times if it raises or loses its worker."""
+    from map_sim.dataset import collect
+    from map_sim.observe.builder import ObservationConfig
+    from map_sim.registry import load_entry_point
+    from map_sim.rollout import RunConfig
+
+    train = load_entry_point("map_sim.trainers", trainer)
+    config = RunConfig(observation=ObservationConfig(signals=bev_signals))
+    workdir = Path(workdir)
+    pin_workdir(workdir, {"recipe": asdict(recipe), "scenario": scenario, "fusion": fusion, "driver": driver,
+                          "seed": seed, "bev_signals": bev_signals, "trainer": trainer})
+    data: list[Path] = []
+    emit = on_event or (lambda event: None)
+    for k, rnd in enumerate(recipe.rounds):
+        previous = round_checkpoint(workdir, k - 1) if k else None
+        for c in rnd.collections:
+            out = (shared_data if k == 0 and shared_data is not None else workdir / "data") / c.name
+            data.append(out)
+            if (out / COMPLETE).exists():
+                emit(RecipeEvent("kept", k, str(out)))
+                continue
+            if out.exists():
+                shutil.rmtree(out)  # unfinished: collection is deterministic, so start it again
+            emit(RecipeEvent("collect", k, f"{c.episodes} episodes from seed {c.seed} into {out}"))
+            meta = collect(
+                scenario, c.episodes, c.seed, out, executor, config, on_episode,
+                driver="expert" if k == 0 else driver, driver_checkpoint=previous, retries=retries,
+            )
+            if meta["failed"]:
+                raise RuntimeError(f"{out}: {len(meta['failed'])} episode(s) failed, e.g. seed {meta['failed'][0]['seed']}: "
+                                   f"{meta['failed'][0]['reason']}; rerun to collect it again")
+            (out / COMPLETE).touch()
+        out = round_checkpoint(workdir, k)
+        emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(data)} collection(s) into {out}"))
+        train(
+            list(data), recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
+            init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
+            threads=threads, shift_px=rnd.shift_px,
+        )
+    return round_checkpoint(workdir, len(recipe.rounds) - 1)

@@ -1,0 +1,249 @@
+"""The study's report: STUDY.md and its figures, written from the results on disk.
+
+Closed loop per family: every row (baseline, or head and training seed) with its per-episode
+95 % intervals, then each head's mean and spread across training seeds. Open loop per family:
+UniV2X-parity L2 / collision / off-road (mean of the 2.5, 3.5 and 4.5 s horizons) and the
+challenge score; MAP's fusion weight α by route command and speed band, from the planner
+traces of the closed loop. Then, per family, whether ranking the heads by open-loop L2 orders them as
+closed-loop success and collisions do, and a figure of open-loop L2 against closed-loop
+collision rate per head.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import asdict
+from pathlib import Path
+
+from map_sim.planner_trace import SPEED_BANDS
+from map_sim.study.suites import Suite
+
+CLOSED = (("success_rate", "success"), ("collision_rate", "collision"), ("at_fault_collision_rate", "at fault"),
+          ("offroad_rate", "off-road"), ("route_completion", "completion"))
+OPEN = (("l2", "L2 m"), ("collision_rate", "collision %"), ("offroad_rate", "off-road %"))
+
+
+def _ci(metric: dict) -> str:
+    lo, hi = metric["ci95"]
+    return f"{metric['mean']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _spread(values: list[float]) -> str:
+    """Mean ± sample standard deviation across training seeds (± 0 for one seed)."""
+    sd = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.mean(values):.3g} ± {sd:.2g}"
+
+
+def _head_of(label: str) -> str | None:
+    return label.split("/")[0] if "/" in label else None
+
+
+def closed_tables(family: str, rows: dict[str, dict]) -> list[str]:
+    some = next(iter(rows.values()))
+    lines = [f"### {family}: closed loop, {some['split']} split, {some['episodes']} episodes from seed {some['seed']} per row",
+             "", "| policy | " + " | ".join(name for _, name in CLOSED) + " | time-outs |",
+             "|---|" + "---|" * (len(CLOSED) + 1)]
+    for label, s in rows.items():
+        cells = [_ci(s["metrics"][key]) for key, _ in CLOSED]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {s['terminations'].get('time_limit', 0)} |")
+    heads = _by_head(rows)
+    if heads:
+        lines += ["", f"Across training seeds (mean ± sd of the seeds' means, {family}):", "",
+                  "| head | seeds | " + " | ".join(name for _, name in CLOSED) + " |", "|---|---|" + "---|" * len(CLOSED)]
+        for head, members in heads.items():
+            cells = [_spread([m["metrics"][key]["mean"] for m in members]) for key, _ in CLOSED]
+            lines.append(f"| {head} | {len(members)} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def open_tables(family: str, rows: dict[str, dict]) -> list[str]:
+    some = next(iter(rows.values()))
+    lines = [f"### {family}: open loop on the expert's test episodes ({len(some['sequences'])} sequences, "
+             f"{some['frames']} samples; mean of 2.5 / 3.5 / 4.5 s)", "",
+             "| policy | " + " | ".join(name for _, name in OPEN) + " | score |", "|---|" + "---|" * (len(OPEN) + 1)]
+    for label, r in rows.items():
+        lines.append(f"| {label} | " + " | ".join(f"{r[key]['avg']:.3g}" for key, _ in OPEN) + f" | {r['score']:.3g} |")
+    heads = _by_head(rows)
+    if heads:
+        lines += ["", "| head | seeds | " + " | ".join(name for _, name in OPEN) + " | score |",
+                  "|---|---|" + "---|" * (len(OPEN) + 1)]
+        for head, members in heads.items():
+            cells = [_spread([m[key]["avg"] for m in members]) for key, _ in OPEN]
+            lines.append(f"| {head} | {len(members)} | " + " | ".join(cells) + f" | {_spread([m['score'] for m in members])} |")
+    return lines + [""]
+
+
+def _by_head(rows: dict[str, dict]) -> dict[str, list[dict]]:
+    heads: dict[str, list[dict]] = {}
+    for label, r in rows.items():
+        if _head_of(label):
+            heads.setdefault(_head_of(label), []).append(r)
+    return heads
+
+
+def head_means(closed: dict[str, dict], opened: dict[str, dict]) -> dict[str, dict[str, float]]:
+    """Per head, the seeds' mean of open-loop L2 and of closed-loop success and collision rates."""
+    out = {}
+    for head, members in _by_head(closed).items():
+        opens = _by_head(opened).get(head, [])
+        out[head] = {
+            "l2": statistics.mean(m["l2"]["avg"] for m in opens) if opens else float("nan"),
+            "success": statistics.mean(m["metrics"]["success_rate"]["mean"] for m in members),
+            "collision": statistics.mean(m["metrics"]["collision_rate"]["mean"] for m in members),
+        }
+    return out
+
+
+def _ranked(means: dict[str, dict[str, float]], key: str, sign: float) -> list[list[str]]:
+    """Heads best first by ``sign * means[head][key]`` (lower is better), tied heads grouped."""
+    groups: list[list[str]] = []
+    for head in sorted(means, key=lambda h: (sign * means[h][key], h)):
+        if groups and means[groups[-1][0]][key] == means[head][key]:
+            groups[-1].append(head)
+        else:
+            groups.append([head])
+    return groups
+
+
+def _order(groups: list[list[str]], word: str) -> str:
+    return f" {word} ".join(" = ".join(g) for g in groups)
+
+
+def ranking_lines(family: str, means: dict[str, dict[str, float]]) -> list[str]:
+    """Whether ranking heads by open-loop L2 (lower first) orders them as closed-loop success
+    (higher first) and collision rate (lower first) do; heads tied on a metric must be tied
+    on L2 too for the rankings to agree."""
+    if len(means) < 2:
+        return []
+    by_l2, by_success, by_collision = _ranked(means, "l2", 1), _ranked(means, "success", -1), _ranked(means, "collision", 1)
+    words = {True: "agrees with", False: "**disagrees with**"}
+    return [f"- {family}: by open-loop L2, {_order(by_l2, '<')}; by closed-loop success, {_order(by_success, '>')}; "
+            f"by collision rate, {_order(by_collision, '<')}. The open-loop ranking {words[by_l2 == by_success]} the "
+            f"success ranking and {words[by_l2 == by_collision]} the collision ranking (seed means; see the spreads "
+            f"above before reading an order into differences within them)."]
+
+
+def l2_collision_figure(path: Path, family: str, closed: dict[str, dict], opened: dict[str, dict]) -> Path:
+    """Open-loop L2 (x) against closed-loop collision rate (y), one point per head and seed
+    with the collision rate's 95 % interval."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for head in _by_head(closed):
+        xs, ys, lo, hi = [], [], [], []
+        for label, s in closed.items():
+            if _head_of(label) == head and label in opened:
+                m = s["metrics"]["collision_rate"]
+                xs.append(opened[label]["l2"]["avg"])
+                ys.append(m["mean"])
+                lo.append(m["mean"] - m["ci95"][0])
+                hi.append(m["ci95"][1] - m["mean"])
+        ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", capsize=3, label=head)
+    ax.set_xlabel("open-loop L2 (m, mean of 2.5 / 3.5 / 4.5 s)")
+    ax.set_ylabel("closed-loop collision rate (episodes)")
+    ax.set_title(f"{family}: one point per training seed, 95 % interval")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _alpha_rows(rows: dict[str, dict]) -> dict[str, dict]:
+    """``{row label: planner_info["alpha"]}`` of the rows whose planner reported α."""
+    return {label: s["planner_info"]["alpha"] for label, s in rows.items() if s.get("planner_info", {}).get("alpha")}
+
+
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display here or in CI)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def alpha_table(family: str, rows: dict[str, dict]) -> list[str]:
+    """MAP's fusion weight α (1: all ego-status query, 0: all map query) by route command and
+    speed band, per row that reported one: mean ± sd over planner calls (calls)."""
+    traced = _alpha_rows(rows)
+    if not traced:
+        return []
+    bands = ["all", *(band for band, *_ in SPEED_BANDS)]
+    lines = [f"### {family}: MAP's α by command and speed (closed loop; 1 = ego-status query only, 0 = map query only)",
+             "", "| policy | command | " + " | ".join(bands) + " |", "|---|---|" + "---|" * len(bands)]
+    for label, commands in traced.items():
+        for command, groups in commands.items():
+            cells = [f"{g['mean']:.2f} ± {g['sd']:.2f} ({g['calls']})" if (g := groups.get(b)) else "–" for b in bands]
+            lines.append(f"| {label} | {command} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def alpha_figure(path: Path, family: str, rows: dict[str, dict]) -> Path | None:
+    """α's mean (± sd over calls) by command and speed band, one series per traced row."""
+    traced = _alpha_rows(rows)
+    if not traced:
+        return None
+    plt = _pyplot()
+    groups = sorted({(c, b) for commands in traced.values() for c, bands in commands.items() for b in bands if b != "all"},
+                    key=lambda cb: (cb[0], [b for b, *_ in SPEED_BANDS].index(cb[1])))
+    fig, ax = plt.subplots(figsize=(max(6, len(groups)), 4.5))
+    width = 0.8 / len(traced)
+    for k, (label, commands) in enumerate(traced.items()):
+        xs = [i + (k - (len(traced) - 1) / 2) * width for i, (c, b) in enumerate(groups) if b in commands.get(c, {})]
+        stats = [commands[c][b] for c, b in groups if b in commands.get(c, {})]
+        ax.errorbar(xs, [g["mean"] for g in stats], yerr=[g["sd"] for g in stats], fmt="o", capsize=3, label=label)
+    ax.set_xticks(range(len(groups)), [f"{c}\n{b}" for c, b in groups])
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("α (1: ego-status query, 0: map query)")
+    ax.set_title(f"{family}: MAP's fusion weight by command and speed (± sd over calls)")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], opened: dict[str, dict[str, dict]],
+                 commands: list[str], versions: dict[str, str]) -> Path:
+    """STUDY.md at ``path`` and its figures beside it (``figures/``)."""
+    path = Path(path)
+    recipe = suite.recipe
+    lines = [f"# Study `{suite.name}`", "",
+             "Written by the run: " + "; ".join(f"`{c}`" for c in commands) + ".",
+             "" if not suite.note else f"\n**{suite.note}.**\n",
+             "## What was run", "",
+             f"- Heads: {', '.join(suite.heads)}, each trained by recipe `{recipe.name}` (`map_sim/study/recipe.py`) on "
+             f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}.",
+             f"- Baselines: {', '.join(suite.baselines)}.",
+             f"- Closed loop: {suite.episodes} test episodes of {', '.join(suite.families)} per row; open loop: the "
+             f"expert's first {suite.openloop_episodes} test episodes of each family, exported as SPD replays.",
+             "- Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".", "",
+             "| round | collections (name: episodes from seed) | epochs | lr | shift px | from |", "|---|---|---|---|---|---|"]
+    for k, r in enumerate(recipe.rounds):
+        data = ", ".join(f"{c.name}: {c.episodes} from {c.seed}" for c in r.collections)
+        lines.append(f"| {k} | {data} | {r.epochs} | {r.lr:g} | {r.shift_px} | {'round ' + str(k - 1) if r.fine_tune else 'scratch'} |")
+    lines += ["", "## Results", ""]
+    rankings = []
+    for family in suite.families:
+        if family in closed:
+            lines += closed_tables(family, closed[family]) + alpha_table(family, closed[family])
+            figure = alpha_figure(path.parent / "figures" / f"{family}-alpha.png", family, closed[family])
+            if figure:
+                lines += [f"![{family}: MAP's α by command and speed]({figure.relative_to(path.parent)})", ""]
+        if family in opened:
+            lines += open_tables(family, opened[family])
+        if family in closed and family in opened:
+            figure = l2_collision_figure(path.parent / "figures" / f"{family}-l2-vs-collision.png", family,
+                                         closed[family], opened[family])
+            lines += [f"![{family}: open-loop L2 against closed-loop collision rate]({figure.relative_to(path.parent)})", ""]
+            rankings += ranking_lines(family, head_means(closed[family], opened[family]))
+    if rankings:
+        lines += ["## Open-loop against closed-loop ranking", "", *rankings, ""]
+    lines += ["## Suite definition", "", "```json", json.dumps(asdict(suite), indent=2), "```", ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+    return path

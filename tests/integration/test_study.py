@@ -1,0 +1,69 @@
+"""`map-sim study` end to end on a suite of one head, one training seed and single episodes:
+it trains, evaluates closed and open loop, writes STUDY.md, and a rerun redoes nothing."""
+
+import json
+
+import pytest
+
+from map_sim.study.recipe import Collection, Recipe, Round
+from map_sim.study.suites import Suite
+from tests.cli_runner import assert_one_line_error, invoke
+
+MICRO = Suite(
+    "micro",
+    train_scenario="intersection-v2",
+    families=("intersection-v2",),
+    heads=("map",),
+    baselines=("constant-velocity",),
+    training_seeds=(0,),
+    # seed 1008 trains, 1009 validates (seed % 10 == 9); 1010 is driven by round 0
+    recipe=Recipe("micro", (Round((Collection("expert", 2, 1008),), 1, 1e-3),
+                            Round((Collection("dagger-1", 1, 1010),), 1, 3e-4, 3, True))),
+    episodes=1,
+    openloop_episodes=1,
+)
+
+
+@pytest.fixture
+def micro(monkeypatch):
+    import map_sim.study.suites
+
+    monkeypatch.setitem(map_sim.study.suites.SUITES, "micro", MICRO)
+
+
+def test_a_study_trains_evaluates_reports_and_resumes_without_redoing_anything(tmp_path, micro):
+    root = tmp_path / "study"
+    first = invoke("study", "--suite", "micro", "--out", root, "--workers", "1", "--threads", "1")
+    assert first.exit_code == 0, first.stderr
+    checkpoint = root / "train" / "map" / "seed0" / "round1.safetensors"
+    summary = json.loads((root / "closed" / "intersection-v2" / "map" / "seed0" / "summary.json").read_text())
+    assert summary["split"] == "test" and summary["episodes"] == 1 and summary["checkpoint"] == str(checkpoint)
+    alpha = summary["planner_info"]["alpha"]  # every planner call traced: MAP's α by command
+    assert all(0 < group["all"]["mean"] < 1 for group in alpha.values())
+    opened = json.loads((root / "open" / "intersection-v2" / "map" / "seed0.json").read_text())
+    assert opened["checkpoint"] == str(checkpoint) and opened["l2"]["avg"] > 0
+    text = (root / "STUDY.md").read_text()
+    assert "| map/seed0 |" in text and "| constant-velocity |" in text and "| map | 1 |" in text
+    assert (root / "figures" / "intersection-v2-l2-vs-collision.png").exists()
+    assert "MAP's α by command and speed" in text and (root / "figures" / "intersection-v2-alpha.png").exists()
+
+    weights, opened_at = checkpoint.read_bytes(), (root / "open" / "intersection-v2" / "map" / "seed0.json").stat().st_mtime_ns
+    again = invoke("study", "--suite", "micro", "--out", root, "--workers", "1", "--threads", "1")
+    assert again.exit_code == 0, again.stderr
+    assert "round 0: kept" in again.stdout and "collect " not in again.stdout
+    assert checkpoint.read_bytes() == weights
+    assert (root / "open" / "intersection-v2" / "map" / "seed0.json").stat().st_mtime_ns == opened_at
+
+
+def test_evaluating_an_untrained_suite_names_the_train_phase(tmp_path, micro):
+    r = invoke("study", "--suite", "micro", "--phase", "closed", "--out", tmp_path, "--workers", "1")
+    assert_one_line_error(r, "round1.safetensors: map seed 0 is not trained",
+                          "run the train phase first (map-sim study --suite micro --phase train)")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (("--suite", "nope"), "--suite: unknown suite 'nope'; valid: quick, full"),
+    (("--phase", "nope"), "--phase: unknown phase 'nope'; valid: train, closed, open, report, all"),
+])
+def test_bad_flags_are_refused_in_one_line(tmp_path, args, message):
+    assert_one_line_error(invoke("study", "--out", tmp_path, *args), message)

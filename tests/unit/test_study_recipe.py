@@ -1,0 +1,131 @@
+"""Training recipes run by ``run_recipe``: which collections and trainings a run asks for, what
+a rerun keeps, and what it refuses, with collection and training replaced by recorders."""
+
+import json
+
+import pytest
+
+from map_sim.study.recipe import COMPLETE, DAGGER_8, PIN, Collection, Recipe, Round, run_recipe
+from tests.cli_runner import assert_one_line_error, invoke
+
+TWO_ROUNDS = Recipe(
+    "two-rounds",
+    (
+        Round((Collection("expert", 2, 1008),), 1, 1e-3),
+        Round((Collection("dagger-1a", 1, 1010), Collection("dagger-1b", 1, 1011)), 2, 3e-4, 3, True),
+    ),
+)
+
+
+@pytest.fixture
+def recorded(monkeypatch):
+    """Collection and training as recorders: ``calls`` lists ("collect", out, driver,
+    checkpoint) and ("train", out, data, init_from, epochs, lr, shift) in order."""
+    import map_sim.dataset
+    import map_sim.registry
+
+    calls = []
+    failing = set()
+
+    def collect(scenario, episodes, seed, out, executor, config, on_episode, driver, driver_checkpoint, retries):
+        calls.append(("collect", out.name, driver, driver_checkpoint and driver_checkpoint.name))
+        out.mkdir(parents=True)
+        (out / "meta.json").write_text("{}")
+        return {"failed": [{"seed": seed, "reason": "boom"}] if out.name in failing else []}
+
+    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px):
+        calls.append(("train", out.name, [d.name for d in data], init_from and init_from.name, epochs, lr, shift_px))
+        out.write_bytes(b"weights")
+
+    monkeypatch.setattr(map_sim.dataset, "collect", collect)
+    real = map_sim.registry.load_entry_point
+    monkeypatch.setattr(map_sim.registry, "load_entry_point",
+                        lambda group, name: train if group == "map_sim.trainers" else real(group, name))
+    return calls, failing
+
+
+def test_a_run_collects_with_the_previous_round_driving_and_trains_on_everything_so_far(tmp_path, recorded):
+    calls, _ = recorded
+    last = run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    assert last == tmp_path / "round1.safetensors"
+    assert calls == [
+        ("collect", "expert", "expert", None),
+        ("train", "round0.safetensors", ["expert"], None, 1, 1e-3, 0),
+        ("collect", "dagger-1a", "map", "round0.safetensors"),
+        ("collect", "dagger-1b", "map", "round0.safetensors"),
+        ("train", "round1.safetensors", ["expert", "dagger-1a", "dagger-1b"], "round0.safetensors", 2, 3e-4, 3),
+    ]
+    assert all((tmp_path / "data" / n / COMPLETE).exists() for n in ("expert", "dagger-1a", "dagger-1b"))
+
+
+def test_a_rerun_keeps_finished_collections_and_collects_an_unfinished_one_again(tmp_path, recorded):
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    (tmp_path / "data" / "dagger-1b" / COMPLETE).unlink()  # as if stopped while collecting
+    (tmp_path / "data" / "dagger-1b" / "partial.npz").write_text("")
+    calls.clear()
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    assert [c[:2] for c in calls] == [("train", "round0.safetensors"), ("collect", "dagger-1b"),
+                                      ("train", "round1.safetensors")]  # trainings resume themselves
+    assert not (tmp_path / "data" / "dagger-1b" / "partial.npz").exists()
+
+
+def test_round_0_data_can_live_in_a_shared_directory(tmp_path, recorded):
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path / "a", "intersection-v2", "adaptive", "map", shared_data=tmp_path / "expert")
+    run_recipe(TWO_ROUNDS, tmp_path / "b", "intersection-v2", "univ2x", "univ2x-head", shared_data=tmp_path / "expert")
+    assert [c[1] for c in calls if c[0] == "collect"] == ["expert", "dagger-1a", "dagger-1b", "dagger-1a", "dagger-1b"]
+    assert (tmp_path / "expert" / "expert" / COMPLETE).exists() and not (tmp_path / "a" / "data" / "expert").exists()
+
+
+def test_a_failed_episode_stops_the_run_unmarked_naming_the_seed(tmp_path, recorded):
+    calls, failing = recorded
+    failing.add("dagger-1a")
+    with pytest.raises(RuntimeError, match=r"dagger-1a: 1 episode\(s\) failed, e.g. seed 1010: boom"):
+        run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    assert not (tmp_path / "data" / "dagger-1a" / COMPLETE).exists()
+    assert calls[-1][:2] == ("collect", "dagger-1a")
+
+
+def test_a_directory_made_by_another_run_is_refused_naming_what_differs(tmp_path, recorded):
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    assert json.loads((tmp_path / PIN).read_text())["recipe"]["name"] == "two-rounds"
+    with pytest.raises(ValueError, match=r"recipe\.json: this directory was trained with other bev_signals, seed;"):
+        run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map", seed=1, bev_signals=True)
+
+
+def test_a_recipe_must_start_from_scratch():
+    with pytest.raises(ValueError, match="round 0 must train from scratch"):
+        Recipe("bad", (Round((Collection("expert", 1, 0),), 1, 1e-3, fine_tune=True),))
+
+
+def test_dagger_8_is_the_shipped_recipe():
+    """The script's chain, as the model card states it: 200 expert episodes, 8 DAgger rounds of
+    120 episodes on consecutive seeds, 8 / 4 / 8 epochs from scratch, then fine-tunes."""
+    assert [c.episodes for c in DAGGER_8.collections] == [200, 60, 60] + [120] * 7
+    assert [c.seed for c in DAGGER_8.collections] == [1000, 1400, 1460, 1520, 1640, 1760, 1880, 2000, 2120, 2240]
+    assert [(r.epochs, r.lr, r.shift_px, r.fine_tune) for r in DAGGER_8.rounds] == [
+        (8, 1e-3, 0, False), (4, 1e-3, 0, False), (8, 1e-3, 3, False), (2, 3e-4, 3, True),
+        *[(1, 3e-4, 3, True)] * 5,
+    ]
+
+
+def test_the_chain_command_runs_a_recipe_and_names_its_checkpoint(tmp_path, recorded, monkeypatch):
+    import map_sim.study.recipe
+
+    calls, _ = recorded
+    monkeypatch.setitem(map_sim.study.recipe.RECIPES, "two-rounds", TWO_ROUNDS)
+    r = invoke("chain", "--recipe", "two-rounds", "--head", "univ2x-head", "--workers", "1", "--out", tmp_path)
+    assert r.exit_code == 0, r.stderr
+    assert f"checkpoint: {tmp_path / 'round1.safetensors'}" in r.stdout.replace("\n", "")
+    assert ("collect", "dagger-1a", "univ2x-head", "round0.safetensors") in calls
+    assert json.loads((tmp_path / PIN).read_text())["fusion"] == "univ2x"
+
+
+@pytest.mark.parametrize(("flag", "value", "message"), [
+    ("--recipe", "nope", "--recipe: unknown recipe 'nope'; valid: dagger-8, tiny"),
+    ("--head", "nope", "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head"),
+    ("--scenario", "nope", "--scenario:"),
+])
+def test_the_chain_command_refuses_bad_flags_in_one_line(tmp_path, flag, value, message):
+    assert_one_line_error(invoke("chain", "--out", tmp_path, flag, value), message)

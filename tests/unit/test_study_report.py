@@ -1,0 +1,87 @@
+"""STUDY.md from hand-made results: every cell, spread and ranking computed by hand."""
+
+from pathlib import Path
+
+import pytest
+
+from map_sim.study.report import closed_tables, head_means, open_tables, ranking_lines, write_report
+from map_sim.study.suites import QUICK
+
+
+def _summary(success, collision, time_limits=0):
+    metric = lambda m: {"mean": m, "ci95": [max(0.0, m - 0.1), min(1.0, m + 0.1)]}  # noqa: E731
+    return {
+        "split": "test", "episodes": 10, "seed": 200000, "terminations": {"time_limit": time_limits},
+        "metrics": {"success_rate": metric(success), "collision_rate": metric(collision),
+                    "at_fault_collision_rate": metric(collision), "offroad_rate": metric(0.0), "route_completion": metric(0.5)},
+    }
+
+
+def _open(l2, collision=1.0, score=-2.0):
+    return {"l2": {"avg": l2}, "collision_rate": {"avg": collision}, "offroad_rate": {"avg": 0.0}, "score": score,
+            "sequences": ["a", "b"], "frames": 40}
+
+
+CLOSED = {"expert": _summary(1.0, 0.0), "map/seed0": _summary(0.2, 0.5, time_limits=3), "map/seed1": _summary(0.4, 0.3),
+          "univ2x-head/seed0": _summary(0.1, 0.2), "univ2x-head/seed1": _summary(0.1, 0.2)}
+OPENED = {"constant-velocity": _open(6.0), "map/seed0": _open(1.0, score=-1.0), "map/seed1": _open(2.0, score=-2.0),
+          "univ2x-head/seed0": _open(3.0), "univ2x-head/seed1": _open(3.5)}
+
+
+def test_closed_rows_carry_their_intervals_and_heads_their_spread_across_seeds():
+    lines = closed_tables("intersection-v2", CLOSED)
+    assert lines[0] == "### intersection-v2: closed loop, test split, 10 episodes from seed 200000 per row"
+    assert "| map/seed0 | 0.20 [0.10, 0.30] | 0.50 [0.40, 0.60] | 0.50 [0.40, 0.60] | 0.00 [0.00, 0.10] | 0.50 [0.40, 0.60] | 3 |" in lines
+    # success 0.2 and 0.4: mean 0.3, sample sd sqrt(0.02) = 0.1414; collisions 0.5 and 0.3: 0.4 ± 0.14
+    assert "| map | 2 | 0.3 ± 0.14 | 0.4 ± 0.14 | 0.4 ± 0.14 | 0 ± 0 | 0.5 ± 0 |" in lines
+    assert "| univ2x-head | 2 | 0.1 ± 0 | 0.2 ± 0 | 0.2 ± 0 | 0 ± 0 | 0.5 ± 0 |" in lines
+    assert not any(line.startswith("| expert | 1 |") for line in lines)  # baselines have no seeds
+
+
+def test_open_rows_and_spread():
+    lines = open_tables("intersection-v2", OPENED)
+    assert "(2 sequences, 40 samples; mean of 2.5 / 3.5 / 4.5 s)" in lines[0]
+    assert "| map/seed0 | 1 | 1 | 0 | -1 |" in lines
+    assert "| map | 2 | 1.5 ± 0.71 | 1 ± 0 | 0 ± 0 | -1.5 ± 0.71 |" in lines
+
+
+def test_heads_are_ranked_by_seed_means_and_the_orders_compared():
+    means = head_means(CLOSED, OPENED)
+    assert means["map"] == pytest.approx({"l2": 1.5, "success": 0.3, "collision": 0.4})
+    (line,) = ranking_lines("intersection-v2", means)
+    # L2: map 1.5 < univ2x 3.25; success: map 0.3 > univ2x 0.1 (agrees); collision: univ2x 0.2 < map 0.4 (disagrees)
+    assert "by open-loop L2, map < univ2x-head; by closed-loop success, map > univ2x-head; by collision rate, " \
+           "univ2x-head < map. The open-loop ranking agrees with the success ranking and **disagrees with** the " \
+           "collision ranking" in line
+
+
+def test_tied_heads_agree_only_with_a_tie():
+    means = {"a": {"l2": 1.0, "success": 0.0, "collision": 0.1}, "b": {"l2": 2.0, "success": 0.0, "collision": 0.2},
+             "c": {"l2": 3.0, "success": 0.5, "collision": 0.3}}
+    (line,) = ranking_lines("f", means)
+    assert "by closed-loop success, c > a = b;" in line
+    assert "**disagrees with** the success ranking and agrees with the collision ranking" in line
+    assert ranking_lines("f", {"a": means["a"]}) == []  # one head: nothing to rank
+
+
+def test_the_report_holds_the_recipe_the_tables_and_the_figure(tmp_path):
+    path = write_report(QUICK, tmp_path / "STUDY.md", {"intersection-v2": CLOSED}, {"intersection-v2": OPENED},
+                        ["map-sim study --quick"], {"map-sim": "0.1.0"})
+    text = path.read_text()
+    assert "| 1 | dagger-1: 3 from 1010 | 1 | 0.0003 | 3 | round 0 |" in text  # TINY's fine-tune round
+    assert "| map/seed1 | 0.40 [0.30, 0.50]" in text and "| univ2x-head/seed1 | 3.5 |" in text
+    assert "![intersection-v2: open-loop L2 against closed-loop collision rate](figures/intersection-v2-l2-vs-collision.png)" in text
+    assert (tmp_path / "figures" / "intersection-v2-l2-vs-collision.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_alpha_is_tabulated_by_command_and_band_for_rows_that_report_it():
+    from map_sim.study.report import alpha_figure, alpha_table
+
+    g = lambda calls, mean, sd: {"calls": calls, "mean": mean, "sd": sd}  # noqa: E731
+    rows = {**CLOSED, "map/seed0": {**CLOSED["map/seed0"], "planner_info": {"alpha": {
+        "left": {"all": g(3, 0.4, 0.1), "stopped": g(1, 0.3, 0.0), "cruising": g(2, 0.45, 0.05)}}}}}
+    lines = alpha_table("f", rows)
+    assert "| policy | command | all | stopped | slow | cruising |" in lines
+    assert "| map/seed0 | left | 0.40 ± 0.10 (3) | 0.30 ± 0.00 (1) | – | 0.45 ± 0.05 (2) |" in lines
+    assert sum(line.startswith("| map/seed0") or line.startswith("| univ2x") for line in lines) == 1
+    assert alpha_table("f", CLOSED) == [] and alpha_figure(Path("unused.png"), "f", CLOSED) is None
