@@ -218,9 +218,11 @@ def bench(
     bev_signals: bool = typer.Option(False, "--bev-signals", help="Add the BEV's signals channel (stop bars of red and amber lights; SUMO scenarios)."),
     openloop: bool = typer.Option(False, "--openloop", help="spd-replay: also score each policy open loop on the same sequences (score-openloop) and print both side by side."),
     trace_planner: bool = typer.Option(False, "--trace-planner", help="Keep every planner call's command, speed and reported scalars (MAP's alpha) in episodes.jsonl; summarised by command and speed."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="Override any run-config field, KEY=VALUE (repeatable), e.g. observation.ego_status.speed_noise=0.5 or observation.perception.dropout=0.3."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, BenchRun, finished_episodes, run_bench
+    from map_sim.config_overrides import apply_overrides
     from map_sim.observe.builder import ObservationConfig
     from map_sim.policy import policy_names
     from map_sim.registry import UnknownNameError
@@ -240,6 +242,10 @@ def bench(
     except ValueError as exc:
         fail(str(exc).replace("on_collision", "--on-collision").replace("plan_hz", "--plan-hz").replace("sim_hz", "--sim-hz")
              .replace("time_limit_s", "--time-limit"))
+    try:
+        config = apply_overrides(config, set_ or [])
+    except ValueError as exc:
+        fail(f"--set {exc}")
     from map_sim.dair.format import VAL_SEQUENCES
 
     chosen = list(sequences or []) + (list(VAL_SEQUENCES) if official_val else [])
@@ -469,7 +475,7 @@ def train(
     data: list[Path] = typer.Option(..., help="Directory written by map-sim collect (repeat to combine)."),
     config: str = typer.Option("small", help="Model config: small | paper."),
     out: Path = typer.Option(..., help="Checkpoint to write (safetensors), rewritten every epoch."),
-    fusion: str = typer.Option("adaptive", help="adaptive (MAP) | no_pom | no_ep | univ2x."),
+    fusion: str = typer.Option("adaptive", help="adaptive (MAP) | no_pom | no_ep | univ2x | ego_mlp (AD-MLP-style, ego status only)."),
     epochs: int = typer.Option(12, min=1),
     batch_size: int = typer.Option(32, min=1),
     lr: float = typer.Option(1e-3, min=1e-7),
@@ -545,7 +551,7 @@ def chain(
     out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
     recipe: str = typer.Option("dagger-8", help="Recipe (map_sim/study/recipe.py): dagger-8 (the shipped map's) | tiny."),
     scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
-    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head."),
+    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
@@ -589,14 +595,14 @@ def chain(
     console.print(f"checkpoint: {last}", highlight=False)
 
 
-STUDY_PHASES = ("train", "closed", "open", "report", "all")
+STUDY_PHASES = ("train", "closed", "open", "sensitivity", "report", "all")
 
 
 @app.command()
 def study(
     suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick."),
     quick: bool = typer.Option(False, "--quick", help="The quick suite, a run of minutes (same as --suite quick)."),
-    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open (evaluation) | report | all."),
+    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all."),
     out: Optional[Path] = typer.Option(None, help="Results root (default runs/study/SUITE); rerun to resume."),
     report: Optional[Path] = typer.Option(None, help="Where STUDY.md goes (default OUT/STUDY.md), its figures beside it."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
@@ -605,7 +611,8 @@ def study(
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     threads: int = typer.Option(2, min=1, help="torch CPU threads of the training phase."),
 ) -> None:
-    """Train the suite's heads, evaluate them and the baselines closed and open loop, write STUDY.md.
+    """Train the suite's heads, evaluate them and the baselines closed and open loop and under
+    corrupted ego status and map perception, write STUDY.md.
 
     Every phase resumes: finished collections, epochs, episodes and open-loop scores are kept,
     and evaluation never trains (a missing checkpoint names the train phase)."""
@@ -621,7 +628,7 @@ def study(
         fail(f"--phase: unknown phase {phase!r}; valid: {', '.join(STUDY_PHASES)}")
     chosen = SUITES[name]
     root = check_out_dir(out or Path("runs") / "study" / name, "--out")
-    phases = ("train", "closed", "open", "report") if phase == "all" else (phase,)
+    phases = ("train", "closed", "open", "sensitivity", "report") if phase == "all" else (phase,)
     pool = open_executor(executor, workers, ray_address, None, chosen.episodes) if set(phases) - {"report"} else None
     try:
         with stop_on_sigterm():
@@ -636,10 +643,16 @@ def study(
                 with progress_bar() as progress:
                     task = progress.add_task("open loop", total=None)
                     runner.open_phase(chosen, root, pool, on_row=lambda *a: progress.advance(task))
+            if "sensitivity" in phases and chosen.sweeps:
+                with progress_bar() as progress:
+                    task = progress.add_task("sensitivity", total=None)
+                    runner.sensitivity_phase(chosen, root, pool, retries, on_episode=lambda *a: progress.advance(task),
+                                             on_row=lambda *a: progress.advance(task))
             if "report" in phases:
                 path = write_report(
                     chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),
                     [f"map-sim study --suite {name} --out {root}"], package_versions(),
+                    runner.sensitivity_results(chosen, root) if chosen.sweeps else None,
                 )
                 console.print(f"report: {path}", highlight=False)
     except KeyboardInterrupt:

@@ -14,6 +14,7 @@ from map_sim.dair.format import SpdFormatError, load_json
 from map_sim.dair.reader import SpdReplays
 from map_sim.dair.replay import REPLAY_OBSERVATION
 from map_sim.dair.targets import SampleInfo
+from map_sim.observe.ego_status_noise import EgoStatusChannel, EgoStatusPerturbation
 from map_sim.policy import WAYPOINT_LIMIT_M, make_policy
 from map_sim.scenarios import get_scenario
 from map_sim.types import PLAN_STEPS
@@ -84,12 +85,14 @@ def align_predictions(preds: dict[str, np.ndarray], infos: list[SampleInfo], pat
 
 
 def policy_predictions(
-    replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None, checkpoint=None
+    replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None, checkpoint=None,
+    ego_status: EgoStatusPerturbation | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Run a registered policy (with ``checkpoint``'s weights if given) on every sample
     through the closed loop with the ego pinned to its log (``backends.replay.PinnedReplay``):
-    ground-truth-perception observations with the sample's own 2 Hz ego status; the plan the
-    loop used is the prediction, the braking fallback where a plan was invalid (counted)."""
+    ground-truth-perception observations with the sample's own 2 Hz ego status (corrupted by
+    ``ego_status`` if given, sequence k's draws seeded by k); the plan the loop used is the
+    prediction, the braking fallback where a plan was invalid (counted)."""
     from map_sim.backends.replay import PinnedReplay
     from map_sim.rollout import ClosedLoop, RunConfig, timed_act
 
@@ -98,14 +101,15 @@ def policy_predictions(
     index = {i.token: k for k, i in enumerate(infos)}
     pred = np.zeros((len(infos), PLAN_STEPS, 2))
     invalid, latencies = 0, []
-    for seq in sorted(replays.samples):
+    for n, seq in enumerate(sorted(replays.samples)):
         loop = ClosedLoop(spec, config, PinnedReplay(replays, seq))
         loop.reset(0)
         policy.reset(0)
+        status = EgoStatusChannel(ego_status or EgoStatusPerturbation(), n)
         samples = replays.samples[seq]
         for i, following in zip(samples, samples[1:] + [samples[-1]]):
             k = index[replays.frames[seq][i].frame_id]
-            obs = dataclasses.replace(loop.observe(policy.needs_privileged), can_bus=infos[k].can_bus)
+            obs = dataclasses.replace(loop.observe(policy.needs_privileged), can_bus=status(infos[k].can_bus))
             plan, latency_ms = timed_act(policy, obs)
             loop.advance(plan, latency_ms, steps=following - i)  # on to the next sample's frame
             call = loop.last_plan_call

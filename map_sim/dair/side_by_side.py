@@ -21,6 +21,7 @@ from map_sim.dair.reader import read_spd
 from map_sim.dair.score import policy_predictions
 from map_sim.dair.targets import planning_targets
 from map_sim.metrics.open_loop import score_open_loop
+from map_sim.observe.ego_status_noise import EgoStatusPerturbation
 
 # (column, source, key): open-loop (OL) rates are percentages of samples as UniV2X prints
 # them, closed-loop (CL) rates fractions of episodes as the bench table prints them.
@@ -36,11 +37,13 @@ COLUMNS = (
 )
 
 
-def open_loop_result(spd_root: Path, sequences: list[str], policy: str, checkpoint: Path | None = None) -> dict:
-    """``score-openloop --policy``'s result on ``sequences`` of ``spd_root`` (actual ego intervals)."""
+def open_loop_result(spd_root: Path, sequences: list[str], policy: str, checkpoint: Path | None = None,
+                     ego_status: EgoStatusPerturbation | None = None, ego_dt: str = "actual") -> dict:
+    """``score-openloop --policy``'s result on ``sequences`` of ``spd_root`` (ego status over
+    the ``ego_dt`` intervals), the ego status corrupted by ``ego_status`` if given."""
     replays = read_spd(Path(spd_root), sequences)
-    infos, targets = planning_targets(replays)
-    pred, extra = policy_predictions(replays, infos, policy, checkpoint=checkpoint)
+    infos, targets = planning_targets(replays, ego_dt)
+    pred, extra = policy_predictions(replays, infos, policy, checkpoint=checkpoint, ego_status=ego_status)
     return {"sequences": sorted(replays.samples), **score_open_loop(pred, targets), **extra}
 
 

@@ -18,6 +18,7 @@ from map_sim.observe.bev import (
     visible_mask,
 )
 from map_sim.observe.can_bus import can_bus_from_poses, route_command
+from map_sim.observe.ego_status_noise import EgoStatusChannel, EgoStatusPerturbation
 from map_sim.observe.map_mask import MAP_LAYERS, crop_bits, unpack, world_raster
 from map_sim.observe.signals import stop_bar_corners, stopped_lanes
 from map_sim.types import Observation, Privileged, ScenarioContext, WorldState
@@ -34,6 +35,8 @@ class ObservationConfig:
     signals: add a last channel, ``signals``, with a stop bar where a junction lane's light is
     red or amber (``observe.signals``; empty on backends without signals). Off by default: the
     shipped checkpoints were trained without it, and the other channels are the same either way.
+    ego_status: how the CAN bus reaching the planner is corrupted (``observe.ego_status_noise``;
+    none by default).
     """
 
     grid: Grid = field(default_factory=Grid)
@@ -41,6 +44,7 @@ class ObservationConfig:
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     can_bus_dt: str = "actual"
     signals: bool = False
+    ego_status: EgoStatusPerturbation = field(default_factory=EgoStatusPerturbation)
 
     def __post_init__(self) -> None:
         if self.can_bus_dt not in CAN_DT_MODES:
@@ -66,12 +70,14 @@ class ObservationBuilder:
         self._context: ScenarioContext | None = None
         self._rng = np.random.default_rng(0)
         self._bars: dict[str, np.ndarray] = {}
+        self._ego_status = EgoStatusChannel(self.config.ego_status, 0)
 
     def reset(self, context: ScenarioContext) -> None:
         self._context = context
         # The episode map's packed layer raster (cached per map).
         self.raster = world_raster(context.road_map, self.config.grid.resolution)
         self._rng = np.random.default_rng([context.seed, 0xBE5])
+        self._ego_status = EgoStatusChannel(self.config.ego_status, context.seed)
         # Stop bars of every lane (world frame), once per episode: a light only switches them.
         ids = [lane.id for lane in context.road_map.lanes] if self.config.signals else []
         self._bars = dict(zip(ids, stop_bar_corners(context.road_map, ids)))
@@ -122,6 +128,7 @@ class ObservationBuilder:
             command=route_command(ctx.route, ego.x, ego.y, ego.heading, ego.speed),
             fixed_dt=ctx.sim_dt if cfg.can_bus_dt == "fixed" else None,
         )
+        can_bus = self._ego_status(can_bus)
         priv = None
         if privileged:
             priv = Privileged(world, ctx, self.map_masks(world))

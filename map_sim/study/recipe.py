@@ -8,8 +8,11 @@ directory laid out as ``scripts/train_map_intersection.sh`` always did (``data/<
 collection, ``round<k>.safetensors`` per round), so a chain started by the script resumes here.
 
 Resuming: a collection marked ``COMPLETE`` is kept and an unfinished one collected again from
-scratch (collection is deterministic); every training resumes from its last finished epoch
-(a finished one is left as it is). Every seed a recipe names must be in the scenario's train
+scratch (collection is deterministic); a finished training is marked
+``round<k>.safetensors.COMPLETE`` and kept, an unfinished one resumes from its last finished
+epoch. A finished round's checkpoint and marker are all a later run needs of it: given them,
+the collections are collected again (the same data, from the same seeds and drivers) and the
+training is not repeated, so a chain can be carried on where its data was lost. Every seed a recipe names must be in the scenario's train
 split (collection refuses test episodes).
 
 The trainer is reached through the ``map_sim.trainers`` entry point, so this module imports no
@@ -192,10 +195,15 @@ def run_recipe(
                                    f"{meta['failed'][0]['reason']}; rerun to collect it again")
             (out / COMPLETE).touch()
         out = round_checkpoint(workdir, k)
+        done = out.with_name(out.name + "." + COMPLETE)
+        if done.exists() and out.exists():
+            emit(RecipeEvent("kept", k, str(out)))
+            continue
         emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(data)} collection(s) into {out}"))
         train(
             list(data), recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
             init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
             threads=threads, shift_px=rnd.shift_px,
         )
+        done.touch()
     return round_checkpoint(workdir, len(recipe.rounds) - 1)

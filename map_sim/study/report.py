@@ -207,9 +207,77 @@ def alpha_figure(path: Path, family: str, rows: dict[str, dict]) -> Path | None:
     return path
 
 
+def _pooled_alpha(summary: dict) -> float | None:
+    """α's mean over every traced planner call of a run, all commands pooled; None if none."""
+    groups = [g["all"] for g in summary.get("planner_info", {}).get("alpha", {}).values()]
+    calls = sum(g["calls"] for g in groups)
+    return sum(g["mean"] * g["calls"] for g in groups) / calls if calls else None
+
+
+SWEEP_METRICS = (
+    ("success", "closed", lambda s: s["metrics"]["success_rate"]["mean"]),
+    ("collision", "closed", lambda s: s["metrics"]["collision_rate"]["mean"]),
+    ("α (all calls)", "closed", _pooled_alpha),
+    ("open-loop L2 m", "open", lambda r: r["l2"]["avg"]),
+)
+
+
+def sweep_values(cells: dict[str, dict]) -> dict[str, dict[str, list[list[float]]]]:
+    """``{metric: {policy or head: [values of each level: one per row (seed)]}}`` of one
+    sweep's ``{level: {"closed": ..., "open": ...}}``; metrics a row does not report are left out."""
+    out: dict[str, dict[str, list[list[float]]]] = {}
+    levels = list(cells)
+    for name, side, value in SWEEP_METRICS:
+        for k, level in enumerate(levels):
+            for label, result in cells[level][side].items():
+                v = value(result)
+                if v is None:
+                    continue
+                series = out.setdefault(name, {}).setdefault(_head_of(label) or label, [[] for _ in levels])
+                series[k].append(v)
+    return out
+
+
+def sweep_table(sweep, cells: dict[str, dict], family: str, episodes: int) -> list[str]:
+    """One sweep: each policy's metrics at every level (heads: mean ± sd across seeds)."""
+    values = sweep_values(cells)
+    lines = [f"### {sweep.name} (`--set {sweep.key}=LEVEL`): {episodes} test episodes of {family} per row and level"
+             + ("; open loop on the exported replays" if sweep.open_loop else "; closed loop only (open loop sees ground-truth perception)"),
+             "", "| policy | metric | " + " | ".join(cells) + " |", "|---|---|" + "---|" * len(cells)]
+    for name, series in values.items():
+        for policy, per_level in series.items():
+            lines.append(f"| {policy} | {name} | " + " | ".join(_spread(v) if v else "–" for v in per_level) + " |")
+    return lines + [""]
+
+
+def sweep_figure(path: Path, sweep, cells: dict[str, dict]) -> Path:
+    """Degradation curves: each metric against the sweep's level, one line per policy or head
+    (mean, with the sd across training seeds as error bars)."""
+    plt = _pyplot()
+    values = sweep_values(cells)
+    levels = list(cells)
+    fig, axes = plt.subplots(1, len(values), figsize=(4 * len(values), 3.6), squeeze=False)
+    for ax, (name, series) in zip(axes[0], values.items()):
+        for policy, per_level in series.items():
+            xs = [k for k, v in enumerate(per_level) if v]
+            means = [statistics.mean(per_level[k]) for k in xs]
+            sds = [statistics.stdev(per_level[k]) if len(per_level[k]) > 1 else 0.0 for k in xs]
+            ax.errorbar(xs, means, yerr=sds, marker="o", capsize=3, label=policy)
+        ax.set_xticks(range(len(levels)), levels)
+        ax.set_xlabel(sweep.key.rsplit(".", 1)[-1])
+        ax.set_title(name)
+    axes[0][0].legend(fontsize="small")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], opened: dict[str, dict[str, dict]],
-                 commands: list[str], versions: dict[str, str]) -> Path:
-    """STUDY.md at ``path`` and its figures beside it (``figures/``)."""
+                 commands: list[str], versions: dict[str, str], sensitivity: dict[str, dict] | None = None) -> Path:
+    """STUDY.md at ``path`` and its figures beside it (``figures/``); ``sensitivity`` as
+    ``runner.sensitivity_phase`` returns it."""
     path = Path(path)
     recipe = suite.recipe
     lines = [f"# Study `{suite.name}`", "",
@@ -243,6 +311,14 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
             rankings += ranking_lines(family, head_means(closed[family], opened[family]))
     if rankings:
         lines += ["## Open-loop against closed-loop ranking", "", *rankings, ""]
+    if sensitivity:
+        lines += ["## Sensitivity: corrupted ego status and degraded map perception", "",
+                  "The expert is left out (its plans read the ground truth). Heads: mean ± sd across training seeds.", ""]
+        by_name = {sweep.name: sweep for sweep in suite.sweeps}
+        for name, cells in sensitivity.items():
+            lines += sweep_table(by_name[name], cells, suite.sweep_family, suite.sweep_episodes)
+            figure = sweep_figure(path.parent / "figures" / f"sweep-{name}.png", by_name[name], cells)
+            lines += [f"![{name}: degradation curves]({figure.relative_to(path.parent)})", ""]
     lines += ["## Suite definition", "", "```json", json.dumps(asdict(suite), indent=2), "```", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))

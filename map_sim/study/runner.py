@@ -98,69 +98,141 @@ def _label(policy: str, seed: int | None) -> str:
 OPEN_LOOP_BASELINES = ("constant-velocity",)  # the expert's own export is its open-loop answer (L2 0)
 
 
+def exported_spd(suite: Suite, root: Path, family: str, executor=None) -> tuple[Path, list[str]]:
+    """The expert's first ``openloop_episodes`` test episodes of ``family`` as an SPD root
+    (``ROOT/open/<family>/spd``, exported once) and its sequence ids."""
+    from map_sim.dair.export import export_spd
+    from map_sim.scenarios import get_scenario
+
+    spd = Path(root) / "open" / family / "spd"
+    if not (spd / COMPLETE).exists():
+        if spd.exists():
+            shutil.rmtree(spd)
+        first = get_scenario(family).split_seeds("test", None, suite.openloop_episodes)[0]
+        info = export_spd(family, suite.openloop_episodes, first, spd, executor=executor)
+        if info["failed"]:
+            raise RuntimeError(f"{spd}: exporting seed {info['failed'][0]['seed']} failed: {info['failed'][0]['reason']}")
+        (spd / COMPLETE).write_text(json.dumps({"scenario": family, "first_seed": first, "sequences": info["sequences"]}))
+    return spd, json.loads((spd / COMPLETE).read_text())["sequences"]
+
+
+def _open_row(path: Path, spd: Path, sequences: list[str], policy: str, ckpt: Path | None, config=None) -> dict:
+    """One policy's open-loop result at ``path``: read back where it was scored with the same
+    weights and settings, else scored (ego status as ``config.observation`` corrupts it) and
+    written."""
+    from map_sim.dair.side_by_side import open_loop_result
+    from map_sim.policy import file_sha256
+    from map_sim.results import config_dict
+
+    observation = config.observation if config is not None else None
+    settings = {"ego_status": config_dict(observation.ego_status)} if observation else {}
+    sha = file_sha256(ckpt) if ckpt else None
+    if path.exists():
+        found = json.loads(path.read_text())
+        if found.get("checkpoint_sha256") == sha and found.get("settings", {}) == settings:
+            return found
+    result = {"policy": policy, "checkpoint": str(ckpt) if ckpt else None, "checkpoint_sha256": sha, "settings": settings,
+              **open_loop_result(spd, sequences, policy, ckpt, ego_status=observation and observation.ego_status)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def _open_rows(suite: Suite, root: Path) -> list[tuple[str, int | None, Path | None]]:
+    return [r for r in evaluated_policies(suite, root) if r[1] is not None or r[0] in OPEN_LOOP_BASELINES]
+
+
 def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None = None,
                families: tuple[str, ...] | None = None) -> dict[str, dict[str, dict]]:
     """Open loop: ``{family: {row label: result}}``, each row's result also written to disk
     with the checkpoint's hash; a result already there for the same weights is kept."""
-    from map_sim.dair.export import export_spd
-    from map_sim.dair.side_by_side import open_loop_result
-    from map_sim.policy import file_sha256
-    from map_sim.scenarios import get_scenario
-
-    rows = [r for r in evaluated_policies(suite, root) if r[1] is not None or r[0] in OPEN_LOOP_BASELINES]
+    rows = _open_rows(suite, root)
     out = {}
     for family in families or suite.families:
+        spd, sequences = exported_spd(suite, root, family, executor)
         base = Path(root) / "open" / family
-        spd = base / "spd"
-        if not (spd / COMPLETE).exists():
-            if spd.exists():
-                shutil.rmtree(spd)
-            first = get_scenario(family).split_seeds("test", None, suite.openloop_episodes)[0]
-            info = export_spd(family, suite.openloop_episodes, first, spd, executor=executor)
-            if info["failed"]:
-                raise RuntimeError(f"{spd}: exporting seed {info['failed'][0]['seed']} failed: {info['failed'][0]['reason']}")
-            (spd / COMPLETE).write_text(json.dumps({"scenario": family, "first_seed": first, "sequences": info["sequences"]}))
-        sequences = json.loads((spd / COMPLETE).read_text())["sequences"]
         out[family] = {}
         for policy, seed, ckpt in rows:
-            path = _row_dir(base, policy, seed).with_suffix(".json")
-            sha = file_sha256(ckpt) if ckpt else None
-            if path.exists() and json.loads(path.read_text()).get("checkpoint_sha256") == sha:
-                result = json.loads(path.read_text())
-            else:
-                result = {"policy": policy, "checkpoint": str(ckpt) if ckpt else None, "checkpoint_sha256": sha,
-                          **open_loop_result(spd, sequences, policy, ckpt)}
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(json.dumps(result, indent=2))
-            out[family][_label(policy, seed)] = result
+            out[family][_label(policy, seed)] = _open_row(_row_dir(base, policy, seed).with_suffix(".json"), spd, sequences,
+                                                          policy, ckpt)
             if on_row:
                 on_row(family, _label(policy, seed))
     return out
 
 
+def sweep_dir(root: Path, family: str, sweep_name: str, level: str) -> Path:
+    return Path(root) / "sensitivity" / family / sweep_name / level
+
+
+def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episode: Callable | None = None,
+                      on_row: Callable | None = None) -> dict[str, dict[str, dict]]:
+    """Every sweep of the suite at each level: closed loop for every row but the expert
+    (``ROOT/sensitivity/<family>/<sweep>/<level>/<policy>[/seed<k>]``, planner calls traced)
+    and, for ego-status knobs, open loop on the family's exported replays (``….json`` beside
+    them). Returns ``{sweep: {level: {"closed": {label: summary}, "open": {label: result}}}}``."""
+    from map_sim.bench import BenchRun, run_bench
+    from map_sim.config_overrides import apply_overrides
+    from map_sim.rollout import RunConfig
+    from map_sim.runs import PolicyRecipe
+
+    rows = [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
+    family, out = suite.sweep_family, {}
+    for sweep in suite.sweeps:
+        for level in sweep.levels:
+            config = apply_overrides(RunConfig(), [f"{sweep.key}={level}"])
+            base = sweep_dir(root, family, sweep.name, level)
+            runs = [BenchRun(PolicyRecipe.of(p, ckpt), _row_dir(base, p, seed)) for p, seed, ckpt in rows]
+            summaries = run_bench(family, runs, suite.sweep_episodes, None, executor, config, split="test", retries=retries,
+                                  trace_planner=True, on_episode=on_episode and (lambda label, record: on_episode(family, label, record)))
+            cell = {"closed": {_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)}, "open": {}}
+            if sweep.open_loop:
+                spd, sequences = exported_spd(suite, root, family, executor)
+                for policy, seed, ckpt in _open_rows(suite, root):
+                    cell["open"][_label(policy, seed)] = _open_row(
+                        _row_dir(base, policy, seed).with_suffix(".json"), spd, sequences, policy, ckpt, config)
+                    if on_row:
+                        on_row(family, _label(policy, seed))
+            out.setdefault(sweep.name, {})[level] = cell
+    return out
+
+
+def _read(path: Path, suite: Suite, phase: str) -> dict:
+    """A result file a phase wrote; FileNotFoundError naming the phase that writes it."""
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: not there yet; run the {phase} phase first (map-sim study --suite {suite.name} "
+                                f"--phase {phase})")
+    return json.loads(path.read_text())
+
+
 def closed_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     """The closed phase's summaries as on disk, for a report without rerunning anything."""
-    out: dict[str, dict[str, dict]] = {}
-    for family in suite.families:
-        for policy, seed, _ in evaluated_policies(suite, root):
-            path = _row_dir(Path(root) / "closed" / family, policy, seed) / "summary.json"
-            if not path.exists():
-                raise FileNotFoundError(f"{path}: not evaluated; run the closed phase first (map-sim study --suite "
-                                        f"{suite.name} --phase closed)")
-            out.setdefault(family, {})[_label(policy, seed)] = json.loads(path.read_text())
-    return out
+    return {
+        family: {_label(p, seed): _read(_row_dir(Path(root) / "closed" / family, p, seed) / "summary.json", suite, "closed")
+                 for p, seed, _ in evaluated_policies(suite, root)}
+        for family in suite.families
+    }
 
 
 def open_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     """The open phase's results as on disk."""
+    return {
+        family: {_label(p, seed): _read(_row_dir(Path(root) / "open" / family, p, seed).with_suffix(".json"), suite, "open")
+                 for p, seed, _ in _open_rows(suite, root)}
+        for family in suite.families
+    }
+
+
+def sensitivity_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
+    """The sensitivity phase's results as on disk, shaped as ``sensitivity_phase`` returns them."""
+    rows = [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
     out: dict[str, dict[str, dict]] = {}
-    for family in suite.families:
-        for policy, seed, _ in evaluated_policies(suite, root):
-            if seed is None and policy not in OPEN_LOOP_BASELINES:
-                continue
-            path = _row_dir(Path(root) / "open" / family, policy, seed).with_suffix(".json")
-            if not path.exists():
-                raise FileNotFoundError(f"{path}: not scored; run the open phase first (map-sim study --suite "
-                                        f"{suite.name} --phase open)")
-            out.setdefault(family, {})[_label(policy, seed)] = json.loads(path.read_text())
+    for sweep in suite.sweeps:
+        for level in sweep.levels:
+            base = sweep_dir(root, suite.sweep_family, sweep.name, level)
+            out.setdefault(sweep.name, {})[level] = {
+                "closed": {_label(p, seed): _read(_row_dir(base, p, seed) / "summary.json", suite, "sensitivity")
+                           for p, seed, _ in rows},
+                "open": {_label(p, seed): _read(_row_dir(base, p, seed).with_suffix(".json"), suite, "sensitivity")
+                         for p, seed, _ in _open_rows(suite, root)} if sweep.open_loop else {},
+            }
     return out

@@ -24,8 +24,35 @@ HEADS = {
         Head("map-no-pom", "no_pom"),
         Head("map-no-ep", "no_ep"),
         Head("univ2x-head", "univ2x"),
+        Head("ad-mlp", "ego_mlp"),
     )
 }
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """One observation knob swept over ``levels``: ``key`` a run-config field as ``map-sim
+    bench --set`` names it, each level its value as text; the first level is the unperturbed
+    one. Knobs of the ego status also apply to open-loop scoring (the replays' CAN bus);
+    perception knobs do not (open loop sees ground-truth perception)."""
+
+    name: str
+    key: str
+    levels: tuple[str, ...]
+
+    @property
+    def open_loop(self) -> bool:
+        return self.key.startswith("observation.ego_status.")
+
+
+# Ego-status robustness (issue 17, item 3): noise, a wheel-speed bias and dropped CAN frames.
+EGO_SWEEPS = (
+    Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "0.5", "1", "2")),
+    Sweep("speed-bias", "observation.ego_status.speed_bias", ("0", "1", "2", "4")),
+    Sweep("can-drop", "observation.ego_status.drop", ("0", "0.25", "0.5", "0.75")),
+)
+# Map-perception sensitivity: blocks of road cells lost (0.05, the default, upwards).
+MAP_SWEEPS = (Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.2", "0.4", "0.6")),)
 
 
 @dataclass(frozen=True)
@@ -33,7 +60,10 @@ class Suite:
     """``heads`` are each trained by ``recipe`` on ``train_scenario``'s train split once per
     training seed; then every head's checkpoints and every baseline drive ``episodes`` test
     episodes of each family in ``families`` (closed loop), and are scored open loop on
-    ``openloop_episodes`` expert test episodes of each family exported as SPD replays."""
+    ``openloop_episodes`` expert test episodes of each family exported as SPD replays. Each
+    of ``sweeps`` runs the heads and baselines but the expert (whose plans read the ground
+    truth) on ``sweep_episodes`` test episodes of ``sweep_family`` at each of its levels,
+    closed loop and, for ego-status knobs, open loop."""
 
     name: str
     train_scenario: str
@@ -44,12 +74,17 @@ class Suite:
     recipe: Recipe
     episodes: int
     openloop_episodes: int
+    sweeps: tuple[Sweep, ...] = ()
+    sweep_family: str = ""
+    sweep_episodes: int = 0
     note: str = ""
 
     def __post_init__(self) -> None:
         unknown = [h for h in self.heads if h not in HEADS]
         if unknown:
             raise ValueError(f"suite {self.name}: unknown heads {unknown}; known: {', '.join(HEADS)}")
+        if self.sweeps and (self.sweep_family not in self.families or self.sweep_episodes < 1):
+            raise ValueError(f"suite {self.name}: sweeps need a sweep_family among {self.families} and sweep_episodes >= 1")
 
 
 QUICK = Suite(
@@ -62,6 +97,10 @@ QUICK = Suite(
     recipe=TINY,
     episodes=4,
     openloop_episodes=1,
+    sweeps=(Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "2")),
+            Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.5"))),
+    sweep_family="intersection-v2",
+    sweep_episodes=2,
     note="a smoke-sized run of the whole pipeline (minutes): its numbers mean nothing",
 )
 
@@ -78,6 +117,9 @@ FULL = Suite(
     recipe=DAGGER_8,
     episodes=100,
     openloop_episodes=20,
+    sweeps=EGO_SWEEPS + MAP_SWEEPS,
+    sweep_family="intersection-v2",
+    sweep_episodes=50,
 )
 
 SUITES = {s.name: s for s in (QUICK, FULL)}

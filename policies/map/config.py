@@ -6,7 +6,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x")
+FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x", "ego_mlp")
 
 
 # (ego box enlargement in m, added to its length and to its width; weight) per collision term
@@ -50,7 +50,8 @@ class LossWeights:
 class MapConfig:
     """Architecture. ``stride``: BEV encoder output stride (tokens = (bev_size/stride)²);
     ``mask_stride``: resolution of predicted masks; ``fusion`` selects MAP ("adaptive"), its
-    ablations (no_pom: α ≡ 1, no_ep: α ≡ 0) or the UniV2X-style head; ``folded_attention``
+    ablations (no_pom: α ≡ 1, no_ep: α ≡ 0), the UniV2X-style head, or an ego-status-only MLP
+    in the manner of AD-MLP ("ego_mlp": no BEV, no map, no α); ``folded_attention``
     computes cross-attention from its few queries without projecting the BEV memory (the same
     function up to float rounding, see ``model.few_query_attention``); ``inference_batch``: the
     most frames ``MapNet.plan`` runs in one forward pass (larger batches go in chunks)."""

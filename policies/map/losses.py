@@ -190,7 +190,10 @@ def map_targets(masks: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Ten
 
 
 def map_loss(out: MapOutput, masks: torch.Tensor, weights: LossWeights) -> torch.Tensor:
-    """Dice on masks + focal on class presence, on the last layer and every earlier layer."""
+    """Dice on masks + focal on class presence, on the last layer and every earlier layer
+    (0 for a head that maps nothing, the ego-status MLP)."""
+    if not out.mask_logits:
+        return masks.new_zeros((), dtype=torch.float32)
     soft, present = map_targets(masks, out.mask_logits[-1].shape[-1])
     total = masks.new_zeros((), dtype=torch.float32)
     for logits, presence in zip(out.mask_logits, out.presence_logits):

@@ -202,12 +202,29 @@ def bivariate_gaussian_activation(raw: torch.Tensor) -> tuple[torch.Tensor, torc
     return raw[..., :2], torch.exp(raw[..., 2:4]), torch.tanh(raw[..., 4])
 
 
+def plan_decoder(cfg: MapConfig) -> nn.Sequential:
+    """The planning query (B, D) -> per future step μ (2), raw σ (2) and raw ρ: (B, T·5)."""
+    return nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * 5))
+
+
 class MapNet(nn.Module):
-    """BEV + ego status + command -> trajectory, map masks, fusion weight."""
+    """BEV + ego status + command -> trajectory, map masks, fusion weight.
+
+    With ``fusion="ego_mlp"`` it is the ego-status-only baseline in the manner of AD-MLP (Zhai
+    et al., 2023): the status encoding through an MLP to the same decoder, with no BEV encoder,
+    no mapping and no adapter (``mask_logits`` and ``presence_logits`` are empty, α is NaN).
+    """
 
     def __init__(self, cfg: MapConfig) -> None:
         super().__init__()
         self.cfg = cfg
+        if cfg.fusion == "ego_mlp":
+            self.ego = StatusEncoder(cfg, cfg.dim)
+            self.ego_mlp = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim),
+                                         nn.ReLU(inplace=True))
+            self.decoder = plan_decoder(cfg)
+            return
+        # Construction order fixes the seeded initial weights: keep it.
         self.bev = BevEncoder(cfg)
         self.pom = MapDecoder(cfg)
         self.ego = StatusEncoder(cfg, cfg.dim)
@@ -223,9 +240,7 @@ class MapNet(nn.Module):
                 nn.Linear((cfg.map_classes + 1) * cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.dim)
             )
             self.univ2x_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads, folded) for _ in range(cfg.ep_layers))
-        self.decoder = nn.Sequential(
-            nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * 5)
-        )
+        self.decoder = plan_decoder(cfg)
         # Conv weights in channels-last layout: oneDNN then runs the encoder without reordering
         # every activation: 1.13x training throughput on CPU (benchmarks/bench_map.py); same maths.
         self.to(memory_format=torch.channels_last)
@@ -248,6 +263,8 @@ class MapNet(nn.Module):
     def forward(self, bev: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> MapOutput:
         """bev (B, C, S, S) float in [0, 1]; ego_status (B, 5); command (B,) long."""
         cfg = self.cfg
+        if cfg.fusion == "ego_mlp":
+            return self._decode(self.ego_mlp(self.ego(ego_status, command)), torch.full((bev.shape[0],), float("nan")), [], [])
         tokens, tokens_pos, pixel = self.bev(bev)
         memory, masks, presence, map_queries = self.pom(tokens_pos, tokens, pixel)
         e_ego = self.ego(ego_status, command).unsqueeze(1)  # (B, 1, D)
@@ -270,7 +287,11 @@ class MapNet(nn.Module):
                 alpha = torch.sigmoid(self.adapter(self.adapter_status(ego_status, command))).squeeze(-1)
             a = alpha.view(b, 1, 1)
             fused = a * q_plan + (1 - a) * q_map
-        raw = self.decoder(fused.squeeze(1)).view(b, cfg.future_steps, 5)
+        return self._decode(fused.squeeze(1), alpha, masks, presence)
+
+    def _decode(self, query: torch.Tensor, alpha: torch.Tensor, masks: list, presence: list) -> MapOutput:
+        """The planning query (B, D) through the bivariate-Gaussian decoder to waypoints."""
+        raw = self.decoder(query).view(query.shape[0], self.cfg.future_steps, 5)
         mu, sigma, rho = bivariate_gaussian_activation(raw)
         return MapOutput(torch.cumsum(mu, dim=1), sigma, rho, alpha, masks, presence)
 

@@ -17,6 +17,7 @@ CHECKPOINTS = {
     "no_pom": "map-no-pom-small-intersection.safetensors",
     "no_ep": "map-no-ep-small-intersection.safetensors",
     "univ2x": "univ2x-head-small-intersection.safetensors",
+    "ego_mlp": "ad-mlp-small-intersection.safetensors",
 }
 
 
@@ -80,11 +81,11 @@ class MapPolicy:
             torch.from_numpy(np.stack([o.can_bus.vector() for o in observations])),
             torch.tensor([o.command for o in observations], dtype=torch.long),
         )
-        masks = torch.sigmoid(out.mask_logits[-1]).numpy()
+        masks = torch.sigmoid(out.mask_logits[-1]).numpy() if out.mask_logits else None
         return [
             Plan(
                 out.traj[k].numpy().astype(np.float64),
-                info={"alpha": float(out.alpha[k]), "map_masks": masks[k]},
+                info={"alpha": float(out.alpha[k]), **({"map_masks": masks[k]} if masks is not None else {})},
             )
             for k in range(len(observations))
         ]
@@ -102,6 +103,14 @@ class MapNoEpPolicy(MapPolicy):
 
     name, fusion = "map-no-ep", "no_ep"
     shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2 (not like for like with map's round 0, law v3)"
+
+
+class AdMlpPolicy(MapPolicy):
+    """Baseline: the plan from the ego status and command alone, in the manner of AD-MLP
+    (Zhai et al., 2023); it never looks at the BEV (tested)."""
+
+    name, fusion = "ad-mlp", "ego_mlp"
+    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
 
 
 class Univ2xHeadPolicy(MapPolicy):

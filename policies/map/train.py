@@ -100,10 +100,11 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
         valid = b["future_valid"]
         sq_err += (err * valid).sum(0).numpy()
         counts += valid.sum(0).numpy()
-        soft, _ = map_targets(b["masks"], out.mask_logits[-1].shape[-1])
-        pred, gt = torch.sigmoid(out.mask_logits[-1]) > 0.5, soft > 0.5
-        inter += (pred & gt).sum((0, 2, 3)).numpy()
-        union += (pred | gt).sum((0, 2, 3)).numpy()
+        if out.mask_logits:  # the ego-status MLP maps nothing: its IoU stays NaN
+            soft, _ = map_targets(b["masks"], out.mask_logits[-1].shape[-1])
+            pred, gt = torch.sigmoid(out.mask_logits[-1]) > 0.5, soft > 0.5
+            inter += (pred & gt).sum((0, 2, 3)).numpy()
+            union += (pred | gt).sum((0, 2, 3)).numpy()
     l2 = sq_err / np.maximum(counts, 1)
     iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
     return {

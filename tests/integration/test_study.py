@@ -6,7 +6,7 @@ import json
 import pytest
 
 from map_sim.study.recipe import Collection, Recipe, Round
-from map_sim.study.suites import Suite
+from map_sim.study.suites import Suite, Sweep
 from tests.cli_runner import assert_one_line_error, invoke
 
 MICRO = Suite(
@@ -21,6 +21,9 @@ MICRO = Suite(
                             Round((Collection("dagger-1", 1, 1010),), 1, 3e-4, 3, True))),
     episodes=1,
     openloop_episodes=1,
+    sweeps=(Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "3")),),
+    sweep_family="intersection-v2",
+    sweep_episodes=1,
 )
 
 
@@ -46,6 +49,12 @@ def test_a_study_trains_evaluates_reports_and_resumes_without_redoing_anything(t
     assert "| map/seed0 |" in text and "| constant-velocity |" in text and "| map | 1 |" in text
     assert (root / "figures" / "intersection-v2-l2-vs-collision.png").exists()
     assert "MAP's α by command and speed" in text and (root / "figures" / "intersection-v2-alpha.png").exists()
+    noisy = root / "sensitivity" / "intersection-v2" / "speed-noise" / "3"
+    assert json.loads((noisy / "map" / "seed0" / "summary.json").read_text())["config"]["observation"]["ego_status"]["speed_noise"] == 3
+    assert json.loads((noisy / "constant-velocity.json").read_text())["settings"]["ego_status"]["speed_noise"] == 3
+    assert not (noisy / "expert").exists()
+    assert "### speed-noise (`--set observation.ego_status.speed_noise=LEVEL`)" in text
+    assert (root / "figures" / "sweep-speed-noise.png").exists()
 
     weights, opened_at = checkpoint.read_bytes(), (root / "open" / "intersection-v2" / "map" / "seed0.json").stat().st_mtime_ns
     again = invoke("study", "--suite", "micro", "--out", root, "--workers", "1", "--threads", "1")
@@ -63,7 +72,7 @@ def test_evaluating_an_untrained_suite_names_the_train_phase(tmp_path, micro):
 
 @pytest.mark.parametrize(("args", "message"), [
     (("--suite", "nope"), "--suite: unknown suite 'nope'; valid: quick, full"),
-    (("--phase", "nope"), "--phase: unknown phase 'nope'; valid: train, closed, open, report, all"),
+    (("--phase", "nope"), "--phase: unknown phase 'nope'; valid: train, closed, open, sensitivity, report, all"),
 ])
 def test_bad_flags_are_refused_in_one_line(tmp_path, args, message):
     assert_one_line_error(invoke("study", "--out", tmp_path, *args), message)

@@ -85,11 +85,28 @@ def test_gradients_reach_every_module(fusion):
         "no_ep": ("adapter", "ep_attn"),
         "univ2x": ("adapter", "pom_attn", "ep_attn", "pom.memory"),
         "adaptive": (),
+        "ego_mlp": (),
     }[fusion]
     for name, p in model.named_parameters():
         if any(name.startswith(u) for u in unused):
             continue
         assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_the_ego_status_mlp_never_looks_at_the_bev():
+    """AD-MLP-style head: no BEV encoder or mapping at all; any BEV gives the same plan, the
+    ego status and the command change it."""
+    torch.manual_seed(0)
+    model = MapNet(get_config("small", "ego_mlp")).eval()
+    assert not any(name.startswith(("bev.", "pom.", "adapter")) for name, _ in model.named_parameters())
+    bev, ego, cmd = inputs(batch=3)
+    with torch.no_grad():
+        out = model(bev, ego, cmd)
+        assert torch.equal(model(torch.rand_like(bev), ego, cmd).traj, out.traj)
+        assert not torch.allclose(model(bev, ego + 1, cmd).traj, out.traj)
+        assert not torch.allclose(model(bev, ego, (cmd + 1) % 3).traj, out.traj)
+    assert out.mask_logits == [] and out.presence_logits == [] and torch.isnan(out.alpha).all()
+    assert sum(p.numel() for p in model.parameters()) < 30_000  # an MLP, not a perception stack
 
 
 def test_config_validation():

@@ -65,9 +65,22 @@ def test_a_rerun_keeps_finished_collections_and_collects_an_unfinished_one_again
     (tmp_path / "data" / "dagger-1b" / "partial.npz").write_text("")
     calls.clear()
     run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
-    assert [c[:2] for c in calls] == [("train", "round0.safetensors"), ("collect", "dagger-1b"),
-                                      ("train", "round1.safetensors")]  # trainings resume themselves
+    assert [c[:2] for c in calls] == [("collect", "dagger-1b")]  # finished trainings are kept
     assert not (tmp_path / "data" / "dagger-1b" / "partial.npz").exists()
+
+
+def test_an_unfinished_training_is_resumed_and_a_finished_round_survives_losing_its_data(tmp_path, recorded):
+    import shutil
+
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    (tmp_path / "round1.safetensors.COMPLETE").unlink()  # as if stopped while training round 1
+    shutil.rmtree(tmp_path / "data")  # and the data lost: only the checkpoints and markers kept
+    calls.clear()
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    assert [c[:2] for c in calls] == [("collect", "expert"), ("collect", "dagger-1a"), ("collect", "dagger-1b"),
+                                      ("train", "round1.safetensors")]  # round 0 not retrained; round 1 resumed
+    assert calls[1][3] == "round0.safetensors"  # the kept round 0 drives again
 
 
 def test_round_0_data_can_live_in_a_shared_directory(tmp_path, recorded):
@@ -124,7 +137,7 @@ def test_the_chain_command_runs_a_recipe_and_names_its_checkpoint(tmp_path, reco
 
 @pytest.mark.parametrize(("flag", "value", "message"), [
     ("--recipe", "nope", "--recipe: unknown recipe 'nope'; valid: dagger-8, tiny"),
-    ("--head", "nope", "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head"),
+    ("--head", "nope", "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp"),
     ("--scenario", "nope", "--scenario:"),
 ])
 def test_the_chain_command_refuses_bad_flags_in_one_line(tmp_path, flag, value, message):

@@ -85,3 +85,26 @@ def test_alpha_is_tabulated_by_command_and_band_for_rows_that_report_it():
     assert "| map/seed0 | left | 0.40 ± 0.10 (3) | 0.30 ± 0.00 (1) | – | 0.45 ± 0.05 (2) |" in lines
     assert sum(line.startswith("| map/seed0") or line.startswith("| univ2x") for line in lines) == 1
     assert alpha_table("f", CLOSED) == [] and alpha_figure(Path("unused.png"), "f", CLOSED) is None
+
+
+def test_a_sweep_is_tabulated_per_level_with_the_spread_across_seeds(tmp_path):
+    from map_sim.study.report import sweep_figure, sweep_table
+    from map_sim.study.suites import Sweep
+
+    sweep = Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "2"))
+    alpha = {"planner_info": {"alpha": {"left": {"all": {"calls": 1, "mean": 0.2, "sd": 0}},
+                                        "right": {"all": {"calls": 3, "mean": 0.6, "sd": 0}}}}}
+    cells = {
+        "0": {"closed": {"map/seed0": {**_summary(0.4, 0.2), **alpha}, "map/seed1": _summary(0.6, 0.2),
+                         "constant-velocity": _summary(0.1, 0.5)},
+              "open": {"map/seed0": _open(1.0), "map/seed1": _open(2.0), "constant-velocity": _open(5.0)}},
+        "2": {"closed": {"map/seed0": _summary(0.1, 0.6), "map/seed1": _summary(0.3, 0.4), "constant-velocity": _summary(0.0, 0.9)},
+              "open": {"map/seed0": _open(3.0), "map/seed1": _open(3.0), "constant-velocity": _open(9.0)}},
+    }
+    lines = sweep_table(sweep, cells, "intersection-v2", 50)
+    assert lines[0].startswith("### speed-noise (`--set observation.ego_status.speed_noise=LEVEL`): 50 test episodes")
+    assert "| map | success | 0.5 ± 0.14 | 0.2 ± 0.14 |" in lines
+    assert "| map | collision | 0.2 ± 0 | 0.5 ± 0.14 |" in lines
+    assert "| map | α (all calls) | 0.5 ± 0 | – |" in lines  # (0.2·1 + 0.6·3) / 4, one seed traced
+    assert "| constant-velocity | open-loop L2 m | 5 ± 0 | 9 ± 0 |" in lines
+    assert sweep_figure(tmp_path / "sweep.png", sweep, cells).read_bytes()[:4] == b"\x89PNG"
