@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Closed loop on exported SPD replays beside open loop (README, "Closed loop on SPD replays"):
 # export the test episodes of intersection (generated maps) and sumo-intersection (signals,
-# pedestrians) as V2X-Seq-SPD trees, then run map, univ2x-head (with the expert and constant
+# pedestrians) as V2X-Seq-SPD trees, then run map, univ2x-head, ad-mlp (with the expert and constant
 # velocity) and log-replay closed loop on every test sequence in both agent modes, each also
 # scored open loop on the same sequences (--openloop). Everything lands under OUT.
 set -euo pipefail
@@ -14,7 +14,7 @@ for tree in intersection sumo; do
   for agents in log reactive; do
     at="$OUT/$tree-$agents"
     map-sim bench --scenario spd-replay --spd "$OUT/spd-$tree" --agents "$agents" --policy map --openloop --out "$at/map" "${run[@]}"
-    for policy in univ2x-head log-replay; do
+    for policy in univ2x-head ad-mlp log-replay; do
       map-sim bench --scenario spd-replay --spd "$OUT/spd-$tree" --agents "$agents" --policy "$policy" --no-calibrate --openloop --out "$at/$policy" "${run[@]}"
     done
   done

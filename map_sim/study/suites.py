@@ -104,14 +104,15 @@ QUICK = Suite(
     note="a smoke-sized run of the whole pipeline (minutes): its numbers mean nothing",
 )
 
-# The study of issue 17 as far as it is built: the paper's head, its two ablations and the
-# UniV2X-style head, three training seeds of the shipped recipe each, on the generated
-# intersections and roundabouts. Its training phase is ~85 min per head and seed here.
+# The study of issue 17 as far as it is built: the paper's head, its two ablations, the
+# UniV2X-style head and the ego-status-only MLP, three training seeds of the shipped recipe
+# each, on the generated intersections and roundabouts. Its training phase is ~85 min per
+# BEV head and seed here.
 FULL = Suite(
     "full",
     train_scenario="intersection-v2",
     families=("intersection-v2", "roundabout-v2"),
-    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head"),
+    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
     recipe=DAGGER_8,
