@@ -100,7 +100,7 @@ QUICK = Suite(
     sweeps=(Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "2")),
             Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.5"))),
     sweep_family="intersection-v2",
-    sweep_episodes=2,
+    sweep_episodes=1,
     note="a smoke-sized run of the whole pipeline (minutes): its numbers mean nothing",
 )
 
