@@ -256,13 +256,15 @@ def sweep_figure(path: Path, sweep, cells: dict[str, dict]) -> Path:
     plt = _pyplot()
     values = sweep_values(cells)
     levels = list(cells)
+    # One colour per policy in every panel (α is drawn for MAP heads only).
+    colours = {policy: f"C{k}" for k, policy in enumerate(dict.fromkeys(p for series in values.values() for p in series))}
     fig, axes = plt.subplots(1, len(values), figsize=(4 * len(values), 3.6), squeeze=False)
     for ax, (name, series) in zip(axes[0], values.items()):
         for policy, per_level in series.items():
             xs = [k for k, v in enumerate(per_level) if v]
             means = [statistics.mean(per_level[k]) for k in xs]
             sds = [statistics.stdev(per_level[k]) if len(per_level[k]) > 1 else 0.0 for k in xs]
-            ax.errorbar(xs, means, yerr=sds, marker="o", capsize=3, label=policy)
+            ax.errorbar(xs, means, yerr=sds, marker="o", capsize=3, label=policy, color=colours[policy])
         ax.set_xticks(range(len(levels)), levels)
         ax.set_xlabel(sweep.key.rsplit(".", 1)[-1])
         ax.set_title(name)
