@@ -59,7 +59,7 @@ def test_bench_runs_calibration_baselines(tmp_path):
     "args, message",
     [
         (("--scenario", "crossroads"), "--scenario: unknown scenario 'crossroads'; valid: highway-v1, intersection-v1"),
-        (("--policy", "mapp"), "--policy: unknown policy 'mapp'; valid: constant-velocity, expert"),
+        (("--policy", "mapp"), "--policy: unknown policy 'mapp'; valid: ad-mlp, constant-velocity, expert"),
         (("--on-collision", "bounce"), "--on-collision must be one of"),
         (("--plan-hz", "3"), "must be a whole multiple of --plan-hz"),
         (("--episodes", "0"), "Invalid value for '--episodes'"),
