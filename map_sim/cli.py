@@ -530,6 +530,14 @@ def train(
 
 
 @contextmanager
+def counter(label: str):
+    """A progress bar of unknown total and a callback (any arguments) that advances it."""
+    with progress_bar() as progress:
+        task = progress.add_task(label, total=None)
+        yield lambda *_: progress.advance(task)
+
+
+@contextmanager
 def recipe_progress():
     """Callbacks for a training recipe's run: its steps and each epoch's validation L2 printed
     above a bar counting the episodes collected."""
@@ -636,18 +644,14 @@ def study(
                 with recipe_progress() as callbacks:
                     runner.train_phase(chosen, root, pool, threads, retries, **callbacks)
             if "closed" in phases:
-                with progress_bar() as progress:
-                    task = progress.add_task("closed loop", total=None)
-                    runner.closed_phase(chosen, root, pool, retries, on_episode=lambda *a: progress.advance(task))
+                with counter("closed loop") as tick:
+                    runner.closed_phase(chosen, root, pool, retries, on_episode=tick)
             if "open" in phases:
-                with progress_bar() as progress:
-                    task = progress.add_task("open loop", total=None)
-                    runner.open_phase(chosen, root, pool, on_row=lambda *a: progress.advance(task))
+                with counter("open loop") as tick:
+                    runner.open_phase(chosen, root, pool, on_row=tick)
             if "sensitivity" in phases and chosen.sweeps:
-                with progress_bar() as progress:
-                    task = progress.add_task("sensitivity", total=None)
-                    runner.sensitivity_phase(chosen, root, pool, retries, on_episode=lambda *a: progress.advance(task),
-                                             on_row=lambda *a: progress.advance(task))
+                with counter("sensitivity") as tick:
+                    runner.sensitivity_phase(chosen, root, pool, retries, on_episode=tick, on_row=tick)
             if "report" in phases:
                 path = write_report(
                     chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),

@@ -59,13 +59,14 @@ class EgoStatusChannel:
 
     def __init__(self, perturbation: EgoStatusPerturbation, seed: int) -> None:
         self.perturbation = perturbation
+        self._active = perturbation.active  # once: every planner call asks
         self._rng = np.random.default_rng([seed, 0xCA9B])
         self._last: CanBus | None = None
 
     def __call__(self, can_bus: CanBus) -> CanBus:
-        p = self.perturbation
-        if not p.active:
+        if not self._active:
             return can_bus
+        p = self.perturbation
         # Every call draws the same numbers whatever is enabled, so one setting's episodes see
         # the same draws at every level of another.
         dropped, noise = self._rng.random() < p.drop, self._rng.normal(size=4)

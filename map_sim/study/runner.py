@@ -160,6 +160,11 @@ def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None 
     return out
 
 
+def _swept_rows(suite: Suite, root: Path) -> list[tuple[str, int | None, Path | None]]:
+    """The rows a sweep runs: all but the expert, whose plans read the ground truth."""
+    return [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
+
+
 def sweep_dir(root: Path, family: str, sweep_name: str, level: str) -> Path:
     return Path(root) / "sensitivity" / family / sweep_name / level
 
@@ -175,7 +180,7 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
     from map_sim.rollout import RunConfig
     from map_sim.runs import PolicyRecipe
 
-    rows = [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
+    rows = _swept_rows(suite, root)
     family, out = suite.sweep_family, {}
     for sweep in suite.sweeps:
         for level in sweep.levels:
@@ -224,7 +229,7 @@ def open_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
 
 def sensitivity_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     """The sensitivity phase's results as on disk, shaped as ``sensitivity_phase`` returns them."""
-    rows = [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
+    rows = _swept_rows(suite, root)
     out: dict[str, dict[str, dict]] = {}
     for sweep in suite.sweeps:
         for level in sweep.levels:
