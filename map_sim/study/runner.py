@@ -182,6 +182,8 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
 
     rows = _swept_rows(suite, root)
     family, out = suite.sweep_family, {}
+    if any(sweep.open_loop for sweep in suite.sweeps):
+        spd, sequences = exported_spd(suite, root, family, executor)  # once, not per level
     for sweep in suite.sweeps:
         for level in sweep.levels:
             config = apply_overrides(RunConfig(), [f"{sweep.key}={level}"])
@@ -191,7 +193,6 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
                                   trace_planner=True, on_episode=on_episode and (lambda label, record: on_episode(family, label, record)))
             cell = {"closed": {_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)}, "open": {}}
             if sweep.open_loop:
-                spd, sequences = exported_spd(suite, root, family, executor)
                 for policy, seed, ckpt in _open_rows(suite, root):
                     cell["open"][_label(policy, seed)] = _open_row(
                         _row_dir(base, policy, seed).with_suffix(".json"), spd, sequences, policy, ckpt, config)

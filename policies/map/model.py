@@ -264,7 +264,7 @@ class MapNet(nn.Module):
         """bev (B, C, S, S) float in [0, 1]; ego_status (B, 5); command (B,) long."""
         cfg = self.cfg
         if cfg.fusion == "ego_mlp":
-            return self._decode(self.ego_mlp(self.ego(ego_status, command)), torch.full((bev.shape[0],), float("nan")), [], [])
+            return self._decode(self.ego_mlp(self.ego(ego_status, command)), torch.full((bev.shape[0],), float("nan"), device=bev.device), [], [])
         tokens, tokens_pos, pixel = self.bev(bev)
         memory, masks, presence, map_queries = self.pom(tokens_pos, tokens, pixel)
         e_ego = self.ego(ego_status, command).unsqueeze(1)  # (B, 1, D)
