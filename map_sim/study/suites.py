@@ -25,6 +25,7 @@ HEADS = {
         Head("map-no-ep", "no_ep"),
         Head("univ2x-head", "univ2x"),
         Head("ad-mlp", "ego_mlp"),
+        Head("map-occ", "occ"),
     )
 }
 

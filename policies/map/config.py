@@ -6,7 +6,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x", "ego_mlp")
+FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x", "ego_mlp", "occ")
 
 
 # (ego box enlargement in m, added to its length and to its width; weight) per collision term
@@ -28,6 +28,8 @@ class LossWeights:
     0 leaving σ and ρ unsupervised as UniV2X does. ``collision_terms``: "single", the
     overlap of the ego box as it is; "univ2x", UniV2X's (UniAD's) three terms, the ego box
     enlarged by 0, 0.5 and 1.0 m, weighted 2.5, 1.0 and 0.25 (``COLLISION_TERMS``).
+    occupancy: weight of the occupancy branch's Dice + BCE against the other agents' future
+    boxes (only a head with the branch, ``fusion="occ"``, has the term).
     """
 
     map: float = 1.0
@@ -40,6 +42,7 @@ class LossWeights:
     adaptive_off: float = 1.0
     collision_terms: str = "single"
     gaussian_nll: float = 0.0
+    occupancy: float = 1.0
 
     def __post_init__(self) -> None:
         if self.collision_terms not in COLLISION_TERMS:
@@ -51,7 +54,9 @@ class MapConfig:
     """Architecture. ``stride``: BEV encoder output stride (tokens = (bev_size/stride)²);
     ``mask_stride``: resolution of predicted masks; ``fusion`` selects MAP ("adaptive"), its
     ablations (no_pom: α ≡ 1, no_ep: α ≡ 0), the UniV2X-style head, or an ego-status-only MLP
-    in the manner of AD-MLP ("ego_mlp": no BEV, no map, no α); ``folded_attention``
+    in the manner of AD-MLP ("ego_mlp": no BEV, no map, no α), or the collision-aware MAP
+    ("occ": MAP's adaptive fusion, then the planning query over an occupancy memory from a
+    light agent branch that predicts the other agents' future occupancy); ``folded_attention``
     computes cross-attention from its few queries without projecting the BEV memory (the same
     function up to float rounding, see ``model.few_query_attention``); ``inference_batch``: the
     most frames ``MapNet.plan`` runs in one forward pass (larger batches go in chunks)."""

@@ -201,6 +201,49 @@ def map_loss(out: MapOutput, masks: torch.Tensor, weights: LossWeights) -> torch
     return total
 
 
+def occupancy_targets(
+    obstacles: torch.Tensor, obstacles_valid: torch.Tensor, size: int, cell_m: float, samples: int = 2
+) -> torch.Tensor:
+    """The fraction of each cell of a (size × size) ego-centred grid of ``cell_m`` m cells (row 0
+    ahead, column 0 left, as ``undrivable``) covered by some valid obstacle box, per future
+    step: (B, T, size, size) in [0, 1], estimated on ``samples`` × ``samples`` points per cell.
+
+    obstacles (B, T, K, 5) as x, y, yaw, length, width; obstacles_valid (B, T, K). Each box
+    tests only the sample points within its half-diagonal of its centre (testing every point
+    against every box cost seconds a batch).
+    """
+    b, t, k, _ = obstacles.shape
+    fine, step = size * samples, cell_m / samples
+    half = size * cell_m / 2
+    grid = torch.zeros(b, t, fine, fine, dtype=torch.bool, device=obstacles.device)
+    if not obstacles_valid.any():
+        return obstacles.new_zeros(b, t, size, size)
+    reach = 0.5 * torch.linalg.norm(obstacles[..., 3:5][obstacles_valid], dim=-1).max()
+    r = int(math.ceil(float(reach) / step)) + 1
+    window = torch.arange(-r, r + 1, device=obstacles.device)
+    rows = torch.floor((half - obstacles[..., 0]) / step).long().unsqueeze(-1) + window  # (B, T, K, W)
+    cols = torch.floor((half - obstacles[..., 1]) / step).long().unsqueeze(-1) + window
+    dx = (half - (rows + 0.5) * step - obstacles[..., 0:1]).unsqueeze(-1)  # (B, T, K, W, 1): rows are x
+    dy = (half - (cols + 0.5) * step - obstacles[..., 1:2]).unsqueeze(-2)  # (B, T, K, 1, W): columns y
+    c, s = torch.cos(obstacles[..., 2]), torch.sin(obstacles[..., 2])
+    c, s = c[..., None, None], s[..., None, None]
+    inside = ((c * dx + s * dy).abs() <= obstacles[..., 3, None, None] / 2) & (
+        (c * dy - s * dx).abs() <= obstacles[..., 4, None, None] / 2
+    )  # (B, T, K, W, W)
+    rr, cc = rows.unsqueeze(-1).expand_as(inside), cols.unsqueeze(-2).expand_as(inside)
+    hit = inside & obstacles_valid[..., None, None] & (rr >= 0) & (rr < fine) & (cc >= 0) & (cc < fine)
+    bi = torch.arange(b, device=obstacles.device).view(b, 1, 1, 1, 1).expand_as(inside)
+    ti = torch.arange(t, device=obstacles.device).view(1, t, 1, 1, 1).expand_as(inside)
+    grid[bi[hit], ti[hit], rr[hit], cc[hit]] = True
+    return F.avg_pool2d(grid.to(obstacles.dtype), samples)
+
+
+def occupancy_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Soft Dice over each step's grid plus per-cell BCE (as UniAD's occupancy head):
+    logits and target (B, T, h, w), target in [0, 1]."""
+    return dice_loss(logits, target) + F.binary_cross_entropy_with_logits(logits, target)
+
+
 def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: float) -> dict[str, torch.Tensor]:
     """Every term and their weighted sum under "loss"."""
     terms = {
@@ -214,6 +257,11 @@ def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: fl
             for margin, weight in COLLISION_TERMS[weights.collision_terms]
         ),
     }
+    if out.occupancy_logits is not None:
+        side = out.occupancy_logits.shape[-1]
+        cell_m = resolution * batch["masks"].shape[-1] / side
+        target = occupancy_targets(batch["obstacles"], batch["obstacles_valid"], side, cell_m)
+        terms["occupancy"] = occupancy_loss(out.occupancy_logits, target)
     terms.update(adaptive_loss(out, batch, weights, resolution))
     # The decoder's Gaussian is over each step's displacement (traj is their running sum).
     start = out.traj.new_zeros(out.traj[:, :1].shape)
@@ -228,6 +276,8 @@ def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: fl
     terms["loss"] = (
         weights.map * terms["map"] + weights.ade * terms["ade"] + weights.collision * terms["collision"] + terms["adaptive"]
     )
+    if "occupancy" in terms:
+        terms["loss"] = terms["loss"] + weights.occupancy * terms["occupancy"]
     if weights.gaussian_nll:  # 0: σ and ρ unsupervised (and an overflowing σ harmless)
         terms["loss"] = terms["loss"] + weights.gaussian_nll * terms["gaussian_nll"]
     return terms

@@ -183,11 +183,32 @@ class MapDecoder(nn.Module):
         return memory, masks, presence, h
 
 
+class OccupancyBranch(nn.Module):
+    """The collision-aware MAP's light agent branch: the other agents' future occupancy at every
+    planning step, as logits (B, T, h, w) at the mask resolution from the BEV pixel features,
+    and the occupancy memory M_occ (B, N, D): the BEV tokens enriched with those probabilities,
+    max-pooled to the token grid (a car covers a fraction of a token; averaging would fade
+    it), for the planning query to cross-attend. The agents are the ones the BEV shows; the
+    supervision (``losses.occupancy_targets``) is their recorded future boxes."""
+
+    def __init__(self, cfg: MapConfig) -> None:
+        super().__init__()
+        self.head = nn.Sequential(_conv(cfg.dim, cfg.dim // 2), nn.Conv2d(cfg.dim // 2, cfg.future_steps, 1))
+        self.memory = nn.Linear(cfg.dim + cfg.future_steps, cfg.dim)
+        self.pool = cfg.stride // cfg.mask_stride
+
+    def forward(self, tokens: torch.Tensor, pixel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.head(pixel)  # (B, T, h, w)
+        probs = F.max_pool2d(torch.sigmoid(logits), self.pool).flatten(2).transpose(1, 2)  # (B, N, T)
+        return self.memory(torch.cat([tokens, probs], dim=-1)), logits
+
+
 @dataclass
 class MapOutput:
     """Network outputs. traj (B, T, 2) waypoints m; sigma (B, T, 2) m; rho (B, T);
     alpha (B,) fusion weight (NaN for the UniV2X head); mask_logits / presence_logits one
-    entry per decoder layer: (B, Q, h, w) and (B, Q)."""
+    entry per decoder layer: (B, Q, h, w) and (B, Q); occupancy_logits (B, T, h, w), the
+    agents' future occupancy, from the collision-aware head only (else None)."""
 
     traj: torch.Tensor
     sigma: torch.Tensor
@@ -195,6 +216,7 @@ class MapOutput:
     alpha: torch.Tensor
     mask_logits: list[torch.Tensor]
     presence_logits: list[torch.Tensor]
+    occupancy_logits: torch.Tensor | None = None
 
 
 def bivariate_gaussian_activation(raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -213,6 +235,9 @@ class MapNet(nn.Module):
     With ``fusion="ego_mlp"`` it is the ego-status-only baseline in the manner of AD-MLP (Zhai
     et al., 2023): the status encoding through an MLP to the same decoder, with no BEV encoder,
     no mapping and no adapter (``mask_logits`` and ``presence_logits`` are empty, α is NaN).
+    With ``fusion="occ"`` it is the collision-aware MAP: MAP as it is, then the fused planning
+    query cross-attends the ``OccupancyBranch``'s memory before the decoder, as the paper's
+    future work proposes (a light agent branch in place of UniV2X's removed modules).
     """
 
     def __init__(self, cfg: MapConfig) -> None:
@@ -241,6 +266,9 @@ class MapNet(nn.Module):
             )
             self.univ2x_attn = nn.ModuleList(CrossBlock(cfg.dim, cfg.heads, folded) for _ in range(cfg.ep_layers))
         self.decoder = plan_decoder(cfg)
+        if cfg.fusion == "occ":
+            self.occupancy = OccupancyBranch(cfg)
+            self.occ_attn = CrossBlock(cfg.dim, cfg.heads, folded)
         # Conv weights in channels-last layout: oneDNN then runs the encoder without reordering
         # every activation: 1.13x training throughput on CPU (benchmarks/bench_map.py); same maths.
         self.to(memory_format=torch.channels_last)
@@ -258,6 +286,7 @@ class MapNet(nn.Module):
             *(torch.cat([getattr(p, f) for p in parts]) for f in ("traj", "sigma", "rho", "alpha")),
             [torch.cat([p.mask_logits[k] for p in parts]) for k in layers],
             [torch.cat([p.presence_logits[k] for p in parts]) for k in layers],
+            None if parts[0].occupancy_logits is None else torch.cat([p.occupancy_logits for p in parts]),
         )
 
     def forward(self, bev: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> MapOutput:
@@ -287,11 +316,17 @@ class MapNet(nn.Module):
                 alpha = torch.sigmoid(self.adapter(self.adapter_status(ego_status, command))).squeeze(-1)
             a = alpha.view(b, 1, 1)
             fused = a * q_plan + (1 - a) * q_map
-        return self._decode(fused.squeeze(1), alpha, masks, presence)
+        occupancy = None
+        if cfg.fusion == "occ":  # the fused query over where the other agents will be
+            occ_memory, occupancy = self.occupancy(tokens, pixel)
+            fused = self.occ_attn(fused, occ_memory + self.bev.pos)
+        return self._decode(fused.squeeze(1), alpha, masks, presence, occupancy)
 
-    def _decode(self, query: torch.Tensor, alpha: torch.Tensor, masks: list, presence: list) -> MapOutput:
+    def _decode(
+        self, query: torch.Tensor, alpha: torch.Tensor, masks: list, presence: list, occupancy: torch.Tensor | None = None
+    ) -> MapOutput:
         """The planning query (B, D) through the bivariate-Gaussian decoder to waypoints."""
         raw = self.decoder(query).view(query.shape[0], self.cfg.future_steps, 5)
         mu, sigma, rho = bivariate_gaussian_activation(raw)
-        return MapOutput(torch.cumsum(mu, dim=1), sigma, rho, alpha, masks, presence)
+        return MapOutput(torch.cumsum(mu, dim=1), sigma, rho, alpha, masks, presence, occupancy)
 

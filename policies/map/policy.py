@@ -22,7 +22,10 @@ CHECKPOINTS = {
 
 
 def shipped_checkpoint(fusion: str = "adaptive") -> Path:
-    """Path of the checkpoint shipped in the package for ``fusion``."""
+    """Path of the checkpoint shipped in the package for ``fusion``; FileNotFoundError for a
+    head that ships none yet."""
+    if fusion not in CHECKPOINTS:
+        raise FileNotFoundError(f"no shipped checkpoint for fusion {fusion!r}: pass --checkpoint (train one with map-sim chain)")
     return Path(str(resources.files("policies.map") / "checkpoints" / CHECKPOINTS[fusion]))
 
 
@@ -121,3 +124,11 @@ class Univ2xHeadPolicy(MapPolicy):
         "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), "
         "tracker law v1, before the feed-forward (not like for like with map, law v3)"
     )
+
+
+class MapOccPolicy(MapPolicy):
+    """Collision-aware MAP: MAP with a light agent branch (the other agents' future occupancy,
+    cross-attended by the planning query), as the paper's future work proposes."""
+
+    name, fusion = "map-occ", "occ"
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-occ (map's recipe)"

@@ -18,7 +18,7 @@ import torch
 from map_sim.dataset import SampleSet, test_split_datasets
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
 from policies.map.config import COLLISION_LOSSES, get_config
-from policies.map.losses import map_targets, total_loss
+from policies.map.losses import map_targets, occupancy_targets, total_loss
 from policies.map.model import MapNet
 
 TENSOR_FIELDS = ("ego_status", "future_xy", "future_yaw", "obstacles")
@@ -87,12 +87,14 @@ def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 @torch.no_grad()
 def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
-    """Open-loop validation: L2 (m) per future step and averaged, ADE, map IoU per class."""
+    """Open-loop validation: L2 (m) per future step and averaged, ADE, map IoU per class, and for
+    the collision-aware head the IoU of its future occupancy (cells over half covered)."""
     model.eval()
     sq_err = np.zeros(model.cfg.future_steps)
     counts = np.zeros(model.cfg.future_steps)
     inter = np.zeros(model.cfg.map_classes)
     union = np.zeros(model.cfg.map_classes)
+    occ_inter = occ_union = 0
     for start in range(0, len(data), batch_size):
         b = to_torch(data.batch(np.arange(start, min(start + batch_size, len(data)))))
         out = model(b["bev"], b["ego_status"], b["command"])
@@ -105,8 +107,16 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
             pred, gt = torch.sigmoid(out.mask_logits[-1]) > 0.5, soft > 0.5
             inter += (pred & gt).sum((0, 2, 3)).numpy()
             union += (pred | gt).sum((0, 2, 3)).numpy()
+        if out.occupancy_logits is not None:
+            side = out.occupancy_logits.shape[-1]
+            cell_m = float(data.meta["grid"]["resolution"]) * b["masks"].shape[-1] / side
+            gt = occupancy_targets(b["obstacles"], b["obstacles_valid"], side, cell_m) > 0.5
+            pred = torch.sigmoid(out.occupancy_logits) > 0.5
+            occ_inter += int((pred & gt).sum())
+            occ_union += int((pred | gt).sum())
     l2 = sq_err / np.maximum(counts, 1)
     iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+    occupancy = {"occupancy_iou": occ_inter / occ_union if occ_union else float("nan")} if model.cfg.fusion == "occ" else {}
     return {
         "samples": len(data),
         "l2_per_step_m": l2.round(4).tolist(),
@@ -114,6 +124,7 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
         "l2_at_s": {f"{(k + 1) * 0.5:.1f}": float(l2[k]) for k in (1, 3, 5, 7, 9)},
         "map_iou": [None if math.isnan(x) else float(x) for x in iou],
         "map_miou": float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan"),
+        **occupancy,
     }
 
 

@@ -175,3 +175,22 @@ def test_the_collision_loss_choice_is_the_checkpoints_objective(dataset, tmp_pat
         train(dataset, "small", out, cfg=TrainConfig(epochs=2, batch_size=16, threads=1), resume=True)
     with pytest.raises(ValueError, match="--collision-loss: 'uniad' is not one of single, univ2x"):
         train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(collision_loss="uniad"))
+
+
+def test_the_collision_aware_head_trains_reports_its_occupancy_and_drives(dataset, tmp_path):
+    from map_sim.rollout import RunConfig, run_episode
+    from map_sim.scenarios import get_scenario
+    from policies.map.policy import MapOccPolicy
+
+    out = tmp_path / "occ.safetensors"
+    final = train(dataset, "small", out, fusion="occ", cfg=TrainConfig(epochs=1, batch_size=16, threads=1))
+    assert 0.0 <= final["occupancy_iou"] <= 1.0 and np.isfinite(final["l2_avg_m"])
+    log = run_episode(get_scenario("intersection-v1"), MapOccPolicy(checkpoint=out), 8, RunConfig(time_limit_s=2.0))
+    calls = [f.plan_call for f in log.frames if f.plan_call is not None]
+    assert calls and not any(c.invalid for c in calls) and all(0.0 <= c.plan.info["alpha"] <= 1.0 for c in calls)
+    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for fusion 'occ': pass --checkpoint"):
+        MapOccPolicy()
+    with pytest.raises(ValueError, match="trained with fusion 'occ', not 'adaptive'"):
+        from policies.map.policy import MapPolicy
+
+        MapPolicy(checkpoint=out)

@@ -16,6 +16,7 @@ from policies.map.losses import (
     collision_loss,
     convex_intersection_area,
     gaussian_nll_loss,
+    occupancy_targets,
     points_in_boxes,
     total_loss,
     undrivable,
@@ -140,6 +141,68 @@ def test_the_gaussian_nll_enters_the_objective_only_with_a_weight():
     (off, nll, off_grad), (on, _, on_grad) = grads
     assert on == pytest.approx(off + 0.5 * nll, rel=1e-5)
     assert off_grad == 0.0 and on_grad > 0.0  # sigma and rho learn only from the NLL
+
+
+def _boxes(*rows, valid=None):
+    """(1, 1, K, 5) obstacles from K (x, y, yaw, length, width) rows, all valid unless given."""
+    obstacles = torch.tensor(rows, dtype=torch.float32).view(1, 1, len(rows), 5)
+    flags = torch.ones(1, 1, len(rows), dtype=torch.bool) if valid is None else torch.tensor(valid).view(1, 1, -1)
+    return obstacles, flags
+
+
+def test_occupancy_targets_are_the_covered_fraction_of_each_cell():
+    """A 4 × 4 grid of 1 m cells: row 0 spans x in [1, 2] (ahead), column 0 y in [1, 2] (left)."""
+    full = occupancy_targets(*_boxes([0.5, 0.5, 0.0, 1.0, 1.0]), 4, 1.0)[0, 0]
+    want = torch.zeros(4, 4)
+    want[1, 1] = 1.0  # x in [0, 1], y in [0, 1]
+    assert torch.equal(full, want)
+    half = occupancy_targets(*_boxes([0.5, 0.75, 0.0, 1.0, 0.5]), 4, 1.0, samples=4)[0, 0]
+    want[1, 1] = 0.5  # the box covers y in [0.5, 1]: half the cell
+    assert torch.equal(half, want)
+    # 2 m along x, 1 m wide; turned by 90 degrees it lies along y instead
+    along_x = occupancy_targets(*_boxes([0.0, 0.5, 0.0, 2.0, 1.0]), 4, 1.0)[0, 0]
+    along_y = occupancy_targets(*_boxes([0.5, 0.0, math.pi / 2, 2.0, 1.0]), 4, 1.0)[0, 0]
+    assert along_x.nonzero().tolist() == [[1, 1], [2, 1]] and along_y.nonzero().tolist() == [[1, 1], [1, 2]]
+    # an invalid box marks nothing, nor does one off the grid; overlapping boxes do not add up
+    assert occupancy_targets(*_boxes([0.5, 0.5, 0.0, 1.0, 1.0], valid=[False]), 4, 1.0).sum() == 0
+    assert occupancy_targets(*_boxes([30.0, 0.0, 0.0, 1.0, 1.0]), 4, 1.0).sum() == 0
+    assert occupancy_targets(*_boxes([0.5, 0.5, 0.0, 1.0, 1.0], [0.5, 0.5, 0.0, 1.0, 1.0]), 4, 1.0).max() == 1.0
+
+
+def test_occupancy_targets_agree_with_testing_every_point_against_every_box():
+    g = torch.Generator().manual_seed(3)
+    b, t, k, size, cell = 2, 3, 5, 20, 2.048
+    obstacles = torch.stack(
+        [torch.rand(b, t, k, generator=g) * 50 - 25, torch.rand(b, t, k, generator=g) * 50 - 25,
+         torch.rand(b, t, k, generator=g) * 6.3, 3 + 9 * torch.rand(b, t, k, generator=g), 1.5 + torch.rand(b, t, k, generator=g)],
+        dim=-1,
+    )
+    valid = torch.rand(b, t, k, generator=g) > 0.3
+    got = occupancy_targets(obstacles, valid, size, cell, samples=2)
+    centres = size * cell / 2 - (torch.arange(2 * size) + 0.5) * cell / 2  # sample points along x (rows) and y (cols)
+    x, y = torch.meshgrid(centres, centres, indexing="ij")
+    points = torch.stack([x, y], -1).view(1, 1, -1, 2).expand(b, t, -1, 2)
+    boxes = box_corners(obstacles[..., :2], obstacles[..., 2], obstacles[..., 3], obstacles[..., 4])  # (B, T, K, 4, 2)
+    edges = torch.roll(boxes, -1, dims=-2) - boxes
+    rel = points.unsqueeze(2).unsqueeze(-2) - boxes.unsqueeze(3)  # (B, T, K, P, 4, 2)
+    inside = (edges.unsqueeze(3)[..., 0] * rel[..., 1] - edges.unsqueeze(3)[..., 1] * rel[..., 0] >= 0).all(-1)
+    covered = (inside & valid.unsqueeze(-1)).any(2).float().view(b, t, 2 * size, 2 * size)
+    want = torch.nn.functional.avg_pool2d(covered, 2)
+    assert want.sum() > 10  # boxes do land on the grid
+    assert torch.equal(got, want)
+
+
+def test_only_the_collision_aware_head_has_an_occupancy_term():
+    torch.manual_seed(0)
+    batch = _batch()
+    batch["obstacles"][..., :2] = torch.tensor([8.0, 0.0])  # on the grid, ahead
+    with torch.no_grad():
+        out = MapNet(get_config("small", "occ"))(batch["bev"], batch["ego_status"], batch["command"])
+        on, off = (total_loss(out, batch, LossWeights(occupancy=w), 0.512) for w in (1.0, 0.0))
+        plain = MapNet(get_config("small"))(batch["bev"], batch["ego_status"], batch["command"])
+        assert "occupancy" not in total_loss(plain, batch, LossWeights(), 0.512)
+    assert float(on["occupancy"]) > 0
+    assert float(on["loss"]) == pytest.approx(float(off["loss"]) + float(on["occupancy"]), rel=1e-5)
 
 
 def test_ade_uses_the_validity_mask():

@@ -1,5 +1,6 @@
 """MAP network: shapes, fusion weight, ablations, gradients, golden output."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -77,7 +78,9 @@ def test_gradients_reach_every_module(fusion):
     model = MapNet(get_config("small", fusion))
     out = model(*inputs())
     loss = out.traj.square().mean() + sum(m.square().mean() + p.square().mean() for m, p in zip(out.mask_logits, out.presence_logits))
-    if fusion == "adaptive":
+    if out.occupancy_logits is not None:
+        loss = loss + out.occupancy_logits.square().mean()
+    if fusion in ("adaptive", "occ"):
         loss = loss + out.alpha.sum()
     loss.backward()
     unused = {
@@ -86,6 +89,7 @@ def test_gradients_reach_every_module(fusion):
         "univ2x": ("adapter", "pom_attn", "ep_attn", "pom.memory"),
         "adaptive": (),
         "ego_mlp": (),
+        "occ": (),
     }[fusion]
     for name, p in model.named_parameters():
         if any(name.startswith(u) for u in unused):
@@ -107,6 +111,29 @@ def test_the_ego_status_mlp_never_looks_at_the_bev():
         assert not torch.allclose(model(bev, ego, (cmd + 1) % 3).traj, out.traj)
     assert out.mask_logits == [] and out.presence_logits == [] and torch.isnan(out.alpha).all()
     assert sum(p.numel() for p in model.parameters()) < 30_000  # an MLP, not a perception stack
+
+
+def test_the_collision_aware_head_plans_through_its_occupancy_branch():
+    """``occ``: MAP's outputs plus the agents' future occupancy (B, T, h, w); the plan depends on
+    the occupancy memory (the planning query cross-attends it), α stays MAP's adapter's."""
+    torch.manual_seed(0)
+    cfg = get_config("small", "occ")
+    model = MapNet(cfg).eval()
+    x = inputs(batch=3)
+    side = cfg.bev_size // cfg.mask_stride
+    with torch.no_grad():
+        out = model(*x)
+        assert out.occupancy_logits.shape == (3, cfg.future_steps, side, side)
+        assert ((out.alpha >= 0) & (out.alpha <= 1)).all() and len(out.mask_logits) == cfg.map_layers
+        before = out.traj.clone()
+        for p in model.occupancy.memory.parameters():
+            p.add_(0.5)
+        assert not torch.allclose(model(*x).traj, before)
+        chunked = dataclasses.replace(cfg, inference_batch=2)
+        small = MapNet(chunked).eval()
+        small.load_state_dict(model.state_dict())
+        assert torch.allclose(small.plan(*x).occupancy_logits, model(*x).occupancy_logits, atol=1e-5)
+    assert MapNet(get_config("small")).eval()(*x).occupancy_logits is None
 
 
 def test_config_validation():
