@@ -17,7 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from map_sim.planner_trace import SPEED_BANDS
-from map_sim.study.suites import Suite
+from map_sim.study.suites import Suite, replayed_family
 
 CLOSED = (("success_rate", "success"), ("collision_rate", "collision"), ("at_fault_collision_rate", "at fault"),
           ("offroad_rate", "off-road"), ("route_completion", "completion"))
@@ -289,8 +289,10 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
              f"- Heads: {', '.join(suite.heads)}, each trained by recipe `{recipe.name}` (`map_sim/study/recipe.py`) on "
              f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}.",
              f"- Baselines: {', '.join(suite.baselines)}.",
-             f"- Closed loop: {suite.episodes} test episodes of {', '.join(suite.families)} per row; open loop: the "
-             f"expert's first {suite.openloop_episodes} test episodes of each family, exported as SPD replays.",
+             f"- Closed loop: {suite.episodes} test episodes of {', '.join(f for f in suite.families if not replayed_family(f))} "
+             f"per row; open loop: the expert's first {suite.openloop_episodes} test episodes of each of them, exported as "
+             "SPD replays" + "".join(f"; {f}: those of {replayed_family(f)} replayed closed loop"
+                                     for f in suite.families if replayed_family(f)) + ".",
              "- Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".", "",
              "| round | collections (name: episodes from seed) | epochs | lr | shift px | from |", "|---|---|---|---|---|---|"]
     for k, r in enumerate(recipe.rounds):
@@ -299,6 +301,11 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
     lines += ["", "## Results", ""]
     rankings = []
     for family in suite.families:
+        source = replayed_family(family)
+        if source is not None:
+            lines += [f"### {family}: the exported test episodes of {source} replayed closed loop", "",
+                      f"The scenes of {source}'s open-loop table below, driven instead of scored: the open-loop and "
+                      "closed-loop rankings of this family compare identical inputs.", ""]
         if family in closed:
             lines += closed_tables(family, closed[family]) + alpha_table(family, closed[family])
             figure = alpha_figure(path.parent / "figures" / f"{family}-alpha.png", family, closed[family])
@@ -306,11 +313,12 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
                 lines += [f"![{family}: MAP's α by command and speed]({figure.relative_to(path.parent)})", ""]
         if family in opened:
             lines += open_tables(family, opened[family])
-        if family in closed and family in opened:
+        open_loop = opened.get(source or family)  # a replay family's open loop is its source's
+        if family in closed and open_loop is not None:
             figure = l2_collision_figure(path.parent / "figures" / f"{family}-l2-vs-collision.png", family,
-                                         closed[family], opened[family])
+                                         closed[family], open_loop)
             lines += [f"![{family}: open-loop L2 against closed-loop collision rate]({figure.relative_to(path.parent)})", ""]
-            rankings += ranking_lines(family, head_means(closed[family], opened[family]))
+            rankings += ranking_lines(family, head_means(closed[family], open_loop))
     if rankings:
         lines += ["## Open-loop against closed-loop ranking", "", *rankings, ""]
     if sensitivity:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from map_sim.study.recipe import COMPLETE, run_recipe
-from map_sim.study.suites import HEADS, Suite
+from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family
 
 def head_dir(root: Path, head: str, seed: int) -> Path:
     return Path(root) / "train" / head / f"seed{seed}"
@@ -85,7 +85,13 @@ def closed_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episod
         labels = [r.policy.label for r in runs]
         if len(set(labels)) != len(labels):
             raise ValueError(f"two rows of suite {suite.name} load the same weights: {labels}")
-        summaries = run_bench(family, runs, suite.episodes, None, executor, split="test", retries=retries, trace_planner=True,
+        scenario, episodes, options = family, suite.episodes, None
+        source = replayed_family(family)
+        if source is not None:  # the open phase's export of the source family, replayed
+            spd, sequences = exported_spd(suite, root, source, executor)
+            scenario, episodes, options = REPLAY_SCENARIO, len(sequences), {"spd_root": str(spd.resolve())}
+        summaries = run_bench(scenario, runs, episodes, None, executor, split="test", retries=retries, trace_planner=True,
+                              scenario_options=options,
                               on_episode=on_episode and (lambda label, record, f=family: on_episode(f, label, record)))
         out[family] = {_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)}
     return out
@@ -142,13 +148,18 @@ def _open_rows(suite: Suite, root: Path) -> list[tuple[str, int | None, Path | N
     return [r for r in evaluated_policies(suite, root) if r[1] is not None or r[0] in OPEN_LOOP_BASELINES]
 
 
+def open_families(families: tuple[str, ...]) -> tuple[str, ...]:
+    """The families scored open loop: a replay family's open loop is its source's."""
+    return tuple(f for f in families if replayed_family(f) is None)
+
+
 def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None = None,
                families: tuple[str, ...] | None = None) -> dict[str, dict[str, dict]]:
     """Open loop: ``{family: {row label: result}}``, each row's result also written to disk
     with the checkpoint's hash; a result already there for the same weights is kept."""
     rows = _open_rows(suite, root)
     out = {}
-    for family in families or suite.families:
+    for family in open_families(families or suite.families):
         spd, sequences = exported_spd(suite, root, family, executor)
         base = Path(root) / "open" / family
         out[family] = {}
@@ -224,7 +235,7 @@ def open_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     return {
         family: {_label(p, seed): _read(_row_dir(Path(root) / "open" / family, p, seed).with_suffix(".json"), suite, "open")
                  for p, seed, _ in _open_rows(suite, root)}
-        for family in suite.families
+        for family in open_families(suite.families)
     }
 
 

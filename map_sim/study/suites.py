@@ -56,12 +56,25 @@ EGO_SWEEPS = (
 MAP_SWEEPS = (Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.2", "0.4", "0.6")),)
 
 
+REPLAY_SCENARIO = "spd-replay-v1"
+
+
+def replayed_family(family: str) -> str | None:
+    """The family whose exported test episodes ``family`` replays closed loop, for a replay
+    family ``spd-replay-v1@<family>``; None for a family that is a scenario of its own."""
+    scenario, at, source = family.partition("@")
+    return source if at and scenario == REPLAY_SCENARIO else None
+
+
 @dataclass(frozen=True)
 class Suite:
     """``heads`` are each trained by ``recipe`` on ``train_scenario``'s train split once per
     training seed; then every head's checkpoints and every baseline drive ``episodes`` test
     episodes of each family in ``families`` (closed loop), and are scored open loop on
-    ``openloop_episodes`` expert test episodes of each family exported as SPD replays. Each
+    ``openloop_episodes`` expert test episodes of each family exported as SPD replays. A
+    family ``spd-replay-v1@F`` drives those exported episodes of F closed loop again, as
+    replays (``map-sim bench --scenario spd-replay --spd``): the same scenes as F's open loop,
+    so the two rankings compare on identical inputs. Each
     of ``sweeps`` runs the heads and baselines but the expert (whose plans read the ground
     truth) on ``sweep_episodes`` test episodes of ``sweep_family`` at each of its levels,
     closed loop and, for ego-status knobs, open loop."""
@@ -84,6 +97,10 @@ class Suite:
         unknown = [h for h in self.heads if h not in HEADS]
         if unknown:
             raise ValueError(f"suite {self.name}: unknown heads {unknown}; known: {', '.join(HEADS)}")
+        for family in self.families:
+            source = replayed_family(family)
+            if source is not None and (source not in self.families or replayed_family(source) is not None):
+                raise ValueError(f"suite {self.name}: {family} replays {source}, which must be one of its other families")
         if self.sweeps and (self.sweep_family not in self.families or self.sweep_episodes < 1):
             raise ValueError(f"suite {self.name}: sweeps need a sweep_family among {self.families} and sweep_episodes >= 1")
 
@@ -91,7 +108,7 @@ class Suite:
 QUICK = Suite(
     "quick",
     train_scenario="intersection-v2",
-    families=("intersection-v2",),
+    families=("intersection-v2", "spd-replay-v1@intersection-v2"),
     heads=("map", "univ2x-head"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1),
@@ -106,14 +123,16 @@ QUICK = Suite(
 )
 
 # The study of issue 17 as far as it is built: the paper's head, its two ablations, the
-# UniV2X-style head and the ego-status-only MLP, three training seeds of the shipped recipe
-# each, on the generated intersections and roundabouts. Its training phase is ~85 min per
-# BEV head and seed here.
+# UniV2X-style head, the ego-status-only MLP and the collision-aware MAP, three training seeds
+# of the shipped recipe each, on the generated intersections and roundabouts, the SUMO junction
+# (a simulator the heads were not trained in, without the signals channel they never saw) and
+# the intersections' exported test episodes replayed. Its training phase is ~85 min per BEV
+# head and seed here.
 FULL = Suite(
     "full",
     train_scenario="intersection-v2",
-    families=("intersection-v2", "roundabout-v2"),
-    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp"),
+    families=("intersection-v2", "roundabout-v2", "sumo-intersection-v1", "spd-replay-v1@intersection-v2"),
+    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
     recipe=DAGGER_8,

@@ -12,7 +12,7 @@ from tests.cli_runner import assert_one_line_error, invoke
 MICRO = Suite(
     "micro",
     train_scenario="intersection-v2",
-    families=("intersection-v2",),
+    families=("intersection-v2", "spd-replay-v1@intersection-v2"),
     heads=("map",),
     baselines=("constant-velocity",),
     training_seeds=(0,),
@@ -48,6 +48,13 @@ def test_a_study_trains_evaluates_reports_and_resumes_without_redoing_anything(t
     text = (root / "STUDY.md").read_text()
     assert "| map/seed0 |" in text and "| constant-velocity |" in text and "| map | 1 |" in text
     assert (root / "figures" / "intersection-v2-l2-vs-collision.png").exists()
+    # the exported test episode driven again, as a replay: same seeds of the same split
+    replayed = json.loads((root / "closed" / "spd-replay-v1@intersection-v2" / "map" / "seed0" / "summary.json").read_text())
+    assert replayed["scenario"] == "spd-replay-v1" and replayed["episodes"] == 1 and replayed["split"] == "test"
+    assert replayed["scenario_options"]["spd_root"] == str((root / "open" / "intersection-v2" / "spd").resolve())
+    assert not (root / "open" / "spd-replay-v1@intersection-v2").exists()  # its open loop is its source's
+    assert "### spd-replay-v1@intersection-v2: the exported test episodes of intersection-v2 replayed" in text
+    assert (root / "figures" / "spd-replay-v1@intersection-v2-l2-vs-collision.png").exists()
     assert "MAP's α by command and speed" in text and (root / "figures" / "intersection-v2-alpha.png").exists()
     noisy = root / "sensitivity" / "intersection-v2" / "speed-noise" / "3"
     assert json.loads((noisy / "map" / "seed0" / "summary.json").read_text())["config"]["observation"]["ego_status"]["speed_noise"] == 3

@@ -1,0 +1,30 @@
+"""Suite definitions: replay families and what a suite refuses."""
+
+import dataclasses
+
+import pytest
+
+from map_sim.study.runner import open_families
+from map_sim.study.suites import QUICK, SUITES, replayed_family
+
+
+def test_a_replay_family_names_the_family_whose_exports_it_drives():
+    assert replayed_family("spd-replay-v1@intersection-v2") == "intersection-v2"
+    assert replayed_family("intersection-v2") is None and replayed_family("sumo-intersection-v1") is None
+    assert replayed_family("roundabout-v2@intersection-v2") is None  # only the replay scenario replays
+    assert open_families(("intersection-v2", "spd-replay-v1@intersection-v2")) == ("intersection-v2",)
+
+
+@pytest.mark.parametrize("families", [("spd-replay-v1@roundabout-v2", "intersection-v2"),
+                                      ("intersection-v2", "spd-replay-v1@spd-replay-v1@intersection-v2")])
+def test_a_replay_family_must_replay_another_family_of_the_suite(families):
+    with pytest.raises(ValueError, match="must be one of its other families"):
+        dataclasses.replace(QUICK, families=families)
+
+
+def test_every_suite_family_is_a_registered_scenario():
+    from map_sim.scenarios import get_scenario
+
+    for suite in SUITES.values():
+        for family in suite.families:
+            get_scenario(family.partition("@")[0])  # raises on an unknown scenario
