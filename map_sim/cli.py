@@ -489,6 +489,12 @@ def train(
     gaussian_nll: float = typer.Option(
         0.0, min=0.0, help="Weight of the decoder's bivariate-Gaussian NLL on each step's displacement (0: sigma and rho unsupervised, as UniV2X)."
     ),
+    mask_targets: str = typer.Option(
+        "area", help="area: each mask cell's covered fraction | lines: the same, but 1 in every divider or boundary cell a line crosses."
+    ),
+    drop_channels: str = typer.Option(
+        "", help="Comma-separated BEV channels (names as in the data's meta.json) the network never sees, e.g. road_surface,lane_markings."
+    ),
     resume: bool = typer.Option(False, help="Continue from --out and its .state.pt."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out checkpoint (without it, an existing one is refused)."),
     init_from: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tune; same --config/--fusion)."),
@@ -511,7 +517,8 @@ def train(
         def on_epoch(epoch: int, record: dict) -> None:
             progress.console.print(
                 f"epoch {epoch}: train loss {record['train_loss']:.3f}  val L2 avg {record['l2_avg_m']:.3f} m "
-                f"(@3 s {record['l2_at_s']['3.0']:.2f} m)  map mIoU {record['map_miou']:.3f}  "
+                f"(@3 s {record['l2_at_s']['3.0']:.2f} m)  map mIoU {record['map_miou']:.3f} "
+                f"(by class {' '.join('-' if x is None else f'{x:.2f}' for x in record['map_iou'])})  "
                 f"[{record['elapsed_s'] / 60:.1f} min]",
                 highlight=False,
             )
@@ -519,7 +526,8 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, shift_px=shift_px, collision_loss=collision_loss, gaussian_nll=gaussian_nll, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
+                threads=threads, shift_px=shift_px, collision_loss=collision_loss, gaussian_nll=gaussian_nll,
+                mask_targets=mask_targets, drop_channels=drop_channels, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
                 overwrite=overwrite, allow_test_split=allow_test_split,
             )
         except FileExistsError as exc:

@@ -13,6 +13,12 @@ FUSIONS = ("adaptive", "no_pom", "no_ep", "univ2x", "ego_mlp", "occ")
 # (``losses.collision_loss``): UniV2X keeps UniAD's three CollisionLoss terms (deltas 0, 0.5 and
 # 1.0 m; weights 2.5, 1.0 and 0.25).
 COLLISION_TERMS = {"single": ((0.0, 1.0),), "univ2x": ((0.0, 2.5), (0.5, 1.0), (1.0, 0.25))}
+# How a map class's mask target is made at the mask resolution (``losses.map_targets``):
+# "area", the fraction of the cell the class covers, for every class; "lines", the same for
+# drivable and crosswalk, but a divider or boundary cell is 1 wherever the line crosses it
+# (a line one or two pixels wide covers at most half a 2 m cell, so its area target never
+# exceeds the 0.5 at which the IoU counts a cell: the line classes' IoU is ~0 by construction).
+MASK_TARGETS = ("area", "lines")
 # The training objectives a run can choose (map-sim train --collision-loss): LossWeights fields set.
 COLLISION_LOSSES = {"single": {}, "univ2x": {"collision": 1.0, "collision_terms": "univ2x"}}
 
@@ -29,7 +35,8 @@ class LossWeights:
     overlap of the ego box as it is; "univ2x", UniV2X's (UniAD's) three terms, the ego box
     enlarged by 0, 0.5 and 1.0 m, weighted 2.5, 1.0 and 0.25 (``COLLISION_TERMS``).
     occupancy: weight of the occupancy branch's Dice + BCE against the other agents' future
-    boxes (only a head with the branch, ``fusion="occ"``, has the term).
+    boxes (only a head with the branch, ``fusion="occ"``, has the term). ``mask_targets``: a
+    ``MASK_TARGETS`` key, how the map masks are supervised and scored.
     """
 
     map: float = 1.0
@@ -43,10 +50,13 @@ class LossWeights:
     collision_terms: str = "single"
     gaussian_nll: float = 0.0
     occupancy: float = 1.0
+    mask_targets: str = "area"
 
     def __post_init__(self) -> None:
         if self.collision_terms not in COLLISION_TERMS:
             raise ValueError(f"collision_terms must be one of {', '.join(COLLISION_TERMS)}, got {self.collision_terms!r}")
+        if self.mask_targets not in MASK_TARGETS:
+            raise ValueError(f"mask_targets must be one of {', '.join(MASK_TARGETS)}, got {self.mask_targets!r}")
 
 
 @dataclass(frozen=True)
@@ -59,7 +69,9 @@ class MapConfig:
     light agent branch that predicts the other agents' future occupancy); ``folded_attention``
     computes cross-attention from its few queries without projecting the BEV memory (the same
     function up to float rounding, see ``model.few_query_attention``); ``inference_batch``: the
-    most frames ``MapNet.plan`` runs in one forward pass (larger batches go in chunks)."""
+    most frames ``MapNet.plan`` runs in one forward pass (larger batches go in chunks);
+    ``dropped_channels``: comma-separated indices of BEV channels the network zeroes before it
+    sees them (a run without the road channels, whose map can then only come through POM)."""
 
     name: str = "small"
     bev_channels: int = 5
@@ -77,6 +89,7 @@ class MapConfig:
     fusion: str = "adaptive"
     folded_attention: bool = False
     inference_batch: int = 256
+    dropped_channels: str = ""
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:
@@ -89,6 +102,15 @@ class MapConfig:
             )
         if self.dim % self.heads or self.dim % 2:
             raise ValueError(f"dim ({self.dim}) must be even and divisible by heads ({self.heads})")
+        bad = [c for c in self.dropped_channels.split(",") if c and not (c.isdigit() and int(c) < self.bev_channels)]
+        if bad:
+            raise ValueError(f"dropped_channels: {bad[0]!r} is not a channel index below {self.bev_channels}")
+
+    @property
+    def kept_channels(self) -> tuple[bool, ...]:
+        """Per BEV channel, whether the network sees it (``dropped_channels``)."""
+        dropped = {int(c) for c in self.dropped_channels.split(",") if c}
+        return tuple(c not in dropped for c in range(self.bev_channels))
 
     @property
     def tokens(self) -> int:

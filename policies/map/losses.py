@@ -11,6 +11,7 @@ import math
 import torch
 from torch.nn import functional as F
 
+from map_sim.observe.map_mask import MAP_LAYERS
 from policies.map.config import COLLISION_TERMS, LossWeights
 from policies.map.model import MapOutput
 
@@ -182,10 +183,18 @@ def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float 
     return (a_t * (1 - p_t) ** gamma * ce).mean()
 
 
-def map_targets(masks: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """GT masks (B, Q, S, S) {0, 1} -> soft targets at the prediction size (B, Q, size, size)
-    (area fraction per cell) and class presence (B, Q)."""
-    soft = F.adaptive_avg_pool2d(masks.to(torch.float32), size)
+LINE_CLASSES = tuple(MAP_LAYERS.index(name) for name in ("divider", "boundary"))
+
+
+def map_targets(masks: torch.Tensor, size: int, how: str = "area") -> tuple[torch.Tensor, torch.Tensor]:
+    """GT masks (B, Q, S, S) {0, 1} -> targets at the prediction size (B, Q, size, size) and
+    class presence (B, Q). ``how`` (``config.MASK_TARGETS``): "area", each cell's covered
+    fraction; "lines", the same but 1 in every divider or boundary cell a line crosses."""
+    masks = masks.to(torch.float32)
+    soft = F.adaptive_avg_pool2d(masks, size)
+    if how == "lines":
+        lines = list(LINE_CLASSES)
+        soft[:, lines] = F.adaptive_max_pool2d(masks[:, lines], size)
     return soft, (masks.flatten(2).amax(-1) > 0).to(torch.float32)
 
 
@@ -194,7 +203,7 @@ def map_loss(out: MapOutput, masks: torch.Tensor, weights: LossWeights) -> torch
     (0 for a head that maps nothing, the ego-status MLP)."""
     if not out.mask_logits:
         return masks.new_zeros((), dtype=torch.float32)
-    soft, present = map_targets(masks, out.mask_logits[-1].shape[-1])
+    soft, present = map_targets(masks, out.mask_logits[-1].shape[-1], weights.mask_targets)
     total = masks.new_zeros((), dtype=torch.float32)
     for logits, presence in zip(out.mask_logits, out.presence_logits):
         total = total + weights.dice * dice_loss(logits, soft) + weights.focal * sigmoid_focal_loss(presence, present)

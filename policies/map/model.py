@@ -250,6 +250,9 @@ class MapNet(nn.Module):
             self.decoder = plan_decoder(cfg)
             return
         # Construction order fixes the seeded initial weights: keep it.
+        if cfg.dropped_channels:  # (1, C, 1, 1): 0 for a channel the network must not see
+            self.register_buffer("kept_channels", torch.tensor(cfg.kept_channels, dtype=torch.float32).view(1, -1, 1, 1),
+                                 persistent=False)
         self.bev = BevEncoder(cfg)
         self.pom = MapDecoder(cfg)
         self.ego = StatusEncoder(cfg, cfg.dim)
@@ -294,6 +297,8 @@ class MapNet(nn.Module):
         cfg = self.cfg
         if cfg.fusion == "ego_mlp":
             return self._decode(self.ego_mlp(self.ego(ego_status, command)), torch.full((bev.shape[0],), float("nan"), device=bev.device), [], [])
+        if cfg.dropped_channels:
+            bev = bev * self.kept_channels
         tokens, tokens_pos, pixel = self.bev(bev)
         memory, masks, presence, map_queries = self.pom(tokens_pos, tokens, pixel)
         e_ego = self.ego(ego_status, command).unsqueeze(1)  # (B, 1, D)

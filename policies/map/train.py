@@ -17,7 +17,7 @@ import torch
 
 from map_sim.dataset import SampleSet, test_split_datasets
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
-from policies.map.config import COLLISION_LOSSES, get_config
+from policies.map.config import COLLISION_LOSSES, MASK_TARGETS, get_config
 from policies.map.losses import map_targets, occupancy_targets, total_loss
 from policies.map.model import MapNet
 
@@ -37,6 +37,8 @@ class TrainConfig:
     shift_probability: float = 0.5
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
     gaussian_nll: float = 0.0  # weight of the decoder's Gaussian NLL (0: σ and ρ unsupervised)
+    mask_targets: str = "area"  # a config.MASK_TARGETS key: how the map masks are supervised
+    drop_channels: str = ""  # comma-separated BEV channel names (meta.json) the network never sees
 
 
 def _names(data: Path | list[Path]) -> str:
@@ -103,7 +105,7 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
         sq_err += (err * valid).sum(0).numpy()
         counts += valid.sum(0).numpy()
         if out.mask_logits:  # the ego-status MLP maps nothing: its IoU stays NaN
-            soft, _ = map_targets(b["masks"], out.mask_logits[-1].shape[-1])
+            soft, _ = map_targets(b["masks"], out.mask_logits[-1].shape[-1], model.cfg.loss.mask_targets)
             pred, gt = torch.sigmoid(out.mask_logits[-1]) > 0.5, soft > 0.5
             inter += (pred & gt).sum((0, 2, 3)).numpy()
             union += (pred | gt).sum((0, 2, 3)).numpy()
@@ -163,11 +165,19 @@ def train(
     if len(train_set) == 0 or len(val_set) == 0:
         raise ValueError(f"{_names(data_dir)}: need training and validation episodes (seed % 10 == 9 is validation)")
     model_cfg = get_config(config_name, fusion)
-    loss = dataclasses.replace(model_cfg.loss, **COLLISION_LOSSES[cfg.collision_loss], gaussian_nll=cfg.gaussian_nll)
+    if cfg.mask_targets not in MASK_TARGETS:
+        raise ValueError(f"--mask-targets: {cfg.mask_targets!r} is not one of {', '.join(MASK_TARGETS)}")
+    loss = dataclasses.replace(model_cfg.loss, **COLLISION_LOSSES[cfg.collision_loss], gaussian_nll=cfg.gaussian_nll,
+                               mask_targets=cfg.mask_targets)
     model_cfg = dataclasses.replace(model_cfg, loss=loss)
     meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
     if meta_channels[-1:] == ["signals"]:  # collected with --bev-signals: one input channel more
         model_cfg = dataclasses.replace(model_cfg, bev_channels=model_cfg.bev_channels + 1)
+    dropped = [c for c in cfg.drop_channels.split(",") if c]
+    unknown = [c for c in dropped if c not in meta_channels]
+    if unknown:
+        raise ValueError(f"--drop-channels: {unknown[0]!r} is not a channel of {_names(data_dir)} ({', '.join(meta_channels)})")
+    model_cfg = dataclasses.replace(model_cfg, dropped_channels=",".join(str(meta_channels.index(c)) for c in dropped))
     if meta_grid["size"] != model_cfg.bev_size or len(meta_channels) != model_cfg.bev_channels:
         raise ValueError(
             f"{_names(data_dir)}/meta.json: grid {meta_grid['size']} px with {len(meta_channels)} channels, "
@@ -180,7 +190,7 @@ def train(
     if init_from is not None:
         model, _ = load_checkpoint(init_from)
         if model.cfg != model_cfg:
-            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll")
+            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels")
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -191,7 +201,7 @@ def train(
             raise FileNotFoundError(f"{out}.state.pt: no training state to resume from")
         model, _ = load_checkpoint(out)
         if model.cfg != model_cfg:
-            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll")
+            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels")
         optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])

@@ -194,3 +194,17 @@ def test_the_collision_aware_head_trains_reports_its_occupancy_and_drives(datase
         from policies.map.policy import MapPolicy
 
         MapPolicy(checkpoint=out)
+
+
+def test_a_run_without_the_road_channels_and_with_line_targets_is_recorded_in_its_checkpoint(dataset, tmp_path):
+    out = tmp_path / "blind.safetensors"
+    cfg = TrainConfig(epochs=1, batch_size=16, threads=1, mask_targets="lines", drop_channels="road_surface,lane_markings")
+    final = train(dataset, "small", out, cfg=cfg)
+    model, info = load_checkpoint(out)
+    assert model.cfg.dropped_channels == "3,4" and model.cfg.loss.mask_targets == "lines"
+    assert info["train_config"]["drop_channels"] == "road_surface,lane_markings" and len(final["map_iou"]) == 4
+    with pytest.raises(ValueError, match="--drop-channels: 'road' is not a channel of .*agents@-0.0s"):
+        train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(epochs=1, threads=1, drop_channels="road"))
+    with pytest.raises(ValueError, match="--mask-targets: 'thick' is not one of area, lines"):
+        train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(epochs=1, threads=1, mask_targets="thick"))
+

@@ -16,6 +16,7 @@ from policies.map.losses import (
     collision_loss,
     convex_intersection_area,
     gaussian_nll_loss,
+    map_targets,
     occupancy_targets,
     points_in_boxes,
     total_loss,
@@ -203,6 +204,19 @@ def test_only_the_collision_aware_head_has_an_occupancy_term():
         assert "occupancy" not in total_loss(plain, batch, LossWeights(), 0.512)
     assert float(on["occupancy"]) > 0
     assert float(on["loss"]) == pytest.approx(float(off["loss"]) + float(on["occupancy"]), rel=1e-5)
+
+
+def test_line_targets_mark_every_cell_a_line_crosses():
+    """One 4 × 4-pixel cell: a one-pixel line covers a quarter of it (area 0.25, under the
+    IoU's 0.5 threshold); as a line target the cell is 1. Drivable and crosswalk stay areas."""
+    masks = torch.zeros(1, 4, 4, 4, dtype=torch.uint8)
+    masks[0, :, :, 0] = 1  # every class: the left column of pixels
+    area, present = map_targets(masks, 1)
+    lines, _ = map_targets(masks, 1, "lines")
+    assert area.flatten().tolist() == [0.25] * 4 and present.flatten().tolist() == [1.0] * 4
+    assert lines.flatten().tolist() == [0.25, 1.0, 0.25, 1.0]  # drivable, divider, crosswalk, boundary
+    with pytest.raises(ValueError, match="mask_targets must be one of area, lines"):
+        LossWeights(mask_targets="thick")
 
 
 def test_ade_uses_the_validity_mask():

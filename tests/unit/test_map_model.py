@@ -136,6 +136,22 @@ def test_the_collision_aware_head_plans_through_its_occupancy_branch():
     assert MapNet(get_config("small")).eval()(*x).occupancy_logits is None
 
 
+def test_a_dropped_channel_never_reaches_the_network():
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(get_config("small"), dropped_channels="3,4")
+    assert cfg.kept_channels == (True, True, True, False, False)
+    model = MapNet(cfg).eval()
+    bev, ego, cmd = inputs()
+    changed = bev.clone()
+    changed[:, 3:] = 1 - changed[:, 3:]
+    with torch.no_grad():
+        assert torch.equal(model(changed, ego, cmd).traj, model(bev, ego, cmd).traj)
+        changed[:, 0] = 1 - changed[:, 0]  # a kept channel does reach it
+        assert not torch.allclose(model(changed, ego, cmd).traj, model(bev, ego, cmd).traj)
+    with pytest.raises(ValueError, match="dropped_channels: '5' is not a channel index below 5"):
+        dataclasses.replace(cfg, dropped_channels="1,5")
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="fusion"):
         get_config("small", "average")
