@@ -565,9 +565,9 @@ def recipe_progress():
 @app.command()
 def chain(
     out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
-    recipe: str = typer.Option("dagger-8", help="Recipe (map_sim/study/recipe.py): dagger-8 (the shipped map's) | tiny."),
+    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8 (the shipped map's, the default) | tiny | paper-round0 (map-paper's own, its default)."),
     scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
-    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware)."),
+    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config)."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
@@ -587,10 +587,16 @@ def chain(
     from map_sim.study.recipe import RECIPES, run_recipe
     from map_sim.study.suites import HEADS
 
-    if recipe not in RECIPES:
-        fail(f"--recipe: unknown recipe {recipe!r}; valid: {', '.join(RECIPES)}")
     if head not in HEADS:
         fail(f"--head: unknown head {head!r}; valid: {', '.join(HEADS)}")
+    own = HEADS[head].recipe
+    recipe = recipe or (own.name if own else "dagger-8")
+    if recipe not in RECIPES:
+        fail(f"--recipe: unknown recipe {recipe!r}; valid: {', '.join(RECIPES)}")
+    if own is not None and recipe != own.name:
+        fail(f"--recipe: head {head} is trained by its own recipe {own.name}, not {recipe}")
+    if own is None and RECIPES[recipe].config != "small":
+        fail(f"--recipe: {recipe} trains the {RECIPES[recipe].config} config, which only its own head takes")
     try:
         get_scenario(scenario)
     except UnknownNameError as exc:

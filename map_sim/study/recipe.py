@@ -101,7 +101,13 @@ TINY = Recipe(
     ),
 )
 
-RECIPES = {r.name: r for r in (DAGGER_8, TINY)}
+# The `paper` config (UniV2X's planner size, ~6 M parameters, ~40x the small config's training
+# cost a sample here) by round 0 of map's recipe: the expert's 200 episodes, 8 epochs. Its peer
+# is the shipped `map-round0`, the small config by the same round. No DAgger rounds: each one
+# would add hours of CPU.
+PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper")
+
+RECIPES = {r.name: r for r in (DAGGER_8, TINY, PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)

@@ -287,7 +287,9 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
              "" if not suite.note else f"\n**{suite.note}.**\n",
              "## What was run", "",
              f"- Heads: {', '.join(suite.heads)}, each trained by recipe `{recipe.name}` (`map_sim/study/recipe.py`) on "
-             f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}.",
+             f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}"
+             + "".join(f"; {h} by its own recipe `{suite.recipe_of(h).name}` (config `{suite.recipe_of(h).config}`, "
+                       f"{len(suite.recipe_of(h).rounds)} round(s))" for h in suite.heads if suite.recipe_of(h) is not recipe) + ".",
              f"- Baselines: {', '.join(suite.baselines)}.",
              f"- Closed loop: {suite.episodes} test episodes of {', '.join(f for f in suite.families if not replayed_family(f))} "
              f"per row; open loop: the expert's first {suite.openloop_episodes} test episodes of each of them, exported as "

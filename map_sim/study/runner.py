@@ -25,7 +25,7 @@ def head_dir(root: Path, head: str, seed: int) -> Path:
 
 
 def head_checkpoint(suite: Suite, root: Path, head: str, seed: int) -> Path:
-    return head_dir(root, head, seed) / f"round{len(suite.recipe.rounds) - 1}.safetensors"
+    return head_dir(root, head, seed) / f"round{len(suite.recipe_of(head).rounds) - 1}.safetensors"
 
 
 def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retries: int = 1,
@@ -38,9 +38,10 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
     for head in suite.heads:
         for seed in suite.training_seeds:
             workdir = head_dir(root, head, seed)
-            say(f"{head} seed {seed}: {suite.recipe.name} in {workdir}")
+            recipe = suite.recipe_of(head)
+            say(f"{head} seed {seed}: {recipe.name} in {workdir}")
             done[(head, seed)] = run_recipe(
-                suite.recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
+                recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
                 retries=retries, threads=threads, shared_data=Path(root) / "train" / "expert-data",
                 on_event=lambda e: say(f"  {e}"), on_episode=on_episode, on_epoch=on_epoch,
             )

@@ -5,16 +5,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from map_sim.study.recipe import DAGGER_8, TINY, Recipe
+from map_sim.study.recipe import DAGGER_8, PAPER_ROUND0, TINY, Recipe
 
 
 @dataclass(frozen=True)
 class Head:
     """A learned head: the registered policy that loads its weights and drives its DAgger
-    rounds, and the trainer's fusion for it."""
+    rounds, the trainer's fusion for it, and ``recipe``, the recipe it is always trained by
+    where that is not the suite's (a model config whose cost needs its own budget)."""
 
     policy: str
     fusion: str
+    recipe: Recipe | None = None
 
 
 HEADS = {
@@ -26,6 +28,7 @@ HEADS = {
         Head("univ2x-head", "univ2x"),
         Head("ad-mlp", "ego_mlp"),
         Head("map-occ", "occ"),
+        Head("map-paper", "adaptive", PAPER_ROUND0),
     )
 }
 
@@ -92,6 +95,10 @@ class Suite:
     sweep_family: str = ""
     sweep_episodes: int = 0
     note: str = ""
+
+    def recipe_of(self, head: str) -> Recipe:
+        """The recipe ``head`` is trained by here: its own, else the suite's."""
+        return HEADS[head].recipe or self.recipe
 
     def __post_init__(self) -> None:
         unknown = [h for h in self.heads if h not in HEADS]

@@ -132,3 +132,18 @@ class MapOccPolicy(MapPolicy):
 
     name, fusion = "map-occ", "occ"
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-occ (map's recipe)"
+
+
+class MapPaperPolicy(MapPolicy):
+    """MAP at the ``paper`` config's size (UniV2X's planner: 256-d, 8 heads, 3 layers, 100 × 100
+    masks); refuses weights of another size."""
+
+    name, fusion = "map-paper", "adaptive"
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-paper (recipe paper-round0)"
+
+    def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
+        if checkpoint is None:
+            raise FileNotFoundError("no shipped checkpoint for map-paper: pass --checkpoint (train one with map-sim chain --head map-paper)")
+        super().__init__(checkpoint, threads)
+        if self.model.cfg.name != "paper":
+            raise ValueError(f"{self.checkpoint}: a {self.model.cfg.name!r} config, not 'paper'")

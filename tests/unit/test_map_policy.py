@@ -54,3 +54,20 @@ def test_shipped_checkpoint_loads_and_plans(observations):
 def test_fusion_mismatch_is_an_error():
     with pytest.raises(ValueError, match="trained with fusion 'adaptive', not 'no_ep'"):
         MapNoEpPolicy(checkpoint=shipped_checkpoint("adaptive"))
+
+
+def test_the_paper_size_head_takes_only_paper_size_weights(tmp_path):
+    import torch
+
+    from policies.map.checkpoint import save_checkpoint
+    from policies.map.config import get_config
+    from policies.map.model import MapNet
+    from policies.map.policy import MapPaperPolicy
+
+    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-paper: pass --checkpoint"):
+        MapPaperPolicy()
+    with pytest.raises(ValueError, match="a 'small' config, not 'paper'"):
+        MapPaperPolicy(checkpoint=shipped_checkpoint("adaptive"))
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "paper.safetensors", MapNet(get_config("paper")))
+    assert MapPaperPolicy(checkpoint=tmp_path / "paper.safetensors").model.cfg.dim == 256

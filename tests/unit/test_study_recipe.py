@@ -135,10 +135,22 @@ def test_the_chain_command_runs_a_recipe_and_names_its_checkpoint(tmp_path, reco
     assert json.loads((tmp_path / PIN).read_text())["fusion"] == "univ2x"
 
 
-@pytest.mark.parametrize(("flag", "value", "message"), [
-    ("--recipe", "nope", "--recipe: unknown recipe 'nope'; valid: dagger-8, tiny"),
-    ("--head", "nope", "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp"),
-    ("--scenario", "nope", "--scenario:"),
+def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path, recorded):
+    calls, _ = recorded
+    r = invoke("chain", "--head", "map-paper", "--workers", "1", "--out", tmp_path)
+    assert r.exit_code == 0, r.stderr
+    pinned = json.loads((tmp_path / PIN).read_text())["recipe"]
+    assert (pinned["name"], pinned["config"]) == ("paper-round0", "paper")
+    assert [c[:2] for c in calls] == [("collect", "expert"), ("train", "round0.safetensors")]
+    assert calls[1][4:6] == (8, 1e-3)  # map's round 0: 8 epochs at lr 1e-3
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, tiny, paper-round0"),
+    (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper"),
+    (("--scenario", "nope"), "--scenario:"),
+    (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
+    (("--recipe", "paper-round0"), "--recipe: paper-round0 trains the paper config, which only its own head takes"),
 ])
-def test_the_chain_command_refuses_bad_flags_in_one_line(tmp_path, flag, value, message):
-    assert_one_line_error(invoke("chain", "--out", tmp_path, flag, value), message)
+def test_the_chain_command_refuses_bad_flags_in_one_line(tmp_path, args, message):
+    assert_one_line_error(invoke("chain", "--out", tmp_path, *args), message)
