@@ -22,6 +22,7 @@ from map_sim.runs.jobs import EpisodeJob, PolicyRecipe, config_hash
 from map_sim.runs.sinks import RecordRerun, TracePlanner
 from map_sim.scenarios import get_scenario
 from map_sim.types import COMMAND_NAMES, EpisodeLog
+from map_sim.v2x.accounting import v2x_accounting, v2x_summary
 
 CALIBRATION_POLICIES = ("expert", "constant-velocity")
 
@@ -49,6 +50,7 @@ def episode_record(log: EpisodeLog, job: EpisodeJob) -> dict:
         "contacts": [dataclasses.asdict(c) for c in facts.contacts],
         **simulator_contacts(log),
         **against_log(log),
+        **v2x_accounting(log),
     }
 
 
@@ -256,6 +258,7 @@ def bench_summary(
         "terminations": count_terminations(chosen),
         "by_command": by_route_command(chosen),
         **planner_info(chosen),
+        **v2x_summary(chosen),
     }
 
 

@@ -191,6 +191,25 @@ def resumable_stop(root: Path) -> None:
     raise typer.Exit(130)
 
 
+def v2x_config(payload: str, latency_ms: float, loss: float, burst: float, bandwidth: float | None,
+               range_m: float | None):
+    """The V2X link of ``--v2x`` and its channel flags; one-line errors name the flag."""
+    from map_sim.v2x.channel import ChannelConfig
+    from map_sim.v2x.link import V2XConfig
+    from map_sim.v2x.payload import PAYLOADS
+
+    if payload not in PAYLOADS:
+        fail(f"--v2x: {payload!r} is not one of {', '.join(PAYLOADS)}")
+    flags = {"latency_ms": "--latency-ms", "loss": "--loss", "burst": "--burst", "bandwidth_bps": "--bandwidth",
+             "range_m": "--v2x-range"}
+    try:
+        channel = ChannelConfig(latency_ms, loss, burst, bandwidth, range_m)
+    except ValueError as exc:
+        name = str(exc).split()[0]
+        fail(f"{flags.get(name, '--v2x')}: {exc}")
+    return V2XConfig(payload, channel)
+
+
 @app.command()
 def bench(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name (newest version)."),
@@ -219,6 +238,12 @@ def bench(
     openloop: bool = typer.Option(False, "--openloop", help="spd-replay: also score each policy open loop on the same sequences (score-openloop) and print both side by side."),
     trace_planner: bool = typer.Option(False, "--trace-planner", help="Keep every planner call's command, speed and reported scalars (MAP's alpha) in episodes.jsonl; summarised by command and speed."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="Override any run-config field, KEY=VALUE (repeatable), e.g. observation.ego_status.speed_noise=0.5 or observation.perception.dropout=0.3."),
+    v2x: str = typer.Option("none", "--v2x", help="What the scenario's roadside units send the ego: none | bev | boxes | map (bytes/s in every episode line and the summary)."),
+    latency_ms: float = typer.Option(0.0, min=0.0, help="--v2x: link latency (ms), rounded to whole simulator frames."),
+    loss: float = typer.Option(0.0, min=0.0, help="--v2x: message loss rate in [0, 1)."),
+    burst: float = typer.Option(1.0, min=1.0, help="--v2x: mean loss-burst length in messages (Gilbert-Elliott); 1 = independent losses."),
+    bandwidth: Optional[float] = typer.Option(None, help="--v2x: link cap in bytes/s; a message over it is not sent (default: no cap)."),
+    v2x_range: Optional[float] = typer.Option(None, help="--v2x: unit-to-ego radio range (m); default: no limit."),
 ) -> None:
     """Run POLICY closed loop on SCENARIO and write summary.json and episodes.jsonl."""
     from map_sim.bench import CALIBRATION_POLICIES, BenchRun, finished_episodes, run_bench
@@ -229,13 +254,17 @@ def bench(
     from map_sim.results import EpisodeFileError
     from map_sim.rollout import RunConfig
     from map_sim.runs import PolicyRecipe
-    from map_sim.scenarios import get_scenario
+    from map_sim.scenarios import get_scenario, scenario_ids
 
     try:
         spec = get_scenario(scenario)
+        link = v2x_config(v2x, latency_ms, loss, burst, bandwidth, v2x_range)
+        if link.active and spec.roadside is None:
+            fail(f"--v2x: scenario {spec.id} declares no roadside units (those that do: "
+                 f"{', '.join(s for s in scenario_ids() if get_scenario(s).roadside is not None)})")
         config = RunConfig(
             sim_hz=sim_hz, plan_hz=plan_hz, on_collision=on_collision, time_limit_s=time_limit,
-            observation=ObservationConfig(signals=bev_signals),
+            observation=ObservationConfig(signals=bev_signals, v2x=link),
         )
     except UnknownNameError as exc:
         fail(f"--scenario: {exc}")

@@ -128,8 +128,10 @@ class ClosedLoop:
         return self.termination
 
     def log(self, policy: str) -> EpisodeLog:
+        link = self.builder.link
         return EpisodeLog(
-            self.context, policy, tuple(self.frames), self.termination or "running", self.config.plan_budget_ms, self.error
+            self.context, policy, tuple(self.frames), self.termination or "running", self.config.plan_budget_ms, self.error,
+            link.traffic(self.history) if link is not None else None,
         )
 
     def close(self) -> None:

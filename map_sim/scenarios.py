@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from typing import Mapping
 
 from map_sim.registry import entry_point_names, load_entry_point, unknown_name_error
+from map_sim.v2x.units import RoadsideSpec
 
 GROUP = "map_sim.scenarios"
 
@@ -88,7 +89,8 @@ class ScenarioSpec:
     ``options``: the ``env_config`` keys a run sets (``with_options``), for what is not fixed
     in code, like the SPD root a replay reads. ``maps``: the generator (a ``map_sim.maps.GENERATORS`` name) that draws the road for each
     episode's map id, or None for a fixed road. ``splits``: train / dev / test, disjoint in
-    seeds and, for generated roads, in maps.
+    seeds and, for generated roads, in maps. ``roadside``: the roadside units it declares (one
+    per junction of its map, ``map_sim.v2x.units``), None for none.
     """
 
     name: str
@@ -102,6 +104,7 @@ class ScenarioSpec:
     env_config: Mapping[str, object] = field(default_factory=dict)
     maps: str | None = None
     options: tuple[str, ...] = ()
+    roadside: RoadsideSpec | None = None
 
     def with_options(self, options: Mapping[str, str]) -> ScenarioSpec:
         """This spec with ``options`` (keys of ``options`` the spec declares, e.g. spd-replay's
@@ -195,6 +198,7 @@ INTERSECTION_V1 = ScenarioSpec(
     duration_s=30.0,
     route=RouteSpec(destinations=("o1", "o2", "o3"), end_offset_m=30.0),
     splits=FIXED_ROAD_SPLITS,
+    roadside=RoadsideSpec(),
 )
 ROUNDABOUT_V1 = ScenarioSpec(
     name="roundabout",
@@ -237,6 +241,7 @@ INTERSECTION_V2 = ScenarioSpec(
     route=RouteSpec(destinations=("o1", "o2", "o3"), end_offset_m=30.0),
     splits=GENERATED_SPLITS,
     maps="intersection",
+    roadside=RoadsideSpec(),
 )
 ROUNDABOUT_V2 = ScenarioSpec(
     name="roundabout",
@@ -260,6 +265,7 @@ SUMO_INTERSECTION_V1 = ScenarioSpec(
     route=RouteSpec(destinations=("r", "s", "l")),
     splits=GENERATED_SPLITS,
     maps="signalised-junction",
+    roadside=RoadsideSpec(),
 )
 
 SUMO_ARTERIAL_V1 = ScenarioSpec(
@@ -272,6 +278,7 @@ SUMO_ARTERIAL_V1 = ScenarioSpec(
     route=RouteSpec(destinations=("r", "s", "l")),
     splits=GENERATED_SPLITS,
     maps="signalised-arterial",
+    roadside=RoadsideSpec(),
 )
 
 # Replayed logs: an SPD root's sequences are split by the file its exporter wrote beside them

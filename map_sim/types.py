@@ -275,6 +275,8 @@ class Observation:
 
     bev (C, H, W) uint8 ego-frame raster (row 0 = farthest ahead, column 0 = farthest left);
     ``channels`` names the C layers. ``privileged`` is None unless the policy asked for it.
+    ``v2x``: the latest message arrived from each roadside unit, in the ego frame
+    (``map_sim.v2x.fusion.ReceivedMessage``); empty without cooperation.
     """
 
     time: float
@@ -282,6 +284,7 @@ class Observation:
     channels: tuple[str, ...]
     can_bus: CanBus
     privileged: Privileged | None = None
+    v2x: tuple = ()
 
     @property
     def command(self) -> int:
@@ -346,6 +349,7 @@ class EpisodeLog:
     termination: str
     plan_budget_ms: float = 100.0
     error: str = ""  # the simulator's message when termination is "backend_error"
+    v2x: object | None = None  # map_sim.v2x.link.V2XTraffic of a cooperative episode
 
     @property
     def dt(self) -> float:

@@ -21,7 +21,9 @@ from map_sim.observe.can_bus import can_bus_from_poses, route_command
 from map_sim.observe.ego_status_noise import EgoStatusChannel, EgoStatusPerturbation
 from map_sim.observe.map_mask import MAP_LAYERS, crop_bits, unpack, world_raster
 from map_sim.observe.signals import stop_bar_corners, stopped_lanes
-from map_sim.types import Observation, Privileged, ScenarioContext, WorldState
+from map_sim.types import Agents, EgoState, Observation, Privileged, ScenarioContext, WorldState
+from map_sim.v2x.link import V2XConfig, V2XLink
+from map_sim.v2x.units import roadside_units
 
 CAN_DT_MODES = ("actual", "fixed")
 
@@ -36,7 +38,8 @@ class ObservationConfig:
     red or amber (``observe.signals``; empty on backends without signals). Off by default: the
     shipped checkpoints were trained without it, and the other channels are the same either way.
     ego_status: how the CAN bus reaching the planner is corrupted (``observe.ego_status_noise``;
-    none by default).
+    none by default). v2x: what the scenario's roadside units send the ego and over what link
+    (``map_sim.v2x``; nothing by default: the observation is then exactly as without it).
     """
 
     grid: Grid = field(default_factory=Grid)
@@ -45,6 +48,7 @@ class ObservationConfig:
     can_bus_dt: str = "actual"
     signals: bool = False
     ego_status: EgoStatusPerturbation = field(default_factory=EgoStatusPerturbation)
+    v2x: V2XConfig = field(default_factory=V2XConfig)
 
     def __post_init__(self) -> None:
         if self.can_bus_dt not in CAN_DT_MODES:
@@ -71,6 +75,7 @@ class ObservationBuilder:
         self._rng = np.random.default_rng(0)
         self._bars: dict[str, np.ndarray] = {}
         self._ego_status = EgoStatusChannel(self.config.ego_status, 0)
+        self.link = V2XLink(self.config.v2x, self) if self.config.v2x.active else None
 
     def reset(self, context: ScenarioContext) -> None:
         self._context = context
@@ -81,46 +86,20 @@ class ObservationBuilder:
         # Stop bars of every lane (world frame), once per episode: a light only switches them.
         ids = [lane.id for lane in context.road_map.lanes] if self.config.signals else []
         self._bars = dict(zip(ids, stop_bar_corners(context.road_map, ids)))
+        if self.link is not None:
+            self.link.reset(context, roadside_units(context))
 
     def build(self, history: Sequence[WorldState], privileged: bool = False) -> Observation:
         """Observation at ``history[-1]``; history is the episode's world states, oldest first."""
         if self._context is None:
             raise RuntimeError("build() before reset()")
-        cfg, grid, ctx = self.config, self.config.grid, self._context
+        cfg, ctx = self.config, self._context
         world = history[-1]
-        ego, agents = world.ego, world.agents
-        per = cfg.perception
-
-        corners = to_local(agents.corners(), ego.xy, ego.heading)[agents.valid]  # (N, 4, 2)
-        occ = occlusion_ranges(corners) if per.occlusion else np.full(BEARING_BINS, np.inf)
-        seen = np.zeros(agents.capacity, dtype=bool)
-        seen[agents.valid] = visible_agents(corners, occ, per.range_m)
-        jitter = self._rng.normal(0.0, per.jitter_m, (agents.capacity, 2))
-        frames = []
-        for age in cfg.agent_history_s:
-            back = min(int(round(age / ctx.sim_dt)), len(history) - 1)
-            frames.append(history[-1 - back].agents)
-        agent_bev = agent_layers(grid, ego, frames, seen, jitter)
-
-        dx, dy = self._rng.normal(0.0, per.jitter_m, 2)
-        dh = self._rng.normal(0.0, per.jitter_rad)
-        seen_bits = crop_bits(self.raster, grid, ego.x + dx, ego.y + dy, ego.heading + dh)
-        # Drivable (bit 0) and paint: a divider (bit 1) or the road edge (bit 3).
-        seen_map = np.stack([seen_bits & 0b0001, seen_bits & 0b1010]) != 0
-        keep = visible_mask(grid, occ, per.range_m)
-        if per.dropout > 0:
-            keep &= dropout_mask(grid, per.dropout, per.dropout_block_px, self._rng)
-        seen_map &= keep[None]
-
-        layers = [agent_bev, seen_map]
-        if cfg.signals:
-            bars = np.array([self._bars[lane] for lane in stopped_lanes(world.signals)]).reshape(-1, 4, 2)
-            local = to_local(bars, np.array([ego.x + dx, ego.y + dy]), ego.heading + dh)
-            r, _ = grid.polar
-            layers.append((rasterize_boxes(grid, local) & (r <= per.range_m))[None])
-        bev = np.concatenate(layers).view(np.uint8) * np.uint8(255)  # bools are bytes of 0 / 1
+        frames = [history[-1 - back].agents for back in self.history_steps(len(history))]
+        bev, _, _ = self.render(world.ego, world.agents, frames, world.signals, self._rng)
 
         recent = history[-3:]
+        ego = world.ego
         can_bus = can_bus_from_poses(
             np.array([w.time for w in recent]),
             np.array([(w.ego.x, w.ego.y, w.ego.heading) for w in recent]),
@@ -132,7 +111,59 @@ class ObservationBuilder:
         priv = None
         if privileged:
             priv = Privileged(world, ctx, self.map_masks(world))
-        return Observation(world.time, bev, cfg.channels, can_bus, priv)
+        v2x = self.link.receive(history) if self.link is not None else ()
+        return Observation(world.time, bev, cfg.channels, can_bus, priv, v2x)
+
+    def history_steps(self, available: int) -> list[int]:
+        """How many frames back each of ``agent_history_s`` lies, within the ``available`` ones."""
+        dt = self._context.sim_dt
+        return [min(int(round(age / dt)), available - 1) for age in self.config.agent_history_s]
+
+    def _visibility(self, viewpoint: EgoState, agents: Agents, range_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Which slots of ``agents`` are seen from ``viewpoint`` (A,) bool, and the nearest
+        occluder's range per bearing (BEARING_BINS,) m."""
+        corners = to_local(agents.corners(), viewpoint.xy, viewpoint.heading)[agents.valid]  # (N, 4, 2)
+        occ = occlusion_ranges(corners) if self.config.perception.occlusion else np.full(BEARING_BINS, np.inf)
+        seen = np.zeros(agents.capacity, dtype=bool)
+        seen[agents.valid] = visible_agents(corners, occ, range_m)
+        return seen, occ
+
+    def seen_agents(self, viewpoint: EgoState, agents: Agents, range_m: float | None = None) -> np.ndarray:
+        """(A,) bool: the slots of ``agents`` seen from ``viewpoint`` (range and occlusion)."""
+        return self._visibility(viewpoint, agents, self.config.perception.range_m if range_m is None else range_m)[0]
+
+    def render(self, viewpoint: EgoState, agents: Agents, frames: list[Agents], signals, rng: np.random.Generator,
+               range_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The BEV raster (C, H, W) uint8 seen from ``viewpoint`` (a pose: the ego's, or a
+        roadside unit's) in its frame, with this builder's perception model out to ``range_m``
+        (default the perception config's): ``agents`` now (their occlusion and range decide
+        which are seen), ``frames`` the agents at each of ``agent_history_s``, ``signals`` the
+        world's lights, noise drawn from ``rng``. Also which slots of ``agents`` were seen (A,)
+        and the position noise they were drawn with (A, 2) m."""
+        cfg, grid, per = self.config, self.config.grid, self.config.perception
+        range_m = per.range_m if range_m is None else range_m
+        seen, occ = self._visibility(viewpoint, agents, range_m)
+        jitter = rng.normal(0.0, per.jitter_m, (agents.capacity, 2))
+        agent_bev = agent_layers(grid, viewpoint, frames, seen, jitter)
+
+        dx, dy = rng.normal(0.0, per.jitter_m, 2)
+        dh = rng.normal(0.0, per.jitter_rad)
+        seen_bits = crop_bits(self.raster, grid, viewpoint.x + dx, viewpoint.y + dy, viewpoint.heading + dh)
+        # Drivable (bit 0) and paint: a divider (bit 1) or the road edge (bit 3).
+        seen_map = np.stack([seen_bits & 0b0001, seen_bits & 0b1010]) != 0
+        keep = visible_mask(grid, occ, range_m)
+        if per.dropout > 0:
+            keep &= dropout_mask(grid, per.dropout, per.dropout_block_px, rng)
+        seen_map &= keep[None]
+
+        layers = [agent_bev, seen_map]
+        if cfg.signals:
+            bars = np.array([self._bars[lane] for lane in stopped_lanes(signals)]).reshape(-1, 4, 2)
+            local = to_local(bars, np.array([viewpoint.x + dx, viewpoint.y + dy]), viewpoint.heading + dh)
+            r, _ = grid.polar
+            layers.append((rasterize_boxes(grid, local) & (r <= range_m))[None])
+        bev = np.concatenate(layers).view(np.uint8) * np.uint8(255)  # bools are bytes of 0 / 1
+        return bev, seen, jitter
 
     def map_masks(self, world: WorldState) -> np.ndarray:
         """(4, H, W) uint8 {0, 1} clean layers MAP_LAYERS at the exact ego pose."""
