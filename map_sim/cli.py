@@ -596,7 +596,7 @@ def chain(
     out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
     recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8 (the shipped map's, the default) | tiny | paper-round0 (map-paper's own, its default)."),
     scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
-    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config)."),
+    head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config) | map-v2x-bev, map-v2x-boxes, univ2x-head-v2x-bev, univ2x-head-v2x-boxes (cooperative)."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
@@ -636,7 +636,7 @@ def chain(
     try:
         with stop_on_sigterm(), recipe_progress() as callbacks:
             last = run_recipe(chosen, root, scenario, HEADS[head].fusion, head, seed=seed, executor=pool,
-                              retries=retries, bev_signals=bev_signals, threads=threads, **callbacks)
+                              retries=retries, bev_signals=bev_signals, threads=threads, v2x=HEADS[head].v2x, **callbacks)
     except KeyboardInterrupt:
         resumable_stop(root)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:

@@ -9,7 +9,8 @@ Layout of ``DIR``::
 
 Fields (N samples, F = 10 future steps at 0.5 s, K obstacles, ego frame of the sample's time):
 
-    bev_bits       (N, C, H, W/8) uint8   np.packbits of the BEV raster > 0 along W
+    bev_bits       (N, C, H, W/8) uint8   np.packbits of the BEV raster > 0 along W (collected with
+                                          V2X: with the received messages fused in, meta "v2x")
     mask_bits      (N, 4, H, W/8) uint8   packed map masks: drivable, divider, crosswalk, boundary
     ego_status     (N, 5) float32         speed, accel_lon, accel_lat, yaw_rate, heading
     command        (N,) int64             0 right, 1 left, 2 forward
@@ -40,6 +41,7 @@ from map_sim.observe.map_mask import MAP_LAYERS
 from map_sim.policy import Policy
 from map_sim.sinks import EpisodeSink
 from map_sim.types import PLAN_DT, PLAN_STEPS, EpisodeLog, Observation
+from map_sim.v2x.fusion import fused_bev
 
 MAX_OBSTACLES = 16
 SHARD_SAMPLES = 2048
@@ -138,7 +140,7 @@ def samples_from_episode(
         )
         obs_valid = np.isfinite(dist[rows, order]) & valid[:, None]
         masks = obs.privileged.map_masks
-        out["bev_bits"].append(np.packbits(obs.bev > 0, axis=-1))
+        out["bev_bits"].append(np.packbits(fused_bev(obs) > 0, axis=-1))  # the BEV itself without V2X
         out["mask_bits"].append(np.packbits(masks > 0, axis=-1))
         out["ego_status"].append(obs.can_bus.vector())
         out["command"].append(obs.command)
@@ -240,6 +242,7 @@ def collect(
             "episodes": episodes,
             "grid": {"size": grid.size, "resolution": grid.resolution},
             "channels": list(config.observation.channels),
+            "v2x": config.observation.v2x.payload,  # not "none": each BEV is the cooperative input (v2x.fusion.fused_bev)
             "map_layers": list(MAP_LAYERS),
             "future": {"steps": PLAN_STEPS, "dt": PLAN_DT},
             "max_obstacles": MAX_OBSTACLES,

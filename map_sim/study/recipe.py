@@ -157,6 +157,7 @@ def run_recipe(
     threads: int = 2,
     shared_data: Path | None = None,
     trainer: str = "map",
+    v2x: str = "none",
     on_event: Callable[[RecipeEvent], None] | None = None,
     on_episode: Callable[[int, int], None] | None = None,
     on_epoch: Callable[[int, dict], None] | None = None,
@@ -166,19 +167,26 @@ def run_recipe(
 
     ``shared_data``: where round 0's expert collections live instead of ``workdir/data`` (the
     expert's episodes are the same for every head and training seed, so a study collects them
-    once). The directory is pinned to this run (``recipe.json``, ``pin_workdir``).
+    once). ``v2x``: the payload a cooperative head gets over an ideal link (no latency, no
+    loss) while its rounds are collected, and fuses into its input (``map_sim.v2x``); round 0's
+    expert data is then collected with it too, so it is not shared. The directory is pinned
+    to this run (``recipe.json``, ``pin_workdir``).
     ``executor`` runs the collections (default: in this process), each episode rerun up
     to ``retries`` times if it raises or loses its worker."""
     from map_sim.dataset import collect
     from map_sim.observe.builder import ObservationConfig
     from map_sim.registry import load_entry_point
     from map_sim.rollout import RunConfig
+    from map_sim.v2x.link import V2XConfig
 
     train = load_entry_point("map_sim.trainers", trainer)
-    config = RunConfig(observation=ObservationConfig(signals=bev_signals))
+    config = RunConfig(observation=ObservationConfig(signals=bev_signals, v2x=V2XConfig(v2x)))
     workdir = Path(workdir)
+    cooperative = {"v2x": v2x} if v2x != "none" else {}  # absent otherwise: older pins stay valid
     pin_workdir(workdir, {"recipe": asdict(recipe), "scenario": scenario, "fusion": fusion, "driver": driver,
-                          "seed": seed, "bev_signals": bev_signals, "trainer": trainer})
+                          "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
+    if cooperative:
+        shared_data = None  # the expert's data carries the fused BEV: its own
     data: list[Path] = []
     emit = on_event or (lambda event: None)
     for k, rnd in enumerate(recipe.rounds):

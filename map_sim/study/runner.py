@@ -42,7 +42,7 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
             say(f"{head} seed {seed}: {recipe.name} in {workdir}")
             done[(head, seed)] = run_recipe(
                 recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
-                retries=retries, threads=threads, shared_data=Path(root) / "train" / "expert-data",
+                retries=retries, threads=threads, shared_data=Path(root) / "train" / "expert-data", v2x=HEADS[head].v2x,
                 on_event=lambda e: say(f"  {e}"), on_episode=on_episode, on_epoch=on_epoch,
             )
     return done

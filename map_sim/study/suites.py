@@ -11,12 +11,14 @@ from map_sim.study.recipe import DAGGER_8, PAPER_ROUND0, TINY, Recipe
 @dataclass(frozen=True)
 class Head:
     """A learned head: the registered policy that loads its weights and drives its DAgger
-    rounds, the trainer's fusion for it, and ``recipe``, the recipe it is always trained by
-    where that is not the suite's (a model config whose cost needs its own budget)."""
+    rounds, the trainer's fusion for it, ``recipe``, the recipe it is always trained by where
+    that is not the suite's (a model config whose cost needs its own budget), and ``v2x``, the
+    payload a cooperative head receives from the roadside units and fuses into its input."""
 
     policy: str
     fusion: str
     recipe: Recipe | None = None
+    v2x: str = "none"
 
 
 HEADS = {
@@ -29,6 +31,10 @@ HEADS = {
         Head("ad-mlp", "ego_mlp"),
         Head("map-occ", "occ"),
         Head("map-paper", "adaptive", PAPER_ROUND0),
+        Head("map-v2x-bev", "adaptive", v2x="bev"),
+        Head("map-v2x-boxes", "adaptive", v2x="boxes"),
+        Head("univ2x-head-v2x-bev", "univ2x", v2x="bev"),
+        Head("univ2x-head-v2x-boxes", "univ2x", v2x="boxes"),
     )
 }
 

@@ -104,7 +104,7 @@ class V2XLink:
             arrived = [k for k, d in enumerate(self.deliveries[u]) if d.received and d.arrival_s <= now.time + 1e-9]
             if arrived:
                 message = self._message(history, u, arrived[-1])
-                out.append(to_ego(message, unit, now.ego, now.time, self.grid))
+                out.append(to_ego(message, unit, now.ego, now.time, self.grid, self.builder.config.channels))
         return tuple(out)
 
     def _viewpoint(self, unit: RoadsideUnit) -> EgoState:

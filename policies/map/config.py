@@ -71,7 +71,9 @@ class MapConfig:
     function up to float rounding, see ``model.few_query_attention``); ``inference_batch``: the
     most frames ``MapNet.plan`` runs in one forward pass (larger batches go in chunks);
     ``dropped_channels``: comma-separated indices of BEV channels the network zeroes before it
-    sees them (a run without the road channels, whose map can then only come through POM)."""
+    sees them (a run without the road channels, whose map can then only come through POM);
+    ``cooperative``: the V2X payload whose received messages are fused into the input BEV
+    (``map_sim.v2x.fusion.fused_bev``; "none": the ego's BEV alone)."""
 
     name: str = "small"
     bev_channels: int = 5
@@ -90,6 +92,7 @@ class MapConfig:
     folded_attention: bool = False
     inference_batch: int = 256
     dropped_channels: str = ""
+    cooperative: str = "none"
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:

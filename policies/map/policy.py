@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from map_sim.types import Observation, Plan
+from map_sim.v2x.fusion import fused_bev
 from policies.map.checkpoint import load_checkpoint
 from policies.map.model import MapNet, MapOutput
 
@@ -38,6 +39,8 @@ class MapPolicy:
 
     name = "map"
     fusion = "adaptive"
+    cooperative = "none"  # the V2X payload fused into the input BEV (v2x.fusion.fused_bev)
+    ships_weights = True  # False: a head whose weights come only from --checkpoint
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
     shipped_recipe = (
@@ -47,19 +50,25 @@ class MapPolicy:
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
         """``threads``: torch intra-op threads; None leaves the process's setting (an executor's
         worker sets it so that workers × threads fit the cores)."""
+        if checkpoint is None and not self.ships_weights:
+            raise FileNotFoundError(f"no shipped checkpoint for {self.name}: pass --checkpoint "
+                                    f"(train one with map-sim chain --head {self.name})")
         self.checkpoint = Path(checkpoint) if checkpoint else shipped_checkpoint(self.fusion)
         if threads is not None:
             torch.set_num_threads(threads)
         self.model, self.info = load_checkpoint(self.checkpoint)
         if self.model.cfg.fusion != self.fusion:
             raise ValueError(f"{self.checkpoint}: trained with fusion {self.model.cfg.fusion!r}, not {self.fusion!r}")
+        if self.model.cfg.cooperative != self.cooperative:
+            raise ValueError(f"{self.checkpoint}: trained with cooperative input {self.model.cfg.cooperative!r}, "
+                             f"not {self.cooperative!r}")
 
     @classmethod
     def from_model(cls, model: MapNet, name: str = "map") -> MapPolicy:
         """Wrap an in-memory model (tests, training-time evaluation)."""
         policy = cls.__new__(cls)
         policy.name, policy.checkpoint, policy.info = name, None, {}
-        policy.fusion = model.cfg.fusion
+        policy.fusion, policy.cooperative = model.cfg.fusion, model.cfg.cooperative
         policy.model = model.eval()
         return policy
 
@@ -72,7 +81,7 @@ class MapPolicy:
     def act_batch(self, observations: list[Observation]) -> list[Plan]:
         """Plans for several observations, batched as the model's config says (``MapNet.plan``)."""
         cfg = self.model.cfg
-        bev = np.stack([o.bev for o in observations])
+        bev = np.stack([fused_bev(o) if cfg.cooperative != "none" else o.bev for o in observations])
         if bev.shape[1:] != (cfg.bev_channels, cfg.bev_size, cfg.bev_size):
             hint = "; a model trained with the signals channel needs --bev-signals" if bev.shape[1] != cfg.bev_channels else ""
             raise ValueError(
@@ -131,6 +140,7 @@ class MapOccPolicy(MapPolicy):
     cross-attended by the planning query), as the paper's future work proposes."""
 
     name, fusion = "map-occ", "occ"
+    ships_weights = False
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-occ (map's recipe)"
 
 
@@ -139,11 +149,44 @@ class MapPaperPolicy(MapPolicy):
     masks); refuses weights of another size."""
 
     name, fusion = "map-paper", "adaptive"
+    ships_weights = False
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-paper (recipe paper-round0)"
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
-        if checkpoint is None:
-            raise FileNotFoundError("no shipped checkpoint for map-paper: pass --checkpoint (train one with map-sim chain --head map-paper)")
         super().__init__(checkpoint, threads)
         if self.model.cfg.name != "paper":
             raise ValueError(f"{self.checkpoint}: a {self.model.cfg.name!r} config, not 'paper'")
+
+
+class MapV2xBevPolicy(MapPolicy):
+    """Cooperative MAP, early fusion: the roadside unit's BEV, received over the V2X link and
+    moved into the ego frame, added to the ego's BEV (run it with ``--v2x bev``)."""
+
+    name, cooperative = "map-v2x-bev", "bev"
+    ships_weights = False
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-bev (map's recipe, ideal link)"
+
+
+class MapV2xBoxesPolicy(MapPolicy):
+    """Cooperative MAP, late fusion: the unit's detected boxes drawn into the ego's current
+    agents layer (run it with ``--v2x boxes``)."""
+
+    name, cooperative = "map-v2x-boxes", "boxes"
+    ships_weights = False
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-boxes (map's recipe, ideal link)"
+
+
+class Univ2xHeadV2xBevPolicy(Univ2xHeadPolicy):
+    """The UniV2X-style head with the unit's BEV added to the ego's (``--v2x bev``)."""
+
+    name, cooperative = "univ2x-head-v2x-bev", "bev"
+    ships_weights = False
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head univ2x-head-v2x-bev (map's recipe, ideal link)"
+
+
+class Univ2xHeadV2xBoxesPolicy(Univ2xHeadPolicy):
+    """The UniV2X-style head with the unit's boxes drawn into the ego's agents layer (``--v2x boxes``)."""
+
+    name, cooperative = "univ2x-head-v2x-boxes", "boxes"
+    ships_weights = False
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head univ2x-head-v2x-boxes (map's recipe, ideal link)"

@@ -177,7 +177,8 @@ def train(
     unknown = [c for c in dropped if c not in meta_channels]
     if unknown:
         raise ValueError(f"--drop-channels: {unknown[0]!r} is not a channel of {_names(data_dir)} ({', '.join(meta_channels)})")
-    model_cfg = dataclasses.replace(model_cfg, dropped_channels=",".join(str(meta_channels.index(c)) for c in dropped))
+    model_cfg = dataclasses.replace(model_cfg, dropped_channels=",".join(str(meta_channels.index(c)) for c in dropped),
+                                    cooperative=train_set.meta.get("v2x", "none"))
     if meta_grid["size"] != model_cfg.bev_size or len(meta_channels) != model_cfg.bev_channels:
         raise ValueError(
             f"{_names(data_dir)}/meta.json: grid {meta_grid['size']} px with {len(meta_channels)} channels, "

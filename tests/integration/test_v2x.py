@@ -112,3 +112,43 @@ def test_a_planner_that_ignores_the_link_drives_exactly_as_without_it():
     assert [f.world.ego for f in plain.frames] == [f.world.ego for f in linked.frames]
     assert [f.control for f in plain.frames] == [f.control for f in linked.frames]
     assert all(np.array_equal(a.bev, b.bev) and a.can_bus == b.can_bus for a, b in zip(plain_obs, linked_obs))
+
+
+def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_path):
+    from map_sim.dataset import SampleSet, collect
+    from policies.map.checkpoint import load_checkpoint
+    from policies.map.policy import MapPolicy, MapV2xBevPolicy
+    from policies.map.train import TrainConfig, train
+    from tests.cli_runner import invoke
+
+    config = RunConfig(time_limit_s=4.0, observation=ObservationConfig(v2x=V2XConfig("bev")))
+    collect(SCENARIO, 2, 1008, tmp_path / "data", config=config)  # 1008 trains, 1009 validates
+    data = SampleSet.open(tmp_path / "data")
+    assert data.meta["v2x"] == "bev"
+    train(tmp_path / "data", "small", tmp_path / "coop.safetensors", cfg=TrainConfig(epochs=1, batch_size=8, threads=1))
+    assert load_checkpoint(tmp_path / "coop.safetensors")[0].cfg.cooperative == "bev"
+    with pytest.raises(ValueError, match="trained with cooperative input 'bev', not 'none'"):
+        MapPolicy(checkpoint=tmp_path / "coop.safetensors")
+    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-v2x-bev: pass --checkpoint"):
+        MapV2xBevPolicy()
+    r = invoke("bench", "--scenario", SCENARIO, "--split", "dev", "--episodes", "1", "--policy", "map-v2x-bev",
+               "--checkpoint", tmp_path / "coop.safetensors", "--no-calibrate", "--v2x", "bev", "--latency-ms", "100",
+               "--time-limit", "3", "--workers", "1", "--out", tmp_path / "bench")
+    assert r.exit_code == 0, r.stderr
+    import json
+
+    summary = json.loads((tmp_path / "bench" / "summary.json").read_text())
+    assert summary["v2x"]["payload"] == "bev" and summary["v2x"]["sent_bytes_per_s"] == pytest.approx(25016 * 10)
+    assert summary["config"]["observation"]["v2x"]["channel"]["latency_ms"] == 100
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (("--v2x", "lidar"), "--v2x: 'lidar' is not one of none, bev, boxes, map"),
+    (("--v2x", "bev", "--loss", "1"), "--loss: loss must be in [0, 1)"),
+    (("--v2x", "boxes", "--bandwidth", "0"), "--bandwidth: bandwidth_bps must be a finite number > 0"),
+    (("--scenario", "roundabout", "--v2x", "map"), "--v2x: scenario roundabout-v2 declares no roadside units"),
+])
+def test_bad_v2x_flags_are_one_line_errors(tmp_path, args, message):
+    from tests.cli_runner import assert_one_line_error, invoke
+
+    assert_one_line_error(invoke("bench", "--out", tmp_path, *args), message)

@@ -147,10 +147,25 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 @pytest.mark.parametrize(("args", "message"), [
     (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, tiny, paper-round0"),
-    (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper"),
+    (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
     (("--recipe", "paper-round0"), "--recipe: paper-round0 trains the paper config, which only its own head takes"),
 ])
 def test_the_chain_command_refuses_bad_flags_in_one_line(tmp_path, args, message):
     assert_one_line_error(invoke("chain", "--out", tmp_path, *args), message)
+
+
+def test_a_cooperative_head_collects_with_its_payload_and_keeps_its_expert_data_to_itself(tmp_path, recorded, monkeypatch):
+    import map_sim.dataset
+
+    configs = []
+    real = map_sim.dataset.collect
+    monkeypatch.setattr(map_sim.dataset, "collect", lambda *a, **k: (configs.append(a[5]), real(*a, **k))[1])
+    run_recipe(TWO_ROUNDS, tmp_path / "coop", "intersection-v2", "adaptive", "map-v2x-bev", shared_data=tmp_path / "shared",
+               v2x="bev")
+    assert {c.observation.v2x.payload for c in configs} == {"bev"}
+    assert json.loads((tmp_path / "coop" / PIN).read_text())["v2x"] == "bev"
+    assert (tmp_path / "coop" / "data" / "expert").exists() and not (tmp_path / "shared").exists()
+    run_recipe(TWO_ROUNDS, tmp_path / "plain", "intersection-v2", "adaptive", "map")
+    assert "v2x" not in json.loads((tmp_path / "plain" / PIN).read_text())  # pins made before V2X stay valid

@@ -34,3 +34,30 @@ def test_a_raster_is_resampled_onto_the_ego_grid():
     assert got.sum() == 1 and tuple(np.argwhere(got[0])[0]) == (0, 9)
     far = EgoState(500.0, 0.0, 0.0, 0.0)  # no overlap with the unit's grid: nothing
     assert raster_to_ego(raster, grid, UNIT, far).sum() == 0
+
+
+def test_received_layers_are_added_to_the_ego_channels_of_the_same_meaning():
+    from map_sim.types import CanBus, Observation
+    from map_sim.v2x.fusion import ReceivedMessage, fused_bev
+
+    channels = ("agents@-0.0s", "agents@-0.5s", "agents@-1.0s", "road_surface", "lane_markings")
+    bev = np.zeros((5, 4, 4), np.uint8)
+    bev[0, 0, 0] = 255
+    can = CanBus(0.0, 0.0, 0.0, 0.0, 0.0, 2, 0.1)
+    assert fused_bev(Observation(0.0, bev, channels, can)) is bev  # nothing received: the BEV itself
+    unit_bev = np.zeros((5, 4, 4), np.uint8)
+    unit_bev[0, 1, 1] = unit_bev[3, 2, 2] = 255
+    boxes = np.zeros((1, 4, 4), np.uint8)
+    boxes[0, 3, 3] = 255
+    layers = np.zeros((4, 4, 4), np.uint8)  # drivable, divider, crosswalk, boundary
+    layers[1, 0, 3] = layers[2, 1, 3] = layers[3, 2, 3] = 255
+    messages = (
+        ReceivedMessage("bev", "rsu0", 0.0, 0.1, unit_bev, channels),
+        ReceivedMessage("boxes", "rsu0", 0.0, 0.1, boxes, ("agents@-0.0s",), np.zeros((1, 7)), np.zeros(1, np.int32)),
+        ReceivedMessage("map", "rsu1", 0.0, 0.1, layers, ("drivable", "divider", "crosswalk", "boundary")),
+    )
+    fused = fused_bev(Observation(0.0, bev, channels, can, v2x=messages))
+    assert sorted(map(tuple, np.argwhere(fused[0]))) == [(0, 0), (1, 1), (3, 3)]  # ego, unit BEV, boxes
+    assert np.argwhere(fused[3]).tolist() == [[2, 2]]
+    assert sorted(map(tuple, np.argwhere(fused[4]))) == [(0, 3), (2, 3)]  # divider and boundary; no crosswalk channel
+    assert bev.sum() == 255  # the observation's own BEV is left as it was
