@@ -17,7 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from map_sim.planner_trace import SPEED_BANDS
-from map_sim.study.suites import Suite, replayed_family
+from map_sim.study.suites import Suite, replayed_family, twin_of
 
 CLOSED = (("success_rate", "success"), ("collision_rate", "collision"), ("at_fault_collision_rate", "at fault"),
           ("offroad_rate", "off-road"), ("route_completion", "completion"))
@@ -217,6 +217,9 @@ def _pooled_alpha(summary: dict) -> float | None:
 SWEEP_METRICS = (
     ("success", "closed", lambda s: s["metrics"]["success_rate"]["mean"]),
     ("collision", "closed", lambda s: s["metrics"]["collision_rate"]["mean"]),
+    ("route completion", "closed", lambda s: s["metrics"]["route_completion"]["mean"]),
+    ("score", "closed", lambda s: s["metrics"]["score"]["mean"]),
+    ("received B/s", "closed", lambda s: s["v2x"]["received_bytes_per_s"] if "v2x" in s else None),
     ("α (all calls)", "closed", _pooled_alpha),
     ("open-loop L2 m", "open", lambda r: r["l2"]["avg"]),
 )
@@ -241,8 +244,11 @@ def sweep_values(cells: dict[str, dict]) -> dict[str, dict[str, list[list[float]
 def sweep_table(sweep, cells: dict[str, dict], family: str, episodes: int) -> list[str]:
     """One sweep: each policy's metrics at every level (heads: mean ± sd across seeds)."""
     values = sweep_values(cells)
-    lines = [f"### {sweep.name} (`--set {sweep.key}=LEVEL`): {episodes} test episodes of {family} per row and level"
-             + ("; open loop on the exported replays" if sweep.open_loop else "; closed loop only (open loop sees ground-truth perception)"),
+    fixed = "".join(f" with `--set {f}`" for f in sweep.fixed)
+    lines = [f"### {sweep.name} (`--set {sweep.key}=LEVEL`{fixed}): {episodes} test episodes of {family} per row and level"
+             + ("; open loop on the exported replays" if sweep.open_loop else
+                "; the cooperative heads, each over its own payload" if sweep.v2x else
+                "; closed loop only (open loop sees ground-truth perception)"),
              "", "| policy | metric | " + " | ".join(cells) + " |", "|---|---|" + "---|" * len(cells)]
     for name, series in values.items():
         for policy, per_level in series.items():
@@ -270,6 +276,53 @@ def sweep_figure(path: Path, sweep, cells: dict[str, dict]) -> Path:
         ax.set_title(name)
     axes[0][0].legend(fontsize="small")
     fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+# The paper's transmission costs (its Table 1, bytes per second): BEV feature fusion, UniV2X's
+# query fusion, MAP with occupancy omitted.
+PAPER_BPS = (("BEV fusion 8.19e7", 8.19e7), ("UniV2X 8.09e5", 8.09e5), ("MAP 1.69e5", 1.69e5))
+V2X_METRICS = ("collision", "route completion", "score")
+
+
+def v2x_figure(path: Path, suite: Suite, sensitivity: dict[str, dict], closed: dict[str, dict]) -> Path:
+    """Every V2X sweep's levels as points: each cooperative head's collision rate, route
+    completion and score against the bytes per second it received (mean over seeds), beside
+    the paper's three transmission costs, with each no-fusion twin's closed-loop value as a
+    dashed line (a twin reads no link, so it costs 0 B/s)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(V2X_METRICS), figsize=(4.5 * len(V2X_METRICS), 3.8), squeeze=False)
+    sweeps = [sweep for sweep in suite.sweeps if sweep.v2x and sweep.name in sensitivity]
+    heads = suite.cooperative_heads
+    twin_rows = {h: [r for label, r in closed.items() if _head_of(label) == twin_of(h)] for h in heads}
+    value = {name: fn for name, _, fn in SWEEP_METRICS}
+    for ax, metric in zip(axes[0], V2X_METRICS):
+        for k, head in enumerate(heads):
+            for m, sweep in enumerate(sweeps):
+                points = []
+                for cell in sensitivity[sweep.name].values():
+                    rows = [r for label, r in cell["closed"].items() if _head_of(label) == head]
+                    if rows:
+                        points.append((statistics.mean(value["received B/s"](r) for r in rows),
+                                       statistics.mean(value[metric](r) for r in rows)))
+                if points:
+                    ax.plot(*zip(*points), marker="os^v"[m % 4], linestyle="", color=f"C{k}",
+                            label=f"{head}: {sweep.name}" if metric == V2X_METRICS[0] else None)
+            if twin_rows[head]:
+                ax.axhline(statistics.mean(value[metric](r) for r in twin_rows[head]), color=f"C{k}", linestyle="--",
+                           label=f"{twin_of(head)} (no link)" if metric == V2X_METRICS[0] else None)
+        for name, bps in PAPER_BPS:
+            ax.axvline(bps, color="grey", linewidth=0.8)
+            ax.annotate(name, (bps, 1.0), xycoords=("data", "axes fraction"), rotation=90, fontsize="x-small",
+                        va="top", ha="right", color="grey")
+        ax.set_xscale("log")
+        ax.set_xlabel("received bytes / s")
+        ax.set_title(metric)
+    fig.legend(fontsize="x-small", loc="lower center", ncol=3, bbox_to_anchor=(0.5, -0.02))
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -331,6 +384,14 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
             lines += sweep_table(by_name[name], cells, suite.sweep_family, suite.sweep_episodes)
             figure = sweep_figure(path.parent / "figures" / f"sweep-{name}.png", by_name[name], cells)
             lines += [f"![{name}: degradation curves]({figure.relative_to(path.parent)})", ""]
+        if any(by_name[name].v2x for name in sensitivity):
+            figure = v2x_figure(path.parent / "figures" / "v2x-cost.png", suite, sensitivity,
+                                closed.get(suite.sweep_family, {}))
+            lines += ["### The V2X link: what the cooperative heads get for the bytes they receive", "",
+                      "Each point is one level of a V2X sweep (latency, loss, bursty loss, bandwidth cap), its x the bytes "
+                      "per second the head received there; dashed lines are the no-fusion twins (0 B/s), grey lines the "
+                      "paper's transmission costs (its Table 1). The heads were trained over an ideal link.", "",
+                      f"![V2X: metrics against received bytes per second]({figure.relative_to(path.parent)})", ""]
     lines += ["## Suite definition", "", "```json", json.dumps(asdict(suite), indent=2), "```", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))

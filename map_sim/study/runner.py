@@ -76,6 +76,8 @@ def closed_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episod
                  families: tuple[str, ...] | None = None) -> dict[str, dict[str, dict]]:
     """Closed loop: ``{family: {row label: summary}}`` (row label: policy or policy/seed<k>)."""
     from map_sim.bench import BenchRun, run_bench
+    from map_sim.config_overrides import apply_overrides
+    from map_sim.rollout import RunConfig
     from map_sim.runs import PolicyRecipe
 
     rows = evaluated_policies(suite, root)
@@ -91,10 +93,15 @@ def closed_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episod
         if source is not None:  # the open phase's export of the source family, replayed
             spd, sequences = exported_spd(suite, root, source, executor)
             scenario, episodes, options = REPLAY_SCENARIO, len(sequences), {"spd_root": str(spd.resolve())}
-        summaries = run_bench(scenario, runs, episodes, None, executor, split="test", retries=retries, trace_planner=True,
-                              scenario_options=options,
-                              on_episode=on_episode and (lambda label, record, f=family: on_episode(f, label, record)))
-        out[family] = {_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)}
+        out[family] = {}
+        by_label = dict(zip(labels, rows))
+        for payload, group in _payload_groups(rows).items():  # a cooperative head over its ideal link
+            config = apply_overrides(RunConfig(), [f"observation.v2x.payload={payload}"] if payload != "none" else [])
+            chosen = [run for run in runs if by_label[run.policy.label] in group]
+            summaries = run_bench(scenario, chosen, episodes, None, executor, config, split="test", retries=retries,
+                                  trace_planner=True, scenario_options=options,
+                                  on_episode=on_episode and (lambda label, record, f=family: on_episode(f, label, record)))
+            out[family].update({_label(*by_label[run.policy.label][:2]): summaries[run.policy.label] for run in chosen})
     return out
 
 
@@ -172,9 +179,19 @@ def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None 
     return out
 
 
-def _swept_rows(suite: Suite, root: Path) -> list[tuple[str, int | None, Path | None]]:
-    """The rows a sweep runs: all but the expert, whose plans read the ground truth."""
-    return [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
+def _swept_rows(suite: Suite, root: Path, sweep=None) -> list[tuple[str, int | None, Path | None]]:
+    """The rows ``sweep`` runs: all but the expert, whose plans read the ground truth; for a
+    knob of the V2X link only the cooperative heads (the others never read the link)."""
+    rows = [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
+    return [r for r in rows if r[0] in suite.cooperative_heads] if sweep is not None and sweep.v2x else rows
+
+
+def _payload_groups(rows: list) -> dict[str, list]:
+    """Rows by the V2X payload their policy receives (``"none"`` for all but cooperative heads)."""
+    groups: dict[str, list] = {}
+    for row in rows:
+        groups.setdefault(HEADS[row[0]].v2x if row[0] in HEADS else "none", []).append(row)
+    return groups
 
 
 def sweep_dir(root: Path, family: str, sweep_name: str, level: str) -> Path:
@@ -192,18 +209,22 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
     from map_sim.rollout import RunConfig
     from map_sim.runs import PolicyRecipe
 
-    rows = _swept_rows(suite, root)
     family, out = suite.sweep_family, {}
     if any(sweep.open_loop for sweep in suite.sweeps):
         spd, sequences = exported_spd(suite, root, family, executor)  # once, not per level
     for sweep in suite.sweeps:
         for level in sweep.levels:
-            config = apply_overrides(RunConfig(), [f"{sweep.key}={level}"])
             base = sweep_dir(root, family, sweep.name, level)
-            runs = [BenchRun(PolicyRecipe.of(p, ckpt), _row_dir(base, p, seed)) for p, seed, ckpt in rows]
-            summaries = run_bench(family, runs, suite.sweep_episodes, None, executor, config, split="test", retries=retries,
-                                  trace_planner=True, on_episode=on_episode and (lambda label, record: on_episode(family, label, record)))
-            cell = {"closed": {_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)}, "open": {}}
+            cell = {"closed": {}, "open": {}}
+            # each cooperative head over its own payload; a row that reads no link, over none
+            for payload, rows in _payload_groups(_swept_rows(suite, root, sweep)).items():
+                link = [f"observation.v2x.payload={payload}"] if payload != "none" else []
+                config = apply_overrides(RunConfig(), link + sweep.overrides(level))
+                runs = [BenchRun(PolicyRecipe.of(p, ckpt), _row_dir(base, p, seed)) for p, seed, ckpt in rows]
+                summaries = run_bench(family, runs, suite.sweep_episodes, None, executor, config, split="test", retries=retries,
+                                      trace_planner=True, on_episode=on_episode and (lambda label, record: on_episode(family, label, record)))
+                cell["closed"].update({_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)})
+            config = apply_overrides(RunConfig(), sweep.overrides(level))
             if sweep.open_loop:
                 for policy, seed, ckpt in _open_rows(suite, root):
                     cell["open"][_label(policy, seed)] = _open_row(
@@ -242,9 +263,9 @@ def open_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
 
 def sensitivity_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     """The sensitivity phase's results as on disk, shaped as ``sensitivity_phase`` returns them."""
-    rows = _swept_rows(suite, root)
     out: dict[str, dict[str, dict]] = {}
     for sweep in suite.sweeps:
+        rows = _swept_rows(suite, root, sweep)
         for level in sweep.levels:
             base = sweep_dir(root, suite.sweep_family, sweep.name, level)
             out.setdefault(sweep.name, {})[level] = {

@@ -39,6 +39,15 @@ HEADS = {
 }
 
 
+def twin_of(head: str) -> str | None:
+    """A cooperative head's no-fusion twin: the head of the same fusion and recipe that gets no
+    link (``map`` for ``map-v2x-bev``); None for a head that is not cooperative."""
+    h = HEADS[head]
+    if h.v2x == "none":
+        return None
+    return next(name for name, other in HEADS.items() if (other.fusion, other.recipe, other.v2x) == (h.fusion, h.recipe, "none"))
+
+
 @dataclass(frozen=True)
 class Sweep:
     """One observation knob swept over ``levels``: ``key`` a run-config field as ``map-sim
@@ -49,10 +58,19 @@ class Sweep:
     name: str
     key: str
     levels: tuple[str, ...]
+    fixed: tuple[str, ...] = ()  # KEY=VALUE overrides set at every level (a bursty-loss sweep's burst length)
 
     @property
     def open_loop(self) -> bool:
         return self.key.startswith("observation.ego_status.")
+
+    @property
+    def v2x(self) -> bool:
+        """A knob of the V2X link: swept for the cooperative heads only, each over its own payload."""
+        return self.key.startswith("observation.v2x.")
+
+    def overrides(self, level: str) -> list[str]:
+        return [*self.fixed, f"{self.key}={level}"]
 
 
 # Ego-status robustness (issue 17, item 3): noise, a wheel-speed bias and dropped CAN frames.
@@ -63,6 +81,15 @@ EGO_SWEEPS = (
 )
 # Map-perception sensitivity: blocks of road cells lost (0.05, the default, upwards).
 MAP_SWEEPS = (Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.2", "0.4", "0.6")),)
+# The V2X link (issue 18): latency, independent and bursty loss, and a bandwidth cap, from the
+# ideal link the cooperative heads were trained over. A unit's BEV is 25,016 B a frame (250 kB/s
+# at 10 Hz), its boxes ~0.2-1 kB a frame.
+V2X_SWEEPS = (
+    Sweep("v2x-latency", "observation.v2x.channel.latency_ms", ("0", "100", "200", "300", "500")),
+    Sweep("v2x-loss", "observation.v2x.channel.loss", ("0", "0.1", "0.25", "0.5")),
+    Sweep("v2x-bursty-loss", "observation.v2x.channel.loss", ("0", "0.1", "0.25", "0.5"), ("observation.v2x.channel.burst=5",)),
+    Sweep("v2x-bandwidth", "observation.v2x.channel.bandwidth_bps", ("none", "250000", "100000", "25000", "5000")),
+)
 
 
 REPLAY_SCENARIO = "spd-replay-v1"
@@ -102,6 +129,10 @@ class Suite:
     sweep_episodes: int = 0
     note: str = ""
 
+    @property
+    def cooperative_heads(self) -> tuple[str, ...]:
+        return tuple(h for h in self.heads if HEADS[h].v2x != "none")
+
     def recipe_of(self, head: str) -> Recipe:
         """The recipe ``head`` is trained by here: its own, else the suite's."""
         return HEADS[head].recipe or self.recipe
@@ -114,6 +145,8 @@ class Suite:
             source = replayed_family(family)
             if source is not None and (source not in self.families or replayed_family(source) is not None):
                 raise ValueError(f"suite {self.name}: {family} replays {source}, which must be one of its other families")
+        if any(sweep.v2x for sweep in self.sweeps) and not self.cooperative_heads:
+            raise ValueError(f"suite {self.name}: a V2X sweep needs a cooperative head (one with a v2x payload)")
         if self.sweeps and (self.sweep_family not in self.families or self.sweep_episodes < 1):
             raise ValueError(f"suite {self.name}: sweeps need a sweep_family among {self.families} and sweep_episodes >= 1")
 
@@ -136,7 +169,8 @@ QUICK = Suite(
 )
 
 # The study of issue 17 as far as it is built: the paper's head, its two ablations, the
-# UniV2X-style head, the ego-status-only MLP and the collision-aware MAP, three training seeds
+# UniV2X-style head, the ego-status-only MLP, the collision-aware MAP and the cooperative heads
+# (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes), three training seeds
 # of the shipped recipe each, on the generated intersections and roundabouts, the SUMO junction
 # (a simulator the heads were not trained in, without the signals channel they never saw) and
 # the intersections' exported test episodes replayed. Its training phase is ~85 min per BEV
@@ -145,13 +179,14 @@ FULL = Suite(
     "full",
     train_scenario="intersection-v2",
     families=("intersection-v2", "roundabout-v2", "sumo-intersection-v1", "spd-replay-v1@intersection-v2"),
-    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ"),
+    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ",
+           "map-v2x-bev", "map-v2x-boxes", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
     recipe=DAGGER_8,
     episodes=100,
     openloop_episodes=20,
-    sweeps=EGO_SWEEPS + MAP_SWEEPS,
+    sweeps=EGO_SWEEPS + MAP_SWEEPS + V2X_SWEEPS,
     sweep_family="intersection-v2",
     sweep_episodes=50,
 )

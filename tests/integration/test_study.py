@@ -83,3 +83,42 @@ def test_evaluating_an_untrained_suite_names_the_train_phase(tmp_path, micro):
 ])
 def test_bad_flags_are_refused_in_one_line(tmp_path, args, message):
     assert_one_line_error(invoke("study", "--out", tmp_path, *args), message)
+
+
+COOPERATIVE = Suite(
+    "micro-v2x",
+    train_scenario="intersection-v2",
+    families=("intersection-v2",),
+    heads=("map-v2x-boxes",),
+    baselines=("constant-velocity",),
+    training_seeds=(0,),
+    recipe=MICRO.recipe,
+    episodes=1,
+    openloop_episodes=1,
+    sweeps=(Sweep("v2x-latency", "observation.v2x.channel.latency_ms", ("0", "300")),
+            Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "3"))),
+    sweep_family="intersection-v2",
+    sweep_episodes=1,
+)
+
+
+def test_a_cooperative_head_is_trained_driven_and_swept_over_its_own_link(tmp_path, monkeypatch):
+    import map_sim.study.suites
+
+    monkeypatch.setitem(map_sim.study.suites.SUITES, "micro-v2x", COOPERATIVE)
+    root = tmp_path / "study"
+    r = invoke("study", "--suite", "micro-v2x", "--out", root, "--workers", "1", "--threads", "1")
+    assert r.exit_code == 0, r.stderr
+    assert json.loads((root / "train" / "map-v2x-boxes" / "seed0" / "recipe.json").read_text())["v2x"] == "boxes"
+    closed = json.loads((root / "closed" / "intersection-v2" / "map-v2x-boxes" / "seed0" / "summary.json").read_text())
+    assert closed["v2x"]["payload"] == "boxes" and closed["v2x"]["received_bytes_per_s"] > 0
+    assert "v2x" not in json.loads((root / "closed" / "intersection-v2" / "constant-velocity" / "summary.json").read_text())
+    late = root / "sensitivity" / "intersection-v2" / "v2x-latency" / "300"
+    assert json.loads((late / "map-v2x-boxes" / "seed0" / "summary.json").read_text())["config"]["observation"]["v2x"] == {
+        "payload": "boxes", "channel": {"latency_ms": 300.0, "loss": 0.0, "burst": 1.0, "bandwidth_bps": None, "range_m": None}}
+    assert not (late / "constant-velocity").exists()  # it reads no link: not swept over one
+    noisy = json.loads((root / "sensitivity" / "intersection-v2" / "speed-noise" / "3" / "map-v2x-boxes" / "seed0" / "summary.json").read_text())
+    assert noisy["config"]["observation"]["v2x"]["payload"] == "boxes"  # other sweeps keep its link
+    text = (root / "STUDY.md").read_text()
+    assert "### The V2X link" in text and (root / "figures" / "v2x-cost.png").exists()
+
