@@ -7,6 +7,12 @@ reader must cope with: world coordinates with a UTM-like offset, a LiDAR rotated
 the NovAtel (so the heading must come from the composite pose), microsecond timestamps with
 jitter, and the occasional dropped frame.
 
+Where the scenario declares roadside units (``map_sim.v2x.units``), each unit gets an
+infrastructure-side sequence over the same frames: its virtual-LiDAR-to-world calib (on the
+ground below the unit, facing its junction) and labels of the agents it sees (its range and
+occlusion; the ego is one of them), in its frame; every cooperative row pairs the vehicle
+frame with the frame of the unit nearest the ego then, with a zero ``system_error_offset``.
+
 ``splits.json`` gives each sequence the split of the episode it came from (``dair.splits``),
 ``episodes.json`` that episode (scenario, seed) and how it ended (``termination``): a log
 whose expert was hit or timed out is exported as it happened, and replayed it should end so.
@@ -19,6 +25,7 @@ only where a dropped frame moved a 2 Hz sample or its future by 0.1 s.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Callable
@@ -119,6 +126,8 @@ class SpdWriter:
         self.splits: dict[str, str] = {}  # sequence id -> the split of the episode it came from
         self.episodes: dict[str, dict] = {}
         self.rng = np.random.default_rng([seed, 0x5D])
+        self.infra_rows: list[dict] = []
+        self.next_infra_frame = 0
 
     def add_episode(self, log: EpisodeLog) -> str:
         """Write one episode as the next sequence; returns its sequence id."""
@@ -136,6 +145,7 @@ class SpdWriter:
         keep[0] = True
         jitter = np.clip(self.rng.normal(0.0, TIMESTAMP_JITTER_S, len(ids)), -0.02, 0.02)
         stamps = np.round((1.6e9 + log.times + jitter) * 1e6).astype(np.int64)
+        infra = self._infrastructure(log, seq, map_name, keep, stamps)  # per kept frame: (unit frame id, sequence)
         rows = []
         for k, frame in enumerate(log.frames):
             if not keep[k]:
@@ -149,9 +159,11 @@ class SpdWriter:
             _write(side / "calib" / "lidar_to_novatel" / f"{fid}.json", {"transform": _calib(LIDAR_TO_NOVATEL)})
             labels = self._labels(frame.world.agents, world_lidar)
             _write(side / "label" / "lidar" / f"{fid}.json", labels)
+            inf_fid, _ = infra.get(k, ("", ""))
             _write(
                 self.root / "cooperative" / "label" / f"{fid}.json",
-                [{**b, "from_side": "veh", "veh_frame_id": fid, "inf_frame_id": "", "veh_track_id": b["track_id"]} for b in labels],
+                [{**b, "from_side": "veh", "veh_frame_id": fid, "inf_frame_id": inf_fid, "veh_track_id": b["track_id"]}
+                 for b in labels],
             )
             rows.append(
                 {
@@ -170,19 +182,84 @@ class SpdWriter:
                     "sequence_id": seq,
                 }
             )
-        for r in rows:
+        kept = [k for k in range(len(log.frames)) if keep[k]]
+        for k, r in zip(kept, rows):
             r.update(start_frame_id=rows[0]["frame_id"], end_frame_id=rows[-1]["frame_id"], num_frames=len(rows))
+            inf_fid, inf_seq = infra.get(k, ("", ""))
             self.coop_rows.append(
                 {
                     "vehicle_frame": r["frame_id"],
-                    "infrastructure_frame": "",
+                    "infrastructure_frame": inf_fid,
                     "vehicle_sequence": seq,
-                    "infrastructure_sequence": "",
-                    "system_error_offset": "",
+                    "infrastructure_sequence": inf_seq,
+                    # simulated poses are exact: no calibration error between the two sides
+                    "system_error_offset": {"delta_x": 0.0, "delta_y": 0.0} if inf_fid else "",
                 }
             )
         self.vehicle_rows += rows
         return seq
+
+    def _infrastructure(self, log: EpisodeLog, seq: str, map_name: str, keep: np.ndarray, stamps: np.ndarray
+                        ) -> dict[int, tuple[str, str]]:
+        """The scenario's roadside units' side of episode ``log``: for every kept frame, each
+        unit's frame (its virtual-LiDAR-to-world calib and labels of the agents it sees, the
+        ego among them, in its frame) in the unit's own sequence; returns, per kept frame
+        index, the frame id and sequence of the unit nearest the ego then. Empty for a
+        scenario that declares no units."""
+        from map_sim.observe.builder import ObservationBuilder
+        from map_sim.types import EgoState
+        from map_sim.v2x.link import with_ego
+        from map_sim.v2x.units import roadside_units
+
+        if get_scenario(log.context.scenario_id).roadside is None:
+            return {}
+        units = roadside_units(log.context)
+        if not units:
+            return {}
+        builder = ObservationBuilder()
+        builder.reset(log.context)
+        side = self.root / "infrastructure-side"
+        kept = [k for k in range(len(log.frames)) if keep[k]]
+        ids = {}
+        for u, unit in enumerate(units):
+            unit_seq = f"{seq}-{unit.id}"
+            start = self.next_infra_frame
+            self.next_infra_frame += len(kept)
+            xy = unit.xy + WORLD_OFFSET
+            to_world = pose(xy[0], xy[1], 0.0, unit.heading)  # the virtual LiDAR: on the ground below the mount
+            view = EgoState(unit.x, unit.y, unit.heading, 0.0)
+            rows = []
+            for n, k in enumerate(kept):
+                fid = f"{start + n:06d}"
+                ids.setdefault(k, {})[u] = fid
+                agents = with_ego(log.frames[k].world)
+                agents = dataclasses.replace(agents, valid=agents.valid & builder.seen_agents(view, agents, unit.range_m))
+                _write(side / "calib" / "virtuallidar_to_world" / f"{fid}.json", _calib(to_world))
+                _write(side / "label" / "virtuallidar" / f"{fid}.json", self._labels(agents, to_world))
+                rows.append({
+                    "image_path": f"image/{fid}.jpg",
+                    "pointcloud_path": f"velodyne/{fid}.pcd",
+                    "calib_camera_intrinsic_path": f"calib/camera_intrinsic/{fid}.json",
+                    "calib_virtuallidar_to_camera_path": f"calib/virtuallidar_to_camera/{fid}.json",
+                    "calib_virtuallidar_to_world_path": f"calib/virtuallidar_to_world/{fid}.json",
+                    "label_camera_std_path": f"label/camera/{fid}.json",
+                    "label_lidar_std_path": f"label/virtuallidar/{fid}.json",
+                    "intersection_loc": map_name,
+                    "image_timestamp": str(stamps[k]),
+                    "pointcloud_timestamp": str(stamps[k]),
+                    "frame_id": fid,
+                    "sequence_id": unit_seq,
+                    "lidar_id": unit.id,
+                })
+            for r in rows:
+                r.update(start_frame_id=rows[0]["frame_id"], end_frame_id=rows[-1]["frame_id"], num_frames=len(rows))
+            self.infra_rows += rows
+        out = {}
+        for k, by_unit in ids.items():
+            ego = log.frames[k].world.ego.xy
+            u = min(by_unit, key=lambda u: float(np.hypot(*(units[u].xy - ego))))
+            out[k] = (by_unit[u], f"{seq}-{units[u].id}")
+        return out
 
     @staticmethod
     def _labels(agents, world_lidar: np.ndarray) -> list[dict]:
@@ -210,7 +287,7 @@ class SpdWriter:
     def close(self) -> None:
         _write(self.root / "vehicle-side" / "data_info.json", self.vehicle_rows)
         _write(self.root / "cooperative" / "data_info.json", self.coop_rows)
-        _write(self.root / "infrastructure-side" / "data_info.json", [])
+        _write(self.root / "infrastructure-side" / "data_info.json", self.infra_rows)
         _write(self.root / EXPERT_PREDICTIONS, self.driven)
         write_splits(self.root, self.splits)
         _write(self.root / EPISODES, self.episodes)

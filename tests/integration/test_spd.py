@@ -229,3 +229,35 @@ def test_expert_driven_future_scores_near_zero_and_exactly_zero_where_no_frame_d
     res = score_open_loop(pred, targets)
     assert res["l2"]["avg"] < 0.1
     assert res["collision_rate"]["avg"] == 0 and res["offroad_rate"]["avg"] == 0
+
+
+def test_the_infrastructure_side_is_the_roadside_unit_seeing_the_scene(spd):
+    """intersection-v1 declares one unit: its sequence has a frame for every vehicle frame, each
+    cooperative row points at it, and the ego (track -2) it labels stands where the vehicle side
+    says the ego was."""
+    from map_sim.dair.format import load_json
+
+    vehicle = {r["frame_id"]: r for r in load_json(spd / "vehicle-side/data_info.json")}
+    infra = {r["frame_id"]: r for r in load_json(spd / "infrastructure-side/data_info.json")}
+    coop = load_json(spd / "cooperative/data_info.json")
+    assert len(infra) == len(vehicle) and {r["sequence_id"] for r in infra.values()} == {"0000-rsu0"}
+    assert all(p["infrastructure_frame"] in infra and p["infrastructure_sequence"] == "0000-rsu0"
+               and p["system_error_offset"] == {"delta_x": 0.0, "delta_y": 0.0} for p in coop)
+    checked = 0
+    for pair in coop:
+        row = infra[pair["infrastructure_frame"]]
+        calib = load_json(spd / "infrastructure-side" / row["calib_virtuallidar_to_world_path"])
+        to_world = np.eye(4)
+        to_world[:3, :3], to_world[:3, 3] = calib["rotation"], np.ravel(calib["translation"])
+        labels = load_json(spd / "infrastructure-side" / row["label_lidar_std_path"])
+        ego = [b for b in labels if b["track_id"] == "-00002"]
+        if not ego:
+            continue  # the ego outside the unit's range or hidden
+        loc = ego[0]["3d_location"]
+        world = to_world @ np.array([loc["x"], loc["y"], loc["z"], 1.0])
+        veh = load_json(spd / "vehicle-side" / vehicle[pair["vehicle_frame"]]["calib_novatel_to_world_path"])
+        novatel_xy = np.ravel(veh["translation"])[:2]
+        assert np.hypot(*(world[:2] - novatel_xy)) < 1.0  # the ego box centre vs its NovAtel (0.3 m apart)
+        assert all(np.hypot(b["3d_location"]["x"], b["3d_location"]["y"]) <= 60.0 + 4.0 for b in labels)
+        checked += 1
+    assert checked > 10
