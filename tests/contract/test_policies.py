@@ -15,12 +15,35 @@ def test_builtin_policies_are_registered():
 REPLAY_ONLY = ("log-replay",)  # they drive a replayed log's ego: contract-tested on spd-replay
 
 
+def _untrained_weights(cls, folder):
+    """A checkpoint of freshly initialised weights for a learned head that ships none: the
+    contract is about the protocol, not the weights."""
+    import dataclasses
+
+    import torch
+
+    from policies.map.checkpoint import save_checkpoint
+    from policies.map.config import get_config
+    from policies.map.model import MapNet
+
+    config = get_config("paper" if cls.name == "map-paper" else "small", cls.fusion)
+    torch.manual_seed(0)
+    path = folder / f"{cls.name}.safetensors"
+    save_checkpoint(path, MapNet(dataclasses.replace(config, cooperative=cls.cooperative)))
+    return path
+
+
 @pytest.mark.parametrize("name", [n for n in policy_names() if n not in REPLAY_ONLY])
-def test_policy_contract(name, intersection_observation):
-    policy = make_policy(name)
+def test_policy_contract(name, intersection_observation, tmp_path):
+    from map_sim.policy import GROUP
+    from map_sim.registry import load_entry_point
+
+    cls = load_entry_point(GROUP, name)
+    unshipped = getattr(cls, "ships_weights", True) is False
+    policy = make_policy(name, _untrained_weights(cls, tmp_path) if unshipped else None)
     plan = check_policy(policy, intersection_observation)
     assert isinstance(plan, Plan) and plan.waypoints.shape == (10, 2)
-    assert policy.name == name
+    assert policy.name == name or (unshipped and policy.name.startswith(f"{name}@"))  # named by its weights
 
 
 def test_unknown_policy_lists_valid_names():
