@@ -17,6 +17,7 @@ from policies.map.losses import (
     convex_intersection_area,
     gaussian_nll_loss,
     map_targets,
+    occupancy_loss,
     occupancy_targets,
     points_in_boxes,
     total_loss,
@@ -191,6 +192,22 @@ def test_occupancy_targets_agree_with_testing_every_point_against_every_box():
     want = torch.nn.functional.avg_pool2d(covered, 2)
     assert want.sum() > 10  # boxes do land on the grid
     assert torch.equal(got, want)
+
+
+def test_the_occupancy_loss_is_dice_plus_focal_per_occupied_cell():
+    """At p = 0.5 everywhere, 2 occupied cells of 100: each occupied cell's focal term is
+    0.25 · 0.5² · ln 2, each free one 0.75 · 0.5² · ln 2, summed and divided by the 2 occupied;
+    Dice is 1 - (2 · 1 + 1) / (50 + 2 + 1)."""
+    target = torch.zeros(1, 1, 10, 10)
+    target[0, 0, 0, :2] = 1.0
+    got = occupancy_loss(torch.zeros(1, 1, 10, 10), target)
+    focal = (2 * 0.25 + 98 * 0.75) * 0.25 * math.log(2) / 2
+    assert float(got) == pytest.approx(focal + 1 - 3 / 53, rel=1e-5)
+    # doubling the free area doubles only the free cells' share: the occupied keep their weight
+    wide = torch.zeros(1, 1, 10, 20)
+    wide[0, 0, 0, :2] = 1.0
+    assert float(occupancy_loss(torch.zeros(1, 1, 10, 20), wide)) == pytest.approx(
+        (2 * 0.25 + 198 * 0.75) * 0.25 * math.log(2) / 2 + 1 - 3 / 103, rel=1e-5)
 
 
 def test_only_the_collision_aware_head_has_an_occupancy_term():
