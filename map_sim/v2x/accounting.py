@@ -45,7 +45,8 @@ def v2x_summary(records: list[dict]) -> dict:
         "v2x": {
             "payload": parts[0]["payload"],
             "episodes": len(parts),
-            **{key: float(np.mean([p[key] for p in parts]))
+            # nanmean: an episode whose map has no junction for a unit offered no messages
+            **{key: float(np.nanmean([p[key] for p in parts])) if any(np.isfinite(p[key]) for p in parts) else float("nan")
                for key in ("sent_bytes_per_s", "received_bytes_per_s", "received_fraction")},
         }
     }

@@ -75,3 +75,14 @@ def test_deliveries_are_reproducible_by_seed_and_differ_across_seeds():
 def test_bad_settings_are_refused_naming_the_field(field, value, message):
     with pytest.raises(ValueError, match=message):
         ChannelConfig(**{field: value})
+
+
+def test_the_summary_averages_episodes_and_skips_one_without_messages():
+    from map_sim.v2x.accounting import v2x_summary
+
+    records = [{"v2x": {"payload": "boxes", "sent_bytes_per_s": 100.0, "received_bytes_per_s": 80.0, "received_fraction": 0.8}},
+               {"v2x": {"payload": "boxes", "sent_bytes_per_s": 300.0, "received_bytes_per_s": 120.0, "received_fraction": float("nan")}},
+               {"seed": 3}]
+    assert v2x_summary(records) == {"v2x": {"payload": "boxes", "episodes": 2, "sent_bytes_per_s": 200.0,
+                                            "received_bytes_per_s": 100.0, "received_fraction": 0.8}}
+    assert v2x_summary([{"seed": 1}]) == {}
