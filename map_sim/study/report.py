@@ -214,11 +214,16 @@ def _pooled_alpha(summary: dict) -> float | None:
     return sum(g["mean"] * g["calls"] for g in groups) / calls if calls else None
 
 
+def _mean_of(metric: str):
+    """A summary's mean of ``metric``, None where the summary has none (no episode finished)."""
+    return lambda s: s["metrics"][metric]["mean"] if metric in s["metrics"] else None
+
+
 SWEEP_METRICS = (
-    ("success", "closed", lambda s: s["metrics"]["success_rate"]["mean"]),
-    ("collision", "closed", lambda s: s["metrics"]["collision_rate"]["mean"]),
-    ("route completion", "closed", lambda s: s["metrics"]["route_completion"]["mean"]),
-    ("score", "closed", lambda s: s["metrics"]["score"]["mean"]),
+    ("success", "closed", _mean_of("success_rate")),
+    ("collision", "closed", _mean_of("collision_rate")),
+    ("route completion", "closed", _mean_of("route_completion")),
+    ("score", "closed", _mean_of("score")),
     ("received B/s", "closed", lambda s: s["v2x"]["received_bytes_per_s"] if "v2x" in s else None),
     ("α (all calls)", "closed", _pooled_alpha),
     ("open-loop L2 m", "open", lambda r: r["l2"]["avg"]),
@@ -304,15 +309,17 @@ def v2x_figure(path: Path, suite: Suite, sensitivity: dict[str, dict], closed: d
             for m, sweep in enumerate(sweeps):
                 points = []
                 for cell in sensitivity[sweep.name].values():
-                    rows = [r for label, r in cell["closed"].items() if _head_of(label) == head]
-                    if rows:
-                        points.append((statistics.mean(value["received B/s"](r) for r in rows),
-                                       statistics.mean(value[metric](r) for r in rows)))
+                    pairs = [(value["received B/s"](r), value[metric](r)) for label, r in cell["closed"].items()
+                             if _head_of(label) == head]
+                    pairs = [p for p in pairs if None not in p]
+                    if pairs:
+                        points.append((statistics.mean(x for x, _ in pairs), statistics.mean(y for _, y in pairs)))
                 if points:
                     ax.plot(*zip(*points), marker="os^v"[m % 4], linestyle="", color=f"C{k}",
                             label=f"{head}: {sweep.name}" if metric == V2X_METRICS[0] else None)
-            if twin_rows[head]:
-                ax.axhline(statistics.mean(value[metric](r) for r in twin_rows[head]), color=f"C{k}", linestyle="--",
+            twin = [v for v in (value[metric](r) for r in twin_rows[head]) if v is not None]
+            if twin:
+                ax.axhline(statistics.mean(twin), color=f"C{k}", linestyle="--",
                            label=f"{twin_of(head)} (no link)" if metric == V2X_METRICS[0] else None)
         for name, bps in PAPER_BPS:
             ax.axvline(bps, color="grey", linewidth=0.8)
