@@ -111,6 +111,28 @@ def map_json(road_map: RoadMap) -> dict:
     return {"LANE": lanes, "JUNCTION": junctions, "CROSSWALK": {}, "STOPLINE": {}}
 
 
+VEHICLE_CALIBS = ("lidar_to_camera", "lidar_to_novatel", "novatel_to_world")
+INFRA_CALIBS = ("virtuallidar_to_camera", "virtuallidar_to_world")
+
+
+def _frame_row(fid: str, seq: str, map_name: str, stamp: int, calibs: tuple[str, ...], lidar_label: str) -> dict:
+    """One side's ``data_info.json`` row for frame ``fid`` of sequence ``seq``: its file paths
+    (``calibs`` after the camera intrinsics, the LiDAR labels under ``label/<lidar_label>``)."""
+    return {
+        "image_path": f"image/{fid}.jpg",
+        "pointcloud_path": f"velodyne/{fid}.pcd",
+        "calib_camera_intrinsic_path": f"calib/camera_intrinsic/{fid}.json",
+        **{f"calib_{name}_path": f"calib/{name}/{fid}.json" for name in calibs},
+        "label_camera_std_path": f"label/camera/{fid}.json",
+        "label_lidar_std_path": f"label/{lidar_label}/{fid}.json",
+        "intersection_loc": map_name,
+        "image_timestamp": str(stamp),
+        "pointcloud_timestamp": str(stamp),
+        "frame_id": fid,
+        "sequence_id": seq,
+    }
+
+
 class SpdWriter:
     """Writes episodes into an SPD root, numbering frames and sequences consecutively."""
 
@@ -145,7 +167,8 @@ class SpdWriter:
         keep[0] = True
         jitter = np.clip(self.rng.normal(0.0, TIMESTAMP_JITTER_S, len(ids)), -0.02, 0.02)
         stamps = np.round((1.6e9 + log.times + jitter) * 1e6).astype(np.int64)
-        infra = self._infrastructure(log, seq, map_name, keep, stamps)  # per kept frame: (unit frame id, sequence)
+        kept = np.flatnonzero(keep)
+        infra = self._infrastructure(log, seq, map_name, kept, stamps)  # per kept frame: (unit frame id, sequence)
         rows = []
         for k, frame in enumerate(log.frames):
             if not keep[k]:
@@ -165,24 +188,7 @@ class SpdWriter:
                 [{**b, "from_side": "veh", "veh_frame_id": fid, "inf_frame_id": inf_fid, "veh_track_id": b["track_id"]}
                  for b in labels],
             )
-            rows.append(
-                {
-                    "image_path": f"image/{fid}.jpg",
-                    "pointcloud_path": f"velodyne/{fid}.pcd",
-                    "calib_camera_intrinsic_path": f"calib/camera_intrinsic/{fid}.json",
-                    "calib_lidar_to_camera_path": f"calib/lidar_to_camera/{fid}.json",
-                    "calib_lidar_to_novatel_path": f"calib/lidar_to_novatel/{fid}.json",
-                    "calib_novatel_to_world_path": f"calib/novatel_to_world/{fid}.json",
-                    "label_camera_std_path": f"label/camera/{fid}.json",
-                    "label_lidar_std_path": f"label/lidar/{fid}.json",
-                    "intersection_loc": map_name,
-                    "image_timestamp": str(stamps[k]),
-                    "pointcloud_timestamp": str(stamps[k]),
-                    "frame_id": fid,
-                    "sequence_id": seq,
-                }
-            )
-        kept = [k for k in range(len(log.frames)) if keep[k]]
+            rows.append(_frame_row(fid, seq, map_name, stamps[k], VEHICLE_CALIBS, "lidar"))
         for k, r in zip(kept, rows):
             r.update(start_frame_id=rows[0]["frame_id"], end_frame_id=rows[-1]["frame_id"], num_frames=len(rows))
             inf_fid, inf_seq = infra.get(k, ("", ""))
@@ -199,7 +205,7 @@ class SpdWriter:
         self.vehicle_rows += rows
         return seq
 
-    def _infrastructure(self, log: EpisodeLog, seq: str, map_name: str, keep: np.ndarray, stamps: np.ndarray
+    def _infrastructure(self, log: EpisodeLog, seq: str, map_name: str, kept: np.ndarray, stamps: np.ndarray
                         ) -> dict[int, tuple[str, str]]:
         """The scenario's roadside units' side of episode ``log``: for every kept frame, each
         unit's frame (its virtual-LiDAR-to-world calib and labels of the agents it sees, the
@@ -219,7 +225,6 @@ class SpdWriter:
         builder = ObservationBuilder()
         builder.reset(log.context)
         side = self.root / "infrastructure-side"
-        kept = [k for k in range(len(log.frames)) if keep[k]]
         ids = {}
         for u, unit in enumerate(units):
             unit_seq = f"{seq}-{unit.id}"
@@ -236,21 +241,8 @@ class SpdWriter:
                 agents = dataclasses.replace(agents, valid=agents.valid & builder.seen_agents(view, agents, unit.range_m))
                 _write(side / "calib" / "virtuallidar_to_world" / f"{fid}.json", _calib(to_world))
                 _write(side / "label" / "virtuallidar" / f"{fid}.json", self._labels(agents, to_world))
-                rows.append({
-                    "image_path": f"image/{fid}.jpg",
-                    "pointcloud_path": f"velodyne/{fid}.pcd",
-                    "calib_camera_intrinsic_path": f"calib/camera_intrinsic/{fid}.json",
-                    "calib_virtuallidar_to_camera_path": f"calib/virtuallidar_to_camera/{fid}.json",
-                    "calib_virtuallidar_to_world_path": f"calib/virtuallidar_to_world/{fid}.json",
-                    "label_camera_std_path": f"label/camera/{fid}.json",
-                    "label_lidar_std_path": f"label/virtuallidar/{fid}.json",
-                    "intersection_loc": map_name,
-                    "image_timestamp": str(stamps[k]),
-                    "pointcloud_timestamp": str(stamps[k]),
-                    "frame_id": fid,
-                    "sequence_id": unit_seq,
-                    "lidar_id": unit.id,
-                })
+                rows.append({**_frame_row(fid, unit_seq, map_name, stamps[k], INFRA_CALIBS, "virtuallidar"),
+                             "lidar_id": unit.id})
             for r in rows:
                 r.update(start_frame_id=rows[0]["frame_id"], end_frame_id=rows[-1]["frame_id"], num_frames=len(rows))
             self.infra_rows += rows
