@@ -247,21 +247,38 @@ def occupancy_targets(
     return F.avg_pool2d(grid.to(obstacles.dtype), samples)
 
 
-def occupancy_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
-    """Soft Dice over each step's grid plus a sigmoid focal loss summed over the cells and
-    divided by the occupied area (RetinaNet's normalisation): logits and target (B, T, h, w),
-    target in [0, 1].
+def occupied_cells(batch: dict, side: int, resolution: float) -> torch.Tensor:
+    """The occupancy branch's targets: (B, T, side, side) 0/1, the cells of the ego-centred grid
+    (the BEV's extent, ``resolution`` m per BEV pixel) that some other agent's box touches (covers
+    one of ``occupancy_targets``' 2 × 2 sample points) at each future step. Touched, not half covered: at 2 m cells a 1.8 m-wide car covers more than
+    half of a cell only where it happens to sit on one, so that target was ~0.2 % of the cells
+    and flickered with the sub-cell position; a touched cell is where the ego would touch it."""
+    cell_m = resolution * batch["masks"].shape[-1] / side
+    return (occupancy_targets(batch["obstacles"], batch["obstacles_valid"], side, cell_m) > 0).float()
 
-    Occupied cells are ~0.3 % of the grid. A per-cell mean BCE lets the branch settle on that
-    base rate everywhere (it did: every prediction under 0.02 after 8 epochs, occupancy IoU 0),
-    and there the sigmoid has saturated, so Dice's gradient on the logits vanishes too; summed
-    and divided by the occupied area, each occupied cell keeps a gradient of order one."""
-    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
-    p = torch.sigmoid(logits)
-    p_t = p * target + (1 - p) * (1 - target)
-    a_t = alpha * target + (1 - alpha) * (1 - target)
-    focal = (a_t * (1 - p_t) ** gamma * ce).sum() / target.sum().clamp(min=1.0)
-    return dice_loss(logits, target) + focal
+
+def occupancy_loss(
+    logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, pos_weight: float = 2.13, top_k: float = 0.25
+) -> torch.Tensor:
+    """UniAD's occupancy loss: FIERY's binary segmentation loss (BCE with ``pos_weight`` on the
+    occupied cells, averaged over only the ``top_k`` fraction of each step's hardest cells) plus
+    soft Dice over each step's grid, both over the ``valid`` steps only. logits and target
+    (B, T, h, w), target in [0, 1]; valid (B, T) bool, False past the episode's end (no agent is
+    recorded there, so its empty grid says nothing); UniAD's settings (pos_weight 2.13, top 25 %).
+
+    Occupied cells are ~0.5 % of the grid. A mean BCE over every cell lets the branch settle on
+    that base rate (it did: every prediction under 0.02 after 8 epochs, occupancy IoU 0); a
+    focal loss summed and divided by the occupied area still left every prediction under 0.3
+    after 200 steps. Keeping the hardest quarter of the cells keeps every occupied cell and the
+    empty cells next to agents in the mean, and drops the easy empty road."""
+    ce = F.binary_cross_entropy_with_logits(
+        logits, target, pos_weight=logits.new_tensor(pos_weight), reduction="none"
+    ).flatten(2)
+    k = max(1, int(round(top_k * ce.shape[-1])))
+    p, t = torch.sigmoid(logits).flatten(2), target.flatten(2)
+    dice = 1 - (2 * (p * t).sum(-1) + 1) / (p.sum(-1) + t.sum(-1) + 1)
+    per_step = ce.topk(k, dim=-1).values.mean(-1) + dice  # (B, T)
+    return (per_step * valid).sum() / valid.sum().clamp(min=1)
 
 
 def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: float) -> dict[str, torch.Tensor]:
@@ -278,10 +295,8 @@ def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: fl
         ),
     }
     if out.occupancy_logits is not None:
-        side = out.occupancy_logits.shape[-1]
-        cell_m = resolution * batch["masks"].shape[-1] / side
-        target = occupancy_targets(batch["obstacles"], batch["obstacles_valid"], side, cell_m)
-        terms["occupancy"] = occupancy_loss(out.occupancy_logits, target)
+        target = occupied_cells(batch, out.occupancy_logits.shape[-1], resolution)
+        terms["occupancy"] = occupancy_loss(out.occupancy_logits, target, batch["future_valid"])
     terms.update(adaptive_loss(out, batch, weights, resolution))
     # The decoder's Gaussian is over each step's displacement (traj is their running sum).
     start = out.traj.new_zeros(out.traj[:, :1].shape)

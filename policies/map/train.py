@@ -18,7 +18,7 @@ import torch
 from map_sim.dataset import SampleSet, test_split_datasets
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
 from policies.map.config import COLLISION_LOSSES, MASK_TARGETS, get_config
-from policies.map.losses import map_targets, occupancy_targets, total_loss
+from policies.map.losses import map_targets, occupied_cells, total_loss
 from policies.map.model import MapNet
 
 TENSOR_FIELDS = ("ego_status", "future_xy", "future_yaw", "obstacles")
@@ -90,7 +90,7 @@ def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 @torch.no_grad()
 def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
     """Open-loop validation: L2 (m) per future step and averaged, ADE, map IoU per class, and for
-    the collision-aware head the IoU of its future occupancy (cells over half covered)."""
+    the collision-aware head the IoU of its future occupancy (``losses.occupied_cells``, valid steps)."""
     model.eval()
     sq_err = np.zeros(model.cfg.future_steps)
     counts = np.zeros(model.cfg.future_steps)
@@ -110,12 +110,11 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
             inter += (pred & gt).sum((0, 2, 3)).numpy()
             union += (pred | gt).sum((0, 2, 3)).numpy()
         if out.occupancy_logits is not None:
-            side = out.occupancy_logits.shape[-1]
-            cell_m = float(data.meta["grid"]["resolution"]) * b["masks"].shape[-1] / side
-            gt = occupancy_targets(b["obstacles"], b["obstacles_valid"], side, cell_m) > 0.5
+            gt = occupied_cells(b, out.occupancy_logits.shape[-1], float(data.meta["grid"]["resolution"])) > 0.5
             pred = torch.sigmoid(out.occupancy_logits) > 0.5
-            occ_inter += int((pred & gt).sum())
-            occ_union += int((pred | gt).sum())
+            steps = b["future_valid"][:, :, None, None]  # past the episode's end nothing is recorded
+            occ_inter += int((pred & gt & steps).sum())
+            occ_union += int(((pred | gt) & steps).sum())
     l2 = sq_err / np.maximum(counts, 1)
     iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
     occupancy = {"occupancy_iou": occ_inter / occ_union if occ_union else float("nan")} if model.cfg.fusion == "occ" else {}

@@ -194,20 +194,29 @@ def test_occupancy_targets_agree_with_testing_every_point_against_every_box():
     assert torch.equal(got, want)
 
 
-def test_the_occupancy_loss_is_dice_plus_focal_per_occupied_cell():
-    """At p = 0.5 everywhere, 2 occupied cells of 100: each occupied cell's focal term is
-    0.25 · 0.5² · ln 2, each free one 0.75 · 0.5² · ln 2, summed and divided by the 2 occupied;
-    Dice is 1 - (2 · 1 + 1) / (50 + 2 + 1)."""
+def test_the_occupancy_loss_is_top_k_weighted_bce_plus_dice():
+    """At p = 0.5 everywhere, 2 occupied cells of 100: BCE is 2.13 · ln 2 on an occupied cell and
+    ln 2 on a free one; the top 25 cells are the 2 occupied and 23 free; Dice is
+    1 - (2 · 1 + 1) / (50 + 2 + 1)."""
     target = torch.zeros(1, 1, 10, 10)
     target[0, 0, 0, :2] = 1.0
-    got = occupancy_loss(torch.zeros(1, 1, 10, 10), target)
-    focal = (2 * 0.25 + 98 * 0.75) * 0.25 * math.log(2) / 2
-    assert float(got) == pytest.approx(focal + 1 - 3 / 53, rel=1e-5)
-    # doubling the free area doubles only the free cells' share: the occupied keep their weight
-    wide = torch.zeros(1, 1, 10, 20)
-    wide[0, 0, 0, :2] = 1.0
-    assert float(occupancy_loss(torch.zeros(1, 1, 10, 20), wide)) == pytest.approx(
-        (2 * 0.25 + 198 * 0.75) * 0.25 * math.log(2) / 2 + 1 - 3 / 103, rel=1e-5)
+    got = occupancy_loss(torch.zeros(1, 1, 10, 10), target, torch.ones(1, 1, dtype=torch.bool))
+    assert float(got) == pytest.approx((2 * 2.13 + 23) * math.log(2) / 25 + 1 - 3 / 53, rel=1e-5)
+    # Free cells predicted confidently free drop out of the mean: with 90 of the 98 at logit -20,
+    # the top 25 are the 2 occupied, the 8 uncertain free cells and 15 near-zero ones.
+    logits = torch.zeros(1, 1, 10, 10)
+    logits.view(-1)[10:] = -20.0
+    easy = math.log1p(math.exp(-20.0))
+    want_bce = (2 * 2.13 * math.log(2) + 8 * math.log(2) + 15 * easy) / 25
+    p = torch.sigmoid(logits)
+    want_dice = 1 - (2 * float(p[0, 0, 0, :2].sum()) + 1) / (float(p.sum()) + 2 + 1)
+    assert float(occupancy_loss(logits, target, torch.ones(1, 1, dtype=torch.bool))) == pytest.approx(
+        want_bce + want_dice, rel=1e-5)
+    # A step past the episode's end counts for nothing: appended to the first, the mean is the same.
+    two = torch.cat([logits, torch.zeros_like(logits)], dim=1)
+    valid = torch.tensor([[True, False]])
+    assert float(occupancy_loss(two, torch.cat([target, torch.zeros_like(target)], dim=1), valid)) == pytest.approx(
+        want_bce + want_dice, rel=1e-5)
 
 
 def test_only_the_collision_aware_head_has_an_occupancy_term():
