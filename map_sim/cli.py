@@ -53,16 +53,26 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
-def check_checkpoint(policy: str, checkpoint: Optional[Path], flag: str) -> str:
-    """The run's policy label; a checkpoint is loaded once now, so a bad file fails before any work."""
-    if checkpoint is None:
+def check_checkpoint(policy: str, checkpoint: Optional[Path], flag: str, channels: tuple[str, ...] | None = None) -> str:
+    """The run's policy label. A checkpoint is loaded once now, so a bad file fails before any
+    work; given the observation's BEV ``channels``, so is the policy (shipped weights too), and
+    one whose network reads another number of channels fails in one line (not in every episode)."""
+    if checkpoint is None and channels is None:
         return policy
     from map_sim.policy import make_policy
 
     try:
-        return make_policy(policy, checkpoint).name
+        loaded = make_policy(policy, checkpoint)
     except (FileNotFoundError, ValueError) as exc:
         fail(f"{flag}: {exc}")
+    reads = getattr(loaded, "bev_channels", None)
+    if channels is not None and reads is not None and reads != len(channels):
+        hint = ("; pass --bev-signals (trained with the signals channel)" if reads == len(channels) + 1 and "signals" not in channels
+                else "; drop --bev-signals (trained without the signals channel)" if reads == len(channels) - 1 and "signals" in channels
+                else "")
+        fail(f"--policy: {loaded.name} reads {reads} BEV channels, the observation has {len(channels)} "
+             f"({', '.join(channels)}){hint}")
+    return loaded.name if checkpoint is not None else policy
 
 
 def check_out_dir(path: Path, flag: str) -> Path:
@@ -289,7 +299,7 @@ def bench(
     policy = policy or default_policy()
     if policy not in policy_names():
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
-    label = check_checkpoint(policy, checkpoint, "--checkpoint")
+    label = check_checkpoint(policy, checkpoint, "--checkpoint", config.observation.channels)
     replay = f"{Path(options['spd_root']).name}-{options.get('agents', spec.env_config.get('agents'))}" if options.get("spd_root") else ""
     if options.get("sequences"):  # another choice of sequences is another run: its own directory
         replay += "-" + ("official-val" if official_val and not sequences else f"seq-{hashlib.sha1(options['sequences'].encode()).hexdigest()[:8]}")

@@ -22,12 +22,17 @@ CHECKPOINTS = {
 }
 
 
+def packaged_checkpoint(name: str) -> Path:
+    """Path of the checkpoint file ``name`` shipped in the package."""
+    return Path(str(resources.files("policies.map") / "checkpoints" / name))
+
+
 def shipped_checkpoint(fusion: str = "adaptive") -> Path:
-    """Path of the checkpoint shipped in the package for ``fusion``; FileNotFoundError for a
-    head that ships none yet."""
+    """Path of the checkpoint shipped in the package for ``fusion`` (trained on highway-env's
+    intersections); FileNotFoundError for a head that ships none yet."""
     if fusion not in CHECKPOINTS:
         raise FileNotFoundError(f"no shipped checkpoint for fusion {fusion!r}: pass --checkpoint (train one with map-sim chain)")
-    return Path(str(resources.files("policies.map") / "checkpoints" / CHECKPOINTS[fusion]))
+    return packaged_checkpoint(CHECKPOINTS[fusion])
 
 
 class MapPolicy:
@@ -41,6 +46,7 @@ class MapPolicy:
     fusion = "adaptive"
     cooperative = "none"  # the V2X payload fused into the input BEV (v2x.fusion.fused_bev)
     ships_weights = True  # False: a head whose weights come only from --checkpoint
+    shipped_file: str | None = None  # the shipped weights when they are not CHECKPOINTS[fusion]
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
     shipped_recipe = (
@@ -53,7 +59,10 @@ class MapPolicy:
         if checkpoint is None and not self.ships_weights:
             raise FileNotFoundError(f"no shipped checkpoint for {self.name}: pass --checkpoint "
                                     f"(train one with map-sim chain --head {self.name})")
-        self.checkpoint = Path(checkpoint) if checkpoint else shipped_checkpoint(self.fusion)
+        if checkpoint:
+            self.checkpoint = Path(checkpoint)
+        else:
+            self.checkpoint = shipped_checkpoint(self.fusion) if self.shipped_file is None else packaged_checkpoint(self.shipped_file)
         if threads is not None:
             torch.set_num_threads(threads)
         self.model, self.info = load_checkpoint(self.checkpoint)
@@ -62,6 +71,11 @@ class MapPolicy:
         if self.model.cfg.cooperative != self.cooperative:
             raise ValueError(f"{self.checkpoint}: trained with cooperative input {self.model.cfg.cooperative!r}, "
                              f"not {self.cooperative!r}")
+
+    @property
+    def bev_channels(self) -> int:
+        """How many BEV channels the network reads (6 for one trained with ``--bev-signals``)."""
+        return self.model.cfg.bev_channels
 
     @classmethod
     def from_model(cls, model: MapNet, name: str = "map") -> MapPolicy:
@@ -132,6 +146,18 @@ class Univ2xHeadPolicy(MapPolicy):
     shipped_recipe = (
         "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), "
         "tracker law v1, before the feed-forward (not like for like with map, law v3)"
+    )
+
+
+class MapSumoPolicy(MapPolicy):
+    """MAP trained on SUMO's signalised junctions (``sumo-intersection`` train maps), whose BEV
+    has the signals channel: run it with ``--bev-signals``."""
+
+    name = "map-sumo"
+    shipped_file = "map-small-sumo-intersection.safetensors"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds (map's recipe), sumo-intersection-v1 train seeds 1000-2359 (train maps only), "
+        "with the BEV's signals channel (--bev-signals), tracker law v3"
     )
 
 

@@ -94,6 +94,9 @@ def test_bench_with_a_checkpoint_names_the_run_after_it(tmp_path):
         ("bench", ("--policy", "constant-velocity", "--checkpoint", "x.safetensors"),
          "--checkpoint: policy 'constant-velocity' loads no checkpoint"),
         ("bench", ("--policy", "map", "--checkpoint", "missing.safetensors"), "--checkpoint: missing.safetensors: no such checkpoint"),
+        # the network's input is checked before any episode runs, shipped weights too
+        ("bench", ("--policy", "map", "--bev-signals"), "--policy: map reads 5 BEV channels, the observation has 6 "
+         "(agents@-0.0s, agents@-0.5s, agents@-1.0s, road_surface, lane_markings, signals); drop --bev-signals"),
         ("collect", ("--driver", "mapp"), "--driver: unknown policy 'mapp'"),
         ("collect", ("--driver", "map", "--driver-checkpoint", "missing.safetensors"),
          "--driver-checkpoint: missing.safetensors: no such checkpoint"),
