@@ -71,3 +71,20 @@ def test_the_paper_size_head_takes_only_paper_size_weights(tmp_path):
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "paper.safetensors", MapNet(get_config("paper")))
     assert MapPaperPolicy(checkpoint=tmp_path / "paper.safetensors").model.cfg.dim == 256
+
+
+def test_the_sumo_trained_head_ships_weights_that_read_the_signals_channel(observations):
+    """map-sumo's shipped file is MAP trained with the signals channel: 6 BEV channels. It plans
+    on an observation that has one (here highway-env's, with an empty sixth channel) and
+    names --bev-signals on one that does not."""
+    from policies.map.policy import MapSumoPolicy
+
+    policy = MapSumoPolicy()
+    assert policy.checkpoint.name == "map-small-sumo-intersection.safetensors"
+    assert policy.bev_channels == 6 and policy.model.cfg.fusion == "adaptive"
+    obs = observations[-1]
+    with_signals = type(obs)(obs.time, np.concatenate([obs.bev, np.zeros_like(obs.bev[:1])]),
+                             (*obs.channels, "signals"), obs.can_bus)
+    assert np.isfinite(policy.act(with_signals).waypoints).all()
+    with pytest.raises(ValueError, match="needs --bev-signals"):
+        policy.act(obs)
