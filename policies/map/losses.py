@@ -166,12 +166,17 @@ def adaptive_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution:
     return {"adaptive": total, "adaptive_l2": l2, "adaptive_col": col, "adaptive_off": off}
 
 
-def dice_loss(logits: torch.Tensor, target: torch.Tensor, smooth: float = 1.0) -> torch.Tensor:
-    """Soft Dice over each (B, Q) mask of (B, Q, h, w), averaged."""
+def dice_per_mask(logits: torch.Tensor, target: torch.Tensor, smooth: float = 1.0) -> torch.Tensor:
+    """Soft Dice loss of each mask of (B, Q, h, w): (B, Q)."""
     p = torch.sigmoid(logits).flatten(2)
     t = target.flatten(2)
     inter = (p * t).sum(-1)
-    return (1 - (2 * inter + smooth) / (p.sum(-1) + t.sum(-1) + smooth)).mean()
+    return 1 - (2 * inter + smooth) / (p.sum(-1) + t.sum(-1) + smooth)
+
+
+def dice_loss(logits: torch.Tensor, target: torch.Tensor, smooth: float = 1.0) -> torch.Tensor:
+    """Soft Dice over each (B, Q) mask of (B, Q, h, w), averaged."""
+    return dice_per_mask(logits, target, smooth).mean()
 
 
 def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
@@ -249,10 +254,11 @@ def occupancy_targets(
 
 def occupied_cells(batch: dict, side: int, resolution: float) -> torch.Tensor:
     """The occupancy branch's targets: (B, T, side, side) 0/1, the cells of the ego-centred grid
-    (the BEV's extent, ``resolution`` m per BEV pixel) that some other agent's box touches (covers
-    one of ``occupancy_targets``' 2 × 2 sample points) at each future step. Touched, not half covered: at 2 m cells a 1.8 m-wide car covers more than
-    half of a cell only where it happens to sit on one, so that target was ~0.2 % of the cells
-    and flickered with the sub-cell position; a touched cell is where the ego would touch it."""
+    (the BEV's extent, ``resolution`` m per BEV pixel) that some other agent's box touches
+    (covers one of ``occupancy_targets``' 2 × 2 sample points) at each future step. Touched, not
+    half covered: at 2 m cells a 1.8 m-wide car covers more than half of a cell only where it
+    happens to sit on one, so that target was ~0.2 % of the cells and flickered with the
+    sub-cell position; a touched cell is where the ego would touch it."""
     cell_m = resolution * batch["masks"].shape[-1] / side
     return (occupancy_targets(batch["obstacles"], batch["obstacles_valid"], side, cell_m) > 0).float()
 
@@ -275,9 +281,7 @@ def occupancy_loss(
         logits, target, pos_weight=logits.new_tensor(pos_weight), reduction="none"
     ).flatten(2)
     k = max(1, int(round(top_k * ce.shape[-1])))
-    p, t = torch.sigmoid(logits).flatten(2), target.flatten(2)
-    dice = 1 - (2 * (p * t).sum(-1) + 1) / (p.sum(-1) + t.sum(-1) + 1)
-    per_step = ce.topk(k, dim=-1).values.mean(-1) + dice  # (B, T)
+    per_step = ce.topk(k, dim=-1).values.mean(-1) + dice_per_mask(logits, target)  # (B, T)
     return (per_step * valid).sum() / valid.sum().clamp(min=1)
 
 
