@@ -780,6 +780,7 @@ def score_openloop(
     skip_bad: bool = typer.Option(False, help="Score what parses; list what was skipped and why."),
     allow_pickle: bool = typer.Option(False, help="Allow a UniV2X results.pkl (executes code from the file)."),
     record: Optional[Path] = typer.Option(None, help="Write one rerun .rrd per sequence into this directory."),
+    v2x: str = typer.Option("none", "--v2x", help="--policy: what the roadside units of the root's infrastructure side send the ego (none | bev | boxes | map), over an ideal link."),
 ) -> None:
     """Open-loop L2 / collision / off-road and the challenge score, UniV2X parity."""
     from map_sim.dair.format import VAL_SEQUENCES, SpdFormatError
@@ -798,6 +799,9 @@ def score_openloop(
     if checkpoint is not None and policy is None:
         fail("--checkpoint needs --policy")
     label = check_checkpoint(policy, checkpoint, "--checkpoint") if policy is not None else None
+    link = v2x_config(v2x, 0.0, 0.0, 1.0, None, None)
+    if link.active and policy is None:
+        fail("--v2x needs --policy (predictions from a file saw no link)")
     if ego_dt not in ("actual", "fixed"):
         fail(f"--ego-dt must be actual or fixed, got {ego_dt!r}")
     out = out or Path("runs") / "openloop" / f"{spd.resolve().name}-{label or predictions.stem}"
@@ -823,7 +827,8 @@ def score_openloop(
             else:
                 task = progress.add_task(f"running {policy}", total=len(infos))
                 pred, extra = policy_predictions(
-                    replays, infos, policy, on_sample=lambda: progress.advance(task), checkpoint=checkpoint
+                    replays, infos, policy, on_sample=lambda: progress.advance(task), checkpoint=checkpoint,
+                    v2x=link if link.active else None,
                 )
     except SpdFormatError as exc:
         fail(str(exc))
@@ -837,6 +842,9 @@ def score_openloop(
     source = {"policy": label} if policy else {"predictions": str(predictions)}
     if checkpoint is not None:  # only with --policy (checked above)
         source["checkpoint"] = str(checkpoint)
+    if link.active:
+        source["v2x"] = link.payload
+        source["roadside_units"] = {seq: [u.sequence for u in units] for seq, units in sorted(replays.units.items())}
     summary = {
         "spd": str(spd),
         "sequences": sorted(replays.samples),

@@ -90,7 +90,8 @@ class ScenarioSpec:
     in code, like the SPD root a replay reads. ``maps``: the generator (a ``map_sim.maps.GENERATORS`` name) that draws the road for each
     episode's map id, or None for a fixed road. ``splits``: train / dev / test, disjoint in
     seeds and, for generated roads, in maps. ``roadside``: the roadside units it declares (one
-    per junction of its map, ``map_sim.v2x.units``), None for none.
+    per junction of its map, ``map_sim.v2x.units``; for a replay, those its log's
+    infrastructure side recorded, with this height and range), None for none.
     """
 
     name: str
@@ -299,6 +300,9 @@ SPD_REPLAY_V1 = ScenarioSpec(
     splits=SPD_SPLITS,
     env_config={"spd_root": "", "agents": "log", "sequences": ""},  # sequences: comma-separated ids, "" = all
     options=("spd_root", "agents", "sequences"),
+    # the units are the replayed root's infrastructure side, at their recorded poses; the log
+    # has no height or range, so these are the generated scenes' defaults
+    roadside=RoadsideSpec(),
 )
 
 _ID = re.compile(r"^(?P<name>.+)-v(?P<version>\d+)$")

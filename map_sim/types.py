@@ -226,7 +226,9 @@ class LoggedEgo:
 @dataclass(frozen=True)
 class ScenarioContext:
     """What stays fixed over one episode: ids, map, route, rates and limits; for a replayed
-    log (``spd-replay``) also how the logged ego drove (``logged_ego``)."""
+    log (``spd-replay``) also how the logged ego drove (``logged_ego``) and the roadside units
+    its infrastructure side recorded (``roadside``, ``v2x.units.RoadsideUnit``; empty where it
+    has none; None: the scenario's own placement applies)."""
 
     scenario_id: str
     seed: int
@@ -235,6 +237,7 @@ class ScenarioContext:
     sim_dt: float
     time_limit_s: float
     logged_ego: LoggedEgo | None = None
+    roadside: tuple[Any, ...] | None = None
 
 
 @dataclass(frozen=True)

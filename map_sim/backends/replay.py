@@ -34,6 +34,7 @@ from map_sim.kinematics import bicycle_step
 from map_sim.observe.can_bus import turn_command
 from map_sim.scenarios import ScenarioSpec
 from map_sim.types import Agents, Control, EgoState, LoggedEgo, Route, ScenarioContext, WorldState
+from map_sim.v2x.units import RoadsideSpec
 
 TIME_MARGIN_S = 1.0  # past the log's end: time for an ego a little late to reach its route end
 
@@ -46,10 +47,11 @@ def logged_ego(sequence: str, worlds: list[WorldState]) -> LoggedEgo:
 
 
 @lru_cache(maxsize=8)
-def load_sequence(root: str, sequence: str) -> tuple[ScenarioContext, LoggedEgo, tuple[Track, ...]]:
-    """The replay context, logged ego and tracks of one sequence (read once per process)."""
+def load_sequence(root: str, sequence: str, roadside: RoadsideSpec | None = None) -> tuple[ScenarioContext, LoggedEgo, tuple[Track, ...]]:
+    """The replay context (with the sequence's roadside units, given ``roadside``), logged ego
+    and tracks of one sequence (read once per process)."""
     replays = read_spd(Path(root), [sequence])
-    context, worlds = replay_sequence(replays, sequence)
+    context, worlds = replay_sequence(replays, sequence, roadside)
     return context, logged_ego(sequence, worlds), tuple(sequence_tracks(replays.frames[sequence]))
 
 
@@ -85,7 +87,7 @@ class ReplayBackend:
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
         sequence = sequence_for(spec, seed)
-        replay, logged, tracks = load_sequence(str(Path(str(spec.env_config["spd_root"])).resolve()), sequence)
+        replay, logged, tracks = load_sequence(str(Path(str(spec.env_config["spd_root"])).resolve()), sequence, spec.roadside)
         line = replay.route.centreline
         route = Route(replay.route.lane_ids, line, replay.route.s, turn_command(line))
         self._dt = 1.0 / sim_hz
@@ -95,7 +97,7 @@ class ReplayBackend:
         self._slots = AgentSlots(AGENT_CAPACITY)
         self._ego = EgoState(float(logged.xy[0, 0]), float(logged.xy[0, 1]), float(logged.heading[0]), float(logged.speed[0]))
         duration = float(logged.times[-1]) + TIME_MARGIN_S
-        context = ScenarioContext(spec.id, int(seed), replay.road_map, route, self._dt, duration, logged)
+        context = ScenarioContext(spec.id, int(seed), replay.road_map, route, self._dt, duration, logged, replay.roadside)
         return context, self._world()
 
     def _world(self) -> WorldState:
@@ -142,7 +144,7 @@ class PinnedReplay:
         self._worlds: list[WorldState] = []
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]:
-        context, self._worlds = replay_sequence(self._replays, self._sequence)
+        context, self._worlds = replay_sequence(self._replays, self._sequence, spec.roadside)
         self._k = 0
         return replace(context, logged_ego=logged_ego(self._sequence, self._worlds)), self._worlds[0]
 

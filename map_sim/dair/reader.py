@@ -82,15 +82,32 @@ class HdMap:
         return self.lane_polygons + self.junctions + self.crosswalks
 
 
+@dataclass(frozen=True)
+class InfraUnit:
+    """A roadside unit of the infrastructure side: its sequence id (one per unit in an
+    exported root), and its virtual LiDAR's pose in world (4 × 4) at its first frame paired
+    with the vehicle sequence (a unit does not move)."""
+
+    sequence: str
+    world_lidar: np.ndarray
+
+    @property
+    def yaw(self) -> float:
+        return yaw_of(self.world_lidar)
+
+
 @dataclass
 class SpdReplays:
-    """Per sequence, its 10 Hz frames (sorted by id) and the indices of its 2 Hz samples."""
+    """Per sequence, its 10 Hz frames (sorted by id), the indices of its 2 Hz samples and the
+    roadside units its cooperative rows pair it with (none where the infrastructure side is
+    empty or absent)."""
 
     root: Path
     frames: dict[str, list[Frame]]
     samples: dict[str, list[int]]
     maps: dict[str, HdMap]
     skipped: list[str] = field(default_factory=list)
+    units: dict[str, tuple[InfraUnit, ...]] = field(default_factory=dict)
 
 
 def _box(row: object, path: Path, k: int) -> Box:
@@ -174,6 +191,7 @@ def read_spd(
     wanted = set(sequences) if sequences else None
     skipped: list[str] = []
     frames: dict[str, list[Frame]] = {}
+    paired: dict[str, dict[str, str]] = {}  # vehicle sequence -> infrastructure sequence -> its first frame id
     side = root / "vehicle-side"
     for k, pair in enumerate(coop):
         try:
@@ -204,6 +222,8 @@ def read_spd(
             frames.setdefault(seq, []).append(
                 Frame(fid, seq, stamp, t_nw @ t_ln, boxes, str(row.get("intersection_loc") or ""))
             )
+            if pair.get("infrastructure_frame") and pair.get("infrastructure_sequence"):
+                paired.setdefault(seq, {}).setdefault(str(pair["infrastructure_sequence"]), str(pair["infrastructure_frame"]))
         except SpdFormatError as exc:
             if not skip_bad:
                 raise
@@ -240,7 +260,34 @@ def read_spd(
         frames[seq] = seq_frames
         samples[seq] = first.tolist()
     frames = {s: f for s, f in frames.items() if s in samples}
-    return SpdReplays(root, frames, samples, maps, skipped)
+    units = {}
+    for seq in sorted(s for s in frames if paired.get(s)):
+        try:
+            units[seq] = read_units(root, paired[seq])
+        except SpdFormatError as exc:  # the vehicle side still replays, without its units
+            if not skip_bad:
+                raise
+            skipped.append(f"{exc} (sequence {seq}'s roadside units left out)")
+    return SpdReplays(root, frames, samples, maps, skipped, units)
+
+
+def read_units(root: Path, pairs: dict[str, str]) -> tuple[InfraUnit, ...]:
+    """The units of infrastructure sequences ``pairs`` (sequence -> its first paired frame id),
+    from ``infrastructure-side/data_info.json`` and each frame's virtual-LiDAR-to-world calib."""
+    info_path = root / "infrastructure-side" / "data_info.json"
+    rows = load_json(info_path)
+    if not isinstance(rows, list):
+        raise SpdFormatError(info_path, "(root)", "expected a list of frames")
+    by_id = {str(r.get("frame_id")): r for r in rows if isinstance(r, dict)}
+    side = root / "infrastructure-side"
+    units = []
+    for seq, fid in sorted(pairs.items()):
+        if fid not in by_id:
+            raise SpdFormatError(info_path, f"frame_id {fid}", "listed in cooperative/data_info.json but absent")
+        calib = resolve(side, by_id[fid].get("calib_virtuallidar_to_world_path"), info_path,
+                        f"frame {fid}.calib_virtuallidar_to_world_path")
+        units.append(InfraUnit(seq, read_transform(calib, nested=False)))
+    return tuple(units)
 
 
 def read_split(path: Path) -> list[str]:

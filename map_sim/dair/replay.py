@@ -18,6 +18,7 @@ from map_sim.geometry import interpolate_polyline, polyline_arclength, polyline_
 from map_sim.observe.bev import PerceptionConfig
 from map_sim.observe.builder import ObservationConfig
 from map_sim.types import COMMAND_FORWARD, Agents, EgoState, Lane, RoadMap, Route, ScenarioContext, WorldState
+from map_sim.v2x.units import RoadsideSpec, units_at
 
 AGENT_CAPACITY = 64
 ROUTE_SPACING_M = 0.5
@@ -125,8 +126,12 @@ def lane_route(road_map: RoadMap, lane_ids: tuple[str, ...], path: np.ndarray) -
     return line if np.abs(lateral).max() <= LANE_ROUTE_MAX_M else None
 
 
-def replay_sequence(replays: SpdReplays, sequence: str) -> tuple[ScenarioContext, list[WorldState]]:
-    """The context (map, driven route) and one WorldState per 10 Hz frame of ``sequence``."""
+def replay_sequence(
+    replays: SpdReplays, sequence: str, roadside: RoadsideSpec | None = None
+) -> tuple[ScenarioContext, list[WorldState]]:
+    """The context (map, driven route) and one WorldState per 10 Hz frame of ``sequence``;
+    given ``roadside`` (the replay scenario's), the context carries the roadside units of the
+    sequence's infrastructure side, at their recorded poses with that spec's height and range."""
     frames = replays.frames[sequence]
     hd = replays.maps.get(frames[0].map_name)
     rmap = road_map(hd) if hd else RoadMap(f"spd:none:{sequence}", (), shapely.Polygon(), shapely.MultiLineString(), shapely.MultiLineString())
@@ -160,5 +165,9 @@ def replay_sequence(replays: SpdReplays, sequence: str) -> tuple[ScenarioContext
     if centreline is None:  # no lanes, or they do not follow the log: the driven path itself
         centreline = line
     route = Route(lane_ids, centreline, polyline_arclength(centreline), COMMAND_FORWARD)
-    ctx = ScenarioContext(f"spd:{sequence}", 0, rmap, route, 0.1, float(worlds[-1].time) + 1.0)
+    units = None
+    if roadside is not None:
+        poses = [(u.sequence, *u.world_lidar[:2, 3], u.yaw) for u in replays.units.get(sequence, ())]
+        units = units_at(rmap, poses, roadside)
+    ctx = ScenarioContext(f"spd:{sequence}", 0, rmap, route, 0.1, float(worlds[-1].time) + 1.0, roadside=units)
     return ctx, worlds

@@ -18,6 +18,7 @@ from map_sim.observe.ego_status_noise import EgoStatusChannel, EgoStatusPerturba
 from map_sim.policy import WAYPOINT_LIMIT_M, make_policy
 from map_sim.scenarios import get_scenario
 from map_sim.types import PLAN_STEPS
+from map_sim.v2x.link import V2XConfig
 
 
 def _as_waypoints(value: object, path: Path, token: str) -> np.ndarray:
@@ -86,18 +87,21 @@ def align_predictions(preds: dict[str, np.ndarray], infos: list[SampleInfo], pat
 
 def policy_predictions(
     replays: SpdReplays, infos: list[SampleInfo], policy_name: str, on_sample=None, checkpoint=None,
-    ego_status: EgoStatusPerturbation | None = None,
+    ego_status: EgoStatusPerturbation | None = None, v2x: V2XConfig | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Run a registered policy (with ``checkpoint``'s weights if given) on every sample
     through the closed loop with the ego pinned to its log (``backends.replay.PinnedReplay``):
     ground-truth-perception observations with the sample's own 2 Hz ego status (corrupted by
-    ``ego_status`` if given, sequence k's draws seeded by k); the plan the loop used is the
-    prediction, the braking fallback where a plan was invalid (counted)."""
+    ``ego_status`` if given, sequence k's draws seeded by k) and, given ``v2x``, the messages
+    of the roadside units the sequence's infrastructure side recorded, over that link (a
+    sequence without units gets none); the plan the loop used is the prediction, the braking
+    fallback where a plan was invalid (counted)."""
     from map_sim.backends.replay import PinnedReplay
     from map_sim.rollout import ClosedLoop, RunConfig, timed_act
 
     policy = make_policy(policy_name, checkpoint)
-    spec, config = get_scenario("spd-replay"), RunConfig(observation=REPLAY_OBSERVATION)
+    observation = dataclasses.replace(REPLAY_OBSERVATION, v2x=v2x) if v2x is not None else REPLAY_OBSERVATION
+    spec, config = get_scenario("spd-replay"), RunConfig(observation=observation)
     index = {i.token: k for k, i in enumerate(infos)}
     pred = np.zeros((len(infos), PLAN_STEPS, 2))
     invalid, latencies = 0, []

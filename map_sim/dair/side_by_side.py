@@ -38,12 +38,14 @@ COLUMNS = (
 
 
 def open_loop_result(spd_root: Path, sequences: list[str], policy: str, checkpoint: Path | None = None,
-                     ego_status: EgoStatusPerturbation | None = None, ego_dt: str = "actual") -> dict:
+                     ego_status: EgoStatusPerturbation | None = None, ego_dt: str = "actual",
+                     v2x: V2XConfig | None = None) -> dict:
     """``score-openloop --policy``'s result on ``sequences`` of ``spd_root`` (ego status over
-    the ``ego_dt`` intervals), the ego status corrupted by ``ego_status`` if given."""
+    the ``ego_dt`` intervals), the ego status corrupted by ``ego_status`` if given, with the
+    recorded roadside units' messages over ``v2x`` if given."""
     replays = read_spd(Path(spd_root), sequences)
     infos, targets = planning_targets(replays, ego_dt)
-    pred, extra = policy_predictions(replays, infos, policy, checkpoint=checkpoint, ego_status=ego_status)
+    pred, extra = policy_predictions(replays, infos, policy, checkpoint=checkpoint, ego_status=ego_status, v2x=v2x)
     return {"sequences": sorted(replays.samples), **score_open_loop(pred, targets), **extra}
 
 

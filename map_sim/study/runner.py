@@ -132,21 +132,26 @@ def exported_spd(suite: Suite, root: Path, family: str, executor=None) -> tuple[
 
 def _open_row(path: Path, spd: Path, sequences: list[str], policy: str, ckpt: Path | None, config=None) -> dict:
     """One policy's open-loop result at ``path``: read back where it was scored with the same
-    weights and settings, else scored (ego status as ``config.observation`` corrupts it) and
-    written."""
+    weights and settings, else scored (ego status as ``config.observation`` corrupts it; a
+    cooperative head hears the replays' roadside units over an ideal link) and written."""
     from map_sim.dair.side_by_side import open_loop_result
     from map_sim.policy import file_sha256
     from map_sim.results import config_dict
+    from map_sim.v2x.link import V2XConfig
 
     observation = config.observation if config is not None else None
     settings = {"ego_status": config_dict(observation.ego_status)} if observation else {}
+    payload = HEADS[policy].v2x if policy in HEADS else "none"
+    if payload != "none":
+        settings["v2x"] = payload
     sha = file_sha256(ckpt) if ckpt else None
     if path.exists():
         found = json.loads(path.read_text())
         if found.get("checkpoint_sha256") == sha and found.get("settings", {}) == settings:
             return found
     result = {"policy": policy, "checkpoint": str(ckpt) if ckpt else None, "checkpoint_sha256": sha, "settings": settings,
-              **open_loop_result(spd, sequences, policy, ckpt, ego_status=observation and observation.ego_status)}
+              **open_loop_result(spd, sequences, policy, ckpt, ego_status=observation and observation.ego_status,
+                                 v2x=V2XConfig(payload) if payload != "none" else None)}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2))
     return result

@@ -116,11 +116,27 @@ def place_units(road_map: RoadMap, spec: RoadsideSpec) -> tuple[RoadsideUnit, ..
 _PLACED: dict[tuple[str, RoadsideSpec], tuple[RoadsideUnit, ...]] = {}
 
 
+def units_at(road_map: RoadMap, poses: list[tuple[str, float, float, float]], spec: RoadsideSpec) -> tuple[RoadsideUnit, ...]:
+    """Units standing where a log says they stood (id, x, y m, heading rad: a replayed
+    sequence's infrastructure side), with ``spec``'s height and range (a log has neither),
+    each looking over the map's junction centre nearest it (its own position on a map without one)."""
+    centres = junction_centres(road_map) if poses else np.zeros((0, 2))
+    out = []
+    for uid, x, y, heading in poses:
+        near = centres[np.argmin(np.linalg.norm(centres - [x, y], axis=1))] if len(centres) else (x, y)
+        out.append(RoadsideUnit(uid, float(x), float(y), float(heading), spec.height_m, spec.range_m,
+                                (float(near[0]), float(near[1]))))
+    return tuple(out)
+
+
 def roadside_units(context: ScenarioContext) -> tuple[RoadsideUnit, ...]:
-    """The units the episode's scenario declares (``ScenarioSpec.roadside``), placed on its
-    map (cached per map); ValueError naming the scenario where it declares none."""
+    """The episode's units: a replayed log's own (``context.roadside``), else those its
+    scenario declares (``ScenarioSpec.roadside``), placed on its map (cached per map);
+    ValueError naming the scenario where it declares none."""
     from map_sim.scenarios import get_scenario
 
+    if context.roadside is not None:
+        return context.roadside
     spec = get_scenario(context.scenario_id).roadside
     if spec is None:
         raise ValueError(f"scenario {context.scenario_id} declares no roadside units: V2X needs one that does")

@@ -40,6 +40,13 @@ def test_expert_and_map_run_on_replays(spd, tmp_path, policy):
     assert s["ego_dt"] == "fixed" and s["plan_invalid"] == 0 and s["l2"]["avg"] < 10
 
 
+def test_a_cooperative_run_names_its_payload_and_the_units_it_heard(spd, tmp_path):
+    r = run("score-openloop", "--spd", str(spd), "--policy", "constant-velocity", "--v2x", "bev", "--out", str(tmp_path / "v"))
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "v" / "summary.json").read_text())
+    assert s["source"]["v2x"] == "bev" and s["source"]["roadside_units"] == {"0000": ["0000-rsu0"]}
+
+
 def test_the_exported_expert_future_scores_near_zero(spd, tmp_path):
     r = run("score-openloop", "--spd", str(spd), "--predictions", str(spd / "expert_predictions.json"), "--out", str(tmp_path / "e"))
     assert r.returncode == 0, r.stderr
@@ -69,6 +76,8 @@ def test_a_checkpoint_replaces_the_shipped_weights(spd, tmp_path):
         (("--policy", "expert", "--ego-dt", "nominal"), "--ego-dt must be actual or fixed"),
         (("--policy", "expert", "--sequences", "0099"), "sequence 0099 not present"),
         (("--policy", "expert", "--official-val"), "sequence 0003 not present"),
+        (("--predictions", "p.json", "--v2x", "boxes"), "--v2x needs --policy"),
+        (("--policy", "expert", "--v2x", "lidar"), "--v2x: 'lidar' is not one of"),
     ],
 )
 def test_bad_flags(spd, tmp_path, args, message):

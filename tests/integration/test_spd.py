@@ -261,3 +261,79 @@ def test_the_infrastructure_side_is_the_roadside_unit_seeing_the_scene(spd):
         assert all(np.hypot(b["3d_location"]["x"], b["3d_location"]["y"]) <= 60.0 + 4.0 for b in labels)
         checked += 1
     assert checked > 10
+
+
+def test_the_replayed_units_stand_where_the_episode_placed_them(spd):
+    """The reader gives each sequence the units its cooperative rows pair it with, at their
+    calibrated poses; replayed, the context carries them with the spec's height and range: the
+    poses of the units the episode itself had (less the exporter's world offset)."""
+    from map_sim.backends.replay import PinnedReplay
+    from map_sim.rollout import ClosedLoop
+    from map_sim.v2x.units import roadside_units
+
+    replays = read_spd(spd)
+    (seq,) = replays.samples
+    assert [u.sequence for u in replays.units[seq]] == ["0000-rsu0"]
+    spec = get_scenario("intersection-v1")
+    loop = ClosedLoop(spec)
+    loop.reset(1)
+    (placed,) = roadside_units(loop.context)
+    loop.close()
+    replay = ClosedLoop(get_scenario("spd-replay"), backend=PinnedReplay(replays, seq))
+    replay.reset(0)
+    (unit,) = roadside_units(replay.context)
+    replay.close()
+    assert unit.id == "0000-rsu0" and (unit.height_m, unit.range_m) == (spec.roadside.height_m, spec.roadside.range_m)
+    assert np.allclose(unit.xy - WORLD_OFFSET, placed.xy, atol=1e-6)
+    # the closed-loop replay (bench --scenario spd-replay) carries the same unit
+    from map_sim.backends.replay import ReplayBackend
+
+    replay_spec = get_scenario("spd-replay").with_options({"spd_root": str(spd)})
+    seed = next(s.first_seed for s in replay_spec.splits if s.name == json.loads((spd / "splits.json").read_text())[seq])
+    context, _ = ReplayBackend().reset(replay_spec, seed, 10)
+    assert context.roadside == (unit,)
+    assert unit.heading == pytest.approx(placed.heading, abs=1e-9)
+    assert np.allclose(np.array(unit.junction) - WORLD_OFFSET, placed.junction, atol=1.0)
+
+
+def test_open_loop_with_v2x_hands_the_policy_the_recorded_units_messages(spd, scored):
+    """score-openloop's policy path with --v2x boxes: the observation of every sample carries
+    the unit's boxes, and the ego the unit sees is among them, where the log has it; without
+    --v2x nothing arrives. A policy that ignores the link plans the same either way."""
+    from map_sim.dair.score import policy_predictions
+    from map_sim.v2x.link import V2XConfig
+
+    replays, infos, _ = scored
+    seen = []
+
+    class Spy:
+        name, needs_privileged = "spy", False
+
+        def reset(self, seed):
+            pass
+
+        def act(self, obs):
+            seen.append(obs)
+            return make_policy("constant-velocity").act(obs)
+
+    import map_sim.dair.score as score
+
+    real = score.make_policy
+    score.make_policy = lambda name, checkpoint=None: Spy()
+    try:
+        with_link, _ = policy_predictions(replays, infos, "spy", v2x=V2XConfig("boxes"))
+        received = [len(o.v2x) for o in seen]
+        egos = [o.v2x[0] for o in seen]
+        seen.clear()
+        without, _ = policy_predictions(replays, infos, "spy")
+    finally:
+        score.make_policy = real
+    assert received and min(received) == 1 and not any(o.v2x for o in seen)
+    assert np.array_equal(with_link, without)
+    # the unit sees the replayed ego itself (id -2) where the ego is: at the origin of its own
+    # frame, heading 0 (ground-truth perception, an ideal link: this frame's message)
+    assert all(m.age_s == 0.0 for m in egos)
+    assert sum(-2 in m.ids for m in egos) > len(egos) // 2
+    for m in egos:
+        if -2 in m.ids:
+            assert np.allclose(m.boxes[list(m.ids).index(-2), :3], 0.0, atol=1e-5)  # float32 on the wire

@@ -113,6 +113,9 @@ def test_a_cooperative_head_is_trained_driven_and_swept_over_its_own_link(tmp_pa
     closed = json.loads((root / "closed" / "intersection-v2" / "map-v2x-boxes" / "seed0" / "summary.json").read_text())
     assert closed["v2x"]["payload"] == "boxes" and closed["v2x"]["received_bytes_per_s"] > 0
     assert "v2x" not in json.loads((root / "closed" / "intersection-v2" / "constant-velocity" / "summary.json").read_text())
+    # open loop on the exported replays, it hears their roadside units too; the baseline does not
+    assert json.loads((root / "open" / "intersection-v2" / "map-v2x-boxes" / "seed0.json").read_text())["settings"] == {"v2x": "boxes"}
+    assert json.loads((root / "open" / "intersection-v2" / "constant-velocity.json").read_text())["settings"] == {}
     late = root / "sensitivity" / "intersection-v2" / "v2x-latency" / "300"
     assert json.loads((late / "map-v2x-boxes" / "seed0" / "summary.json").read_text())["config"]["observation"]["v2x"] == {
         "payload": "boxes", "channel": {"latency_ms": 300.0, "loss": 0.0, "burst": 1.0, "bandwidth_bps": None, "range_m": None}}
