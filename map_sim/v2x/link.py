@@ -63,6 +63,18 @@ def with_ego(world: WorldState) -> Agents:
     )
 
 
+def latest_arrived(deliveries: Sequence[Delivery], now_s: float) -> int | None:
+    """The frame of the newest message in ``deliveries`` (one per frame, in frame order) that was
+    received by ``now_s``; None if none was. Scanned from the newest frame back: with one
+    latency for every message, the first one found is the newest (a planner call looks back
+    a few frames, not over the whole episode)."""
+    for k in range(len(deliveries) - 1, -1, -1):
+        d = deliveries[k]
+        if d.received and d.arrival_s <= now_s + 1e-9:
+            return k
+    return None
+
+
 class V2XLink:
     """Per episode: ``reset`` with the context and its units, then ``receive`` at each planner
     call. ``builder`` is the episode's observation builder: a unit perceives by its perception
@@ -101,9 +113,9 @@ class V2XLink:
         now = history[-1]
         out = []
         for u, unit in enumerate(self.units):
-            arrived = [k for k, d in enumerate(self.deliveries[u]) if d.received and d.arrival_s <= now.time + 1e-9]
-            if arrived:
-                message = self._message(history, u, arrived[-1])
+            k = latest_arrived(self.deliveries[u], now.time)
+            if k is not None:
+                message = self._message(history, u, k)
                 out.append(to_ego(message, unit, now.ego, now.time, self.grid, self.builder.config.channels))
         return tuple(out)
 

@@ -86,3 +86,17 @@ def test_the_summary_averages_episodes_and_skips_one_without_messages():
     assert v2x_summary(records) == {"v2x": {"payload": "boxes", "episodes": 2, "sent_bytes_per_s": 200.0,
                                             "received_bytes_per_s": 100.0, "received_fraction": 0.8}}
     assert v2x_summary([{"seed": 1}]) == {}
+
+
+def test_the_latest_arrived_message_is_the_newest_received_by_now():
+    from map_sim.v2x.channel import Delivery
+    from map_sim.v2x.link import latest_arrived
+
+    # frames 0.1 s apart, 0.2 s latency; frame 2 lost, frame 3 over the cap
+    d = [Delivery(0.0, 10, 0.2), Delivery(0.1, 10, 0.3), Delivery(0.2, 10, None, "lost"),
+         Delivery(0.3, 10, None, "bandwidth"), Delivery(0.4, 10, 0.6)]
+    assert latest_arrived(d, 0.1) is None  # nothing has arrived yet
+    assert latest_arrived(d, 0.2) == 0
+    assert latest_arrived(d, 0.45) == 1  # 2 and 3 never arrive, 4 not yet
+    assert latest_arrived(d, 0.6) == 4
+    assert latest_arrived([], 1.0) is None
