@@ -558,7 +558,9 @@ def train(
                 f"epoch {epoch}: train loss {record['train_loss']:.3f}  val L2 avg {record['l2_avg_m']:.3f} m "
                 f"(@3 s {record['l2_at_s']['3.0']:.2f} m)  map mIoU {record['map_miou']:.3f} "
                 f"(by class {' '.join('-' if x is None else f'{x:.2f}' for x in record['map_iou'])})  "
-                f"[{record['elapsed_s'] / 60:.1f} min]",
+                + (f"occupancy IoU {record['occupancy_iou']:.3f} (0.5 s {record['occupancy_iou_per_step'][0] or 0:.2f}, "
+                   f"5 s {record['occupancy_iou_per_step'][-1] or 0:.2f})  " if "occupancy_iou_per_step" in record else "")
+                + f"[{record['elapsed_s'] / 60:.1f} min]",
                 highlight=False,
             )
 

@@ -96,7 +96,8 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
     counts = np.zeros(model.cfg.future_steps)
     inter = np.zeros(model.cfg.map_classes)
     union = np.zeros(model.cfg.map_classes)
-    occ_inter = occ_union = 0
+    occ_inter = np.zeros(model.cfg.future_steps)
+    occ_union = np.zeros(model.cfg.future_steps)
     for start in range(0, len(data), batch_size):
         b = to_torch(data.batch(np.arange(start, min(start + batch_size, len(data)))))
         out = model(b["bev"], b["ego_status"], b["command"])
@@ -113,11 +114,14 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
             gt = occupied_cells(b, out.occupancy_logits.shape[-1], float(data.meta["grid"]["resolution"])) > 0.5
             pred = torch.sigmoid(out.occupancy_logits) > 0.5
             steps = b["future_valid"][:, :, None, None]  # past the episode's end nothing is recorded
-            occ_inter += int((pred & gt & steps).sum())
-            occ_union += int(((pred | gt) & steps).sum())
+            occ_inter += (pred & gt & steps).sum((0, 2, 3)).numpy()
+            occ_union += ((pred | gt) & steps).sum((0, 2, 3)).numpy()
     l2 = sq_err / np.maximum(counts, 1)
     iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
-    occupancy = {"occupancy_iou": occ_inter / occ_union if occ_union else float("nan")} if model.cfg.fusion == "occ" else {}
+    occupancy = {}
+    if model.cfg.fusion == "occ":  # pooled over the steps, and per step (it falls with the horizon)
+        occupancy = {"occupancy_iou": float(occ_inter.sum() / occ_union.sum()) if occ_union.sum() else float("nan"),
+                     "occupancy_iou_per_step": [round(float(i / u), 4) if u else None for i, u in zip(occ_inter, occ_union)]}
     return {
         "samples": len(data),
         "l2_per_step_m": l2.round(4).tolist(),

@@ -165,6 +165,19 @@ def test_a_signals_channel_dataset_trains_a_model_that_asks_for_it(tmp_path):
         MapPolicy(checkpoint=out).act(builder.build([world]))
 
 
+def test_the_train_command_prints_the_occupancy_iou_of_the_collision_aware_head(dataset, tmp_path):
+    from tests.cli_runner import invoke
+
+    r = invoke("train", "--data", dataset, "--out", tmp_path / "o.safetensors", "--epochs", "1", "--fusion", "occ",
+               "--batch-size", "16", "--threads", "1")
+    assert r.exit_code == 0, r.stderr
+    line = " ".join(r.stdout.split())
+    assert "occupancy IoU" in line and "(0.5 s " in line and ", 5 s " in line
+    r = invoke("train", "--data", dataset, "--out", tmp_path / "m.safetensors", "--epochs", "1", "--batch-size", "16",
+               "--threads", "1")
+    assert r.exit_code == 0 and "occupancy" not in r.stdout
+
+
 def test_the_collision_loss_choice_is_the_checkpoints_objective(dataset, tmp_path):
     out = tmp_path / "u.safetensors"
     train(dataset, "small", out, cfg=TrainConfig(epochs=1, batch_size=16, threads=1, collision_loss="univ2x"))
@@ -185,6 +198,8 @@ def test_the_collision_aware_head_trains_reports_its_occupancy_and_drives(datase
     out = tmp_path / "occ.safetensors"
     final = train(dataset, "small", out, fusion="occ", cfg=TrainConfig(epochs=1, batch_size=16, threads=1))
     assert 0.0 <= final["occupancy_iou"] <= 1.0 and np.isfinite(final["l2_avg_m"])
+    steps = [x for x in final["occupancy_iou_per_step"] if x is not None]
+    assert len(final["occupancy_iou_per_step"]) == 10 and min(steps) - 1e-4 <= final["occupancy_iou"] <= max(steps) + 1e-4
     log = run_episode(get_scenario("intersection-v1"), MapOccPolicy(checkpoint=out), 8, RunConfig(time_limit_s=2.0))
     calls = [f.plan_call for f in log.frames if f.plan_call is not None]
     assert calls and not any(c.invalid for c in calls) and all(0.0 <= c.plan.info["alpha"] <= 1.0 for c in calls)
