@@ -1,5 +1,7 @@
 """Every registered policy honours the Policy protocol on a real observation."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -41,7 +43,11 @@ def test_policy_contract(name, intersection_observation, tmp_path):
     cls = load_entry_point(GROUP, name)
     unshipped = getattr(cls, "ships_weights", True) is False
     policy = make_policy(name, _untrained_weights(cls, tmp_path) if unshipped else None)
-    plan = check_policy(policy, intersection_observation)
+    obs = intersection_observation
+    if getattr(policy, "bev_channels", len(obs.channels)) == len(obs.channels) + 1:  # trained with --bev-signals
+        obs = dataclasses.replace(obs, bev=np.concatenate([obs.bev, np.zeros_like(obs.bev[:1])]),
+                                  channels=(*obs.channels, "signals"))
+    plan = check_policy(policy, obs)
     assert isinstance(plan, Plan) and plan.waypoints.shape == (10, 2)
     assert policy.name == name or (unshipped and policy.name.startswith(f"{name}@"))  # named by its weights
 
