@@ -261,7 +261,8 @@ def read_spd(
         samples[seq] = first.tolist()
     frames = {s: f for s, f in frames.items() if s in samples}
     units = {}
-    for seq in sorted(s for s in frames if paired.get(s)):
+    has_side = (root / "infrastructure-side" / "data_info.json").is_file()  # a vehicle-only download has none
+    for seq in sorted(s for s in frames if paired.get(s) and has_side):
         try:
             units[seq] = read_units(root, paired[seq])
         except SpdFormatError as exc:  # the vehicle side still replays, without its units

@@ -296,6 +296,21 @@ def test_the_replayed_units_stand_where_the_episode_placed_them(spd):
     assert np.allclose(np.array(unit.junction) - WORLD_OFFSET, placed.junction, atol=1.0)
 
 
+def test_a_root_without_its_infrastructure_side_reads_without_units(spd, tmp_path):
+    """A vehicle-only copy of a root (its cooperative rows still name the unit's frames) reads
+    as before, with no units; one whose unit calib is missing names the file."""
+    bare = tmp_path / "bare"
+    shutil.copytree(spd, bare, ignore=shutil.ignore_patterns("infrastructure-side"))
+    replays = read_spd(bare)
+    assert replays.units == {} and replays.samples == read_spd(spd).samples
+    broken = tmp_path / "broken"
+    shutil.copytree(spd, broken)
+    shutil.rmtree(broken / "infrastructure-side" / "calib" / "virtuallidar_to_world")
+    with pytest.raises(SpdFormatError, match="virtuallidar_to_world"):
+        read_spd(broken)
+    assert read_spd(broken, skip_bad=True).units == {}
+
+
 def test_open_loop_with_v2x_hands_the_policy_the_recorded_units_messages(spd, scored):
     """score-openloop's policy path with --v2x boxes: the observation of every sample carries
     the unit's boxes, and the ego the unit sees is among them, where the log has it; without
