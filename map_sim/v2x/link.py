@@ -64,10 +64,9 @@ def with_ego(world: WorldState) -> Agents:
 
 
 def latest_arrived(deliveries: Sequence[Delivery], now_s: float) -> int | None:
-    """The frame of the newest message in ``deliveries`` (one per frame, in frame order) that was
-    received by ``now_s``; None if none was. Scanned from the newest frame back: with one
-    latency for every message, the first one found is the newest (a planner call looks back
-    a few frames, not over the whole episode)."""
+    """The latest frame whose message in ``deliveries`` (one per frame, in frame order) was
+    received by ``now_s``; None if none was. Scanned from the latest frame back, so a planner
+    call looks back a few frames (the latency's), not over the whole episode."""
     for k in range(len(deliveries) - 1, -1, -1):
         d = deliveries[k]
         if d.received and d.arrival_s <= now_s + 1e-9:
