@@ -201,9 +201,9 @@ def resumable_stop(root: Path) -> None:
     raise typer.Exit(130)
 
 
-def v2x_config(payload: str, latency_ms: float, loss: float, burst: float, bandwidth: float | None,
-               range_m: float | None):
-    """The V2X link of ``--v2x`` and its channel flags; one-line errors name the flag."""
+def v2x_config(payload: str, **channel):
+    """The V2X link of ``--v2x`` and its channel flags (``ChannelConfig`` fields; unset: its
+    defaults, an ideal link); one-line errors name the flag."""
     from map_sim.v2x.channel import ChannelConfig
     from map_sim.v2x.link import V2XConfig
     from map_sim.v2x.payload import PAYLOADS
@@ -213,11 +213,11 @@ def v2x_config(payload: str, latency_ms: float, loss: float, burst: float, bandw
     flags = {"latency_ms": "--latency-ms", "loss": "--loss", "burst": "--burst", "bandwidth_bps": "--bandwidth",
              "range_m": "--v2x-range"}
     try:
-        channel = ChannelConfig(latency_ms, loss, burst, bandwidth, range_m)
+        config = ChannelConfig(**channel)
     except ValueError as exc:
         name = str(exc).split()[0]
         fail(f"{flags.get(name, '--v2x')}: {exc}")
-    return V2XConfig(payload, channel)
+    return V2XConfig(payload, config)
 
 
 @app.command()
@@ -268,7 +268,7 @@ def bench(
 
     try:
         spec = get_scenario(scenario)
-        link = v2x_config(v2x, latency_ms, loss, burst, bandwidth, v2x_range)
+        link = v2x_config(v2x, latency_ms=latency_ms, loss=loss, burst=burst, bandwidth_bps=bandwidth, range_m=v2x_range)
         if link.active and spec.roadside is None:
             fail(f"--v2x: scenario {spec.id} declares no roadside units (those that do: "
                  f"{', '.join(s for s in scenario_ids() if get_scenario(s).roadside is not None)})")
@@ -800,8 +800,10 @@ def score_openloop(
         fail(f"--policy: unknown policy {policy!r}; valid: {', '.join(policy_names())}")
     if checkpoint is not None and policy is None:
         fail("--checkpoint needs --policy")
-    label = check_checkpoint(policy, checkpoint, "--checkpoint") if policy is not None else None
-    link = v2x_config(v2x, 0.0, 0.0, 1.0, None, None)
+    from map_sim.dair.replay import REPLAY_OBSERVATION
+
+    label = check_checkpoint(policy, checkpoint, "--checkpoint", REPLAY_OBSERVATION.channels) if policy is not None else None
+    link = v2x_config(v2x)
     if link.active and policy is None:
         fail("--v2x needs --policy (predictions from a file saw no link)")
     if ego_dt not in ("actual", "fixed"):

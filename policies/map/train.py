@@ -87,6 +87,16 @@ def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return out
 
 
+def _ratios(inter: np.ndarray, union: np.ndarray) -> np.ndarray:
+    """IoU from summed intersections and unions, NaN where the union is empty."""
+    return np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+
+
+def _listed(values: np.ndarray) -> list[float | None]:
+    """For JSON: floats, None for NaN."""
+    return [None if math.isnan(x) else float(x) for x in values]
+
+
 @torch.no_grad()
 def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
     """Open-loop validation: L2 (m) per future step and averaged, ADE, map IoU per class, and for
@@ -117,17 +127,17 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
             occ_inter += (pred & gt & steps).sum((0, 2, 3)).numpy()
             occ_union += ((pred | gt) & steps).sum((0, 2, 3)).numpy()
     l2 = sq_err / np.maximum(counts, 1)
-    iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+    iou = _ratios(inter, union)
     occupancy = {}
     if model.cfg.fusion == "occ":  # pooled over the steps, and per step (it falls with the horizon)
-        occupancy = {"occupancy_iou": float(occ_inter.sum() / occ_union.sum()) if occ_union.sum() else float("nan"),
-                     "occupancy_iou_per_step": [round(float(i / u), 4) if u else None for i, u in zip(occ_inter, occ_union)]}
+        occupancy = {"occupancy_iou": float(_ratios(occ_inter.sum(), occ_union.sum())),
+                     "occupancy_iou_per_step": _listed(_ratios(occ_inter, occ_union))}
     return {
         "samples": len(data),
         "l2_per_step_m": l2.round(4).tolist(),
         "l2_avg_m": float(l2.mean()),
         "l2_at_s": {f"{(k + 1) * 0.5:.1f}": float(l2[k]) for k in (1, 3, 5, 7, 9)},
-        "map_iou": [None if math.isnan(x) else float(x) for x in iou],
+        "map_iou": _listed(iou),
         "map_miou": float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan"),
         **occupancy,
     }

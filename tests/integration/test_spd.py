@@ -311,7 +311,7 @@ def test_a_root_without_its_infrastructure_side_reads_without_units(spd, tmp_pat
     assert read_spd(broken, skip_bad=True).units == {}
 
 
-def test_open_loop_with_v2x_hands_the_policy_the_recorded_units_messages(spd, scored):
+def test_open_loop_with_v2x_hands_the_policy_the_recorded_units_messages(spd, scored, monkeypatch):
     """score-openloop's policy path with --v2x boxes: the observation of every sample carries
     the unit's boxes, and the ego the unit sees is among them, where the log has it; without
     --v2x nothing arrives. A policy that ignores the link plans the same either way."""
@@ -331,18 +331,12 @@ def test_open_loop_with_v2x_hands_the_policy_the_recorded_units_messages(spd, sc
             seen.append(obs)
             return make_policy("constant-velocity").act(obs)
 
-    import map_sim.dair.score as score
-
-    real = score.make_policy
-    score.make_policy = lambda name, checkpoint=None: Spy()
-    try:
-        with_link, _ = policy_predictions(replays, infos, "spy", v2x=V2XConfig("boxes"))
-        received = [len(o.v2x) for o in seen]
-        egos = [o.v2x[0] for o in seen]
-        seen.clear()
-        without, _ = policy_predictions(replays, infos, "spy")
-    finally:
-        score.make_policy = real
+    monkeypatch.setattr("map_sim.dair.score.make_policy", lambda name, checkpoint=None: Spy())
+    with_link, _ = policy_predictions(replays, infos, "spy", v2x=V2XConfig("boxes"))
+    received = [len(o.v2x) for o in seen]
+    egos = [o.v2x[0] for o in seen]
+    seen.clear()
+    without, _ = policy_predictions(replays, infos, "spy")
     assert received and min(received) == 1 and not any(o.v2x for o in seen)
     assert np.array_equal(with_link, without)
     # the unit sees the replayed ego itself (id -2) where the ego is: at the origin of its own
