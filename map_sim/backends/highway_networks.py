@@ -20,6 +20,7 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
 from map_sim.maps import LEG_NAMES, IntersectionLayout, RoundaboutLayout, connector, unit
 
@@ -245,6 +246,48 @@ class CommittedJunctionRoad(RegulatedRoad):
     wherever it is, so two cars yielding to each other mid-junction — or to an ego waiting at
     its stop line — stood there for good, gridlocking every route through it."""
 
+    def enforce_road_rules(self) -> None:
+        """``RegulatedRoad.enforce_road_rules`` with the same decisions in the same order, each
+        vehicle's 3 s prediction made once instead of once per pair it is in (highway-env's
+        ``is_conflict_possible`` predicts both vehicles of every pair), and the pairs that
+        never come within a car length of each other skipped in one vectorised pass: the
+        rule was ~20 % of a junction episode's time.
+
+        Exact because nothing a prediction reads changes during the call: a
+        ``ControlledVehicle`` predicts along its route from its position and speed, the ego
+        (``predict_constant_steering``) from its speed, heading and steering; yielding only
+        sets a car's target speed, which no prediction reads. The skip keeps a 1 µm margin over
+        highway-env's ``norm > LENGTH`` test, so a pair it would test is always tested (and
+        then by highway-env's own rectangle test). Tested against highway-env's rule on
+        recorded junction states (``tests/unit/test_junction_traffic.py``).
+        """
+        for v in self.vehicles:  # unfreeze the cars whose yield has run out: highway-env's code
+            if getattr(v, "is_yielding", False):
+                if v.yield_timer >= self.YIELD_DURATION * self.REGULATION_FREQUENCY:
+                    v.target_speed = v.lane.speed_limit
+                    delattr(v, "color")
+                    v.is_yielding = False
+                else:
+                    v.yield_timer += 1
+        vehicles = self.vehicles
+        if len(vehicles) < 2:
+            return
+        predictions = [v.predict_trajectory_constant_speed(CONFLICT_TIMES_S) for v in vehicles]
+        positions = np.array([np.asarray(p, float) for p, _ in predictions])  # (N, T, 2), m
+        gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)  # (N, N, T)
+        lengths = np.array([v.LENGTH for v in vehicles], float)
+        near = np.triu((gaps <= lengths[:, None, None] + 1e-6).any(-1), 1)
+        for i, j in zip(*np.nonzero(near)):  # row-major: the order of highway-env's double loop
+            v1, v2 = vehicles[i], vehicles[j]
+            if not conflict_possible(v1, v2, predictions[i], predictions[j]):
+                continue
+            yielding = self.respect_priorities(v1, v2)
+            if isinstance(yielding, ControlledVehicle) and not isinstance(yielding, MDPVehicle):
+                yielding.color = self.YIELDING_COLOR
+                yielding.target_speed = 0
+                yielding.is_yielding = True
+                yielding.yield_timer = 0
+
     @staticmethod
     def respect_priorities(v1, v2):
         yielding = RegulatedRoad.respect_priorities(v1, v2)
@@ -252,6 +295,25 @@ class CommittedJunctionRoad(RegulatedRoad):
             return yielding
         other = v2 if yielding is v1 else v1
         return None if in_junction(other) else other
+
+
+# highway-env's RegulatedRoad.is_conflict_possible horizon: every 0.25 s up to 3 s.
+CONFLICT_TIMES_S = np.arange(0.25, 3, 0.25)
+
+
+def conflict_possible(v1, v2, prediction_1, prediction_2) -> bool:
+    """``RegulatedRoad.is_conflict_possible`` on predictions already made (positions, headings
+    at ``CONFLICT_TIMES_S``): whether the two cars' boxes, 1.5 × as long and 0.9 × as wide,
+    overlap at any predicted time. highway-env's loop, its tests and thresholds unchanged."""
+    for position_1, heading_1, position_2, heading_2 in zip(*prediction_1, *prediction_2, strict=True):
+        if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
+            continue
+        if utils.rotated_rectangles_intersect(
+            (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, heading_1),
+            (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, heading_2),
+        ):
+            return True
+    return False
 
 
 def in_junction(vehicle) -> bool:

@@ -36,3 +36,38 @@ def test_the_car_inside_the_junction_clears_it_and_the_one_outside_yields(road_c
     assert getattr(a, "is_yielding", False) is a_yields
     assert getattr(b, "is_yielding", False) is not a_yields
     assert (b.target_speed == 0.0) is not a_yields  # a yielding car is told to stop
+
+
+def _yield_state(road) -> list[tuple]:
+    return [(bool(getattr(v, "is_yielding", False)), float(getattr(v, "target_speed", -1.0)),
+             getattr(v, "yield_timer", None)) for v in road.vehicles]
+
+
+def test_the_fast_rule_decides_as_highway_envs_on_recorded_junction_states():
+    # CommittedJunctionRoad.enforce_road_rules predicts each car once and skips far pairs;
+    # highway-env's loop (with the same respect_priorities) must reach the same yields on the
+    # states two generated-junction episodes pass through, some of them with cars yielding.
+    import copy
+
+    from map_sim.policy import make_policy
+    from map_sim.rollout import ClosedLoop
+    from map_sim.scenarios import get_scenario
+
+    loop, policy = ClosedLoop(get_scenario("intersection-v2")), make_policy("expert")
+    compared = yields = 0
+    for seed in (100005, 100024):
+        loop.reset(seed)
+        policy.reset(seed)
+        done = False
+        while not done:
+            road = loop.backend._env.road
+            assert type(road) is CommittedJunctionRoad
+            theirs, ours = copy.deepcopy(road), copy.deepcopy(road)
+            RegulatedRoad.enforce_road_rules(theirs)
+            ours.enforce_road_rules()
+            assert _yield_state(ours) == _yield_state(theirs)
+            compared += 1
+            yields += sum(state[0] for state in _yield_state(theirs))
+            done = loop.advance(policy.act(loop.observe(policy.needs_privileged)))
+    loop.close()
+    assert compared > 80 and yields >= 10
