@@ -22,10 +22,13 @@ class Backend(Protocol):
     ``step`` applies ``control`` to the ego for one simulator step (``context.sim_dt``) and
     returns the new state, or raises ``BackendError`` if the simulator failed. Returned
     objects never alias simulator state. ``pinned``: the ego follows a log whatever the
-    control (open-loop scoring), so no event of the episode ends it.
+    control (open-loop scoring), so no event of the episode ends it. ``one_per_process``: only
+    one instance can hold a simulation in a process (libsumo), so another must wait for it
+    to be closed.
     """
 
     pinned: bool
+    one_per_process: bool
 
     def reset(self, spec: ScenarioSpec, seed: int, sim_hz: float) -> tuple[ScenarioContext, WorldState]: ...
 

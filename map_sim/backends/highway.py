@@ -302,6 +302,7 @@ class HighwayBackend:
     or generated (``highway_networks.py``)."""
 
     pinned = False
+    one_per_process = False
 
     def __init__(self) -> None:
         self._env = None

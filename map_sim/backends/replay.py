@@ -81,6 +81,7 @@ class ReplayBackend:
     """A replayed sequence behind the Backend interface (see module docstring)."""
 
     pinned = False
+    one_per_process = False
 
     def __init__(self) -> None:
         self._agents: ReplayAgents | None = None
@@ -138,6 +139,7 @@ class PinnedReplay:
     the episode; stepping past the last frame is a ``BackendError``."""
 
     pinned = True
+    one_per_process = False
 
     def __init__(self, replays: SpdReplays, sequence: str) -> None:
         self._replays, self._sequence = replays, sequence

@@ -257,6 +257,7 @@ class SumoBackend:
     """Backend over generated signalised junctions in SUMO (see module docstring)."""
 
     pinned = False
+    one_per_process = True  # libsumo: one simulation per process
 
     def __init__(self, demand_veh_s: tuple[float, float] = DEMAND_VEH_S) -> None:
         """``demand_veh_s``: the range each approach's vehicle rate (1/s) is drawn from per

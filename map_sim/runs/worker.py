@@ -44,7 +44,14 @@ class EpisodeWorker:
     def _loop(self, job: EpisodeJob) -> ClosedLoop:
         key = (job.scenario_id, job.scenario_options, job.config)
         if key not in self._loops:
-            self._loops[key] = ClosedLoop(job.spec(), job.config)
+            spec = job.spec()
+            # A simulator that allows one simulation per process (libsumo) is kept warm for one
+            # (scenario, config) at a time: the next SUMO job of another config or scenario (a
+            # sweep level, a V2X payload, an export) closes it first.
+            for other, loop in list(self._loops.items()):
+                if loop.backend.one_per_process and loop.spec.backend == spec.backend:
+                    self._loops.pop(other).close()
+            self._loops[key] = ClosedLoop(spec, job.config)
         return self._loops[key]
 
     def run(self, job: EpisodeJob) -> EpisodeOutcome:

@@ -111,6 +111,21 @@ def test_run_episode_without_a_loop_closes_its_simulation_so_the_next_one_can_st
     assert first.frames[-1].world.time == second.frames[-1].world.time == pytest.approx(1.0)
 
 
+def test_a_worker_gives_each_sumo_config_its_turn_with_libsumo():
+    # The study runs SUMO jobs of several configs through one worker (a cooperative head's
+    # link, a sweep level, an export): a warm SUMO loop of another config is closed first,
+    # where the second config's loop would have been refused libsumo.
+    from map_sim.runs import EpisodeJob, PolicyRecipe
+    from map_sim.runs.worker import EpisodeWorker
+
+    worker, policy = EpisodeWorker(), PolicyRecipe.of("constant-velocity")
+    configs = (RunConfig(time_limit_s=1.0), RunConfig(time_limit_s=1.5), RunConfig(time_limit_s=1.0))
+    outcomes = [worker.run(EpisodeJob(SPEC.id, DEV, policy, config)) for config in configs]
+    worker.close()
+    assert [o.failure for o in outcomes] == [None, None, None]
+    assert [o.record["sim_time_s"] for o in outcomes] == pytest.approx([1.0, 1.5, 1.0])
+
+
 def test_the_red_light_flag_is_the_signal_where_the_front_crosses_the_stop_line(backend):
     # Driven at constant speed, the ego crosses its stop line on whatever the signal shows;
     # the flag must be set exactly on the crossing step, and exactly when that was red.

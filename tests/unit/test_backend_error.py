@@ -16,6 +16,7 @@ class FailingBackend:
     """A straight road; the ego rolls at its speed and the simulator fails at step ``fail_at``."""
 
     pinned = False
+    one_per_process = False
 
     def __init__(self, fail_at: int) -> None:
         self.fail_at, self.steps, self.closed = fail_at, 0, False
