@@ -10,6 +10,7 @@ its own plans move it.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections import Counter
 from pathlib import Path
@@ -43,10 +44,23 @@ def open_loop_result(spd_root: Path, sequences: list[str], policy: str, checkpoi
     """``score-openloop --policy``'s result on ``sequences`` of ``spd_root`` (ego status over
     the ``ego_dt`` intervals), the ego status corrupted by ``ego_status`` if given, with the
     recorded roadside units' messages over ``v2x`` if given."""
-    replays = read_spd(Path(spd_root), sequences)
-    infos, targets = planning_targets(replays, ego_dt)
+    replays, infos, targets = replay_targets(Path(spd_root), tuple(sequences), ego_dt)
     pred, extra = policy_predictions(replays, infos, policy, checkpoint=checkpoint, ego_status=ego_status, v2x=v2x)
     return {"sequences": sorted(replays.samples), **score_open_loop(pred, targets), **extra}
+
+
+def replay_targets(spd_root: Path, sequences: tuple[str, ...], ego_dt: str):
+    """``read_spd`` and ``planning_targets`` of ``sequences``, kept for the next call on the
+    same tree (a study scores every row on one export: ~0.4 s a sequence each time). Keyed by
+    the tree's cooperative table as well, so a tree written again is read again."""
+    table = Path(spd_root) / "cooperative" / "data_info.json"
+    return _replay_targets(Path(spd_root).resolve(), sequences, ego_dt, table.stat().st_mtime_ns if table.exists() else 0)
+
+
+@functools.lru_cache(maxsize=4)
+def _replay_targets(spd_root: Path, sequences: tuple[str, ...], ego_dt: str, _version: int):
+    replays = read_spd(spd_root, list(sequences))
+    return (replays, *planning_targets(replays, ego_dt))
 
 
 def progress_vs_log(records: list[dict]) -> float:

@@ -27,6 +27,7 @@ def map_layer_geometries(road_map: RoadMap) -> dict[str, shapely.Geometry]:
 
 
 _CACHE: dict[tuple[str, float], WorldRaster] = {}
+MAX_CACHED_MAPS = 128
 
 
 def world_raster(road_map: RoadMap, resolution: float) -> WorldRaster:
@@ -36,7 +37,10 @@ def world_raster(road_map: RoadMap, resolution: float) -> WorldRaster:
         minx, miny, maxx, maxy = road_map.drivable.bounds
         bounds = (minx - 1.0, miny - 1.0, maxx + 1.0, maxy + 1.0)
         _CACHE[key] = rasterize_world(map_layer_geometries(road_map), bounds, resolution)
-        if len(_CACHE) > 16:  # maps differ per episode on some scenarios; keep memory bounded
+        # Maps differ per episode on the generated families and the replays, and a study runs
+        # each row over the same maps in turn: hold a whole split's 100 maps (each raster is
+        # ~0.2 MB; a replay map's dividers take seconds to buffer), bounded all the same.
+        if len(_CACHE) > MAX_CACHED_MAPS:
             _CACHE.pop(next(iter(_CACHE)))
     return _CACHE[key]
 

@@ -90,3 +90,21 @@ def test_can_bus_speed_from_pose_differences(episode):
 def test_bad_config_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ObservationConfig(**kwargs)
+
+
+def test_the_world_raster_of_every_map_of_a_split_stays_cached():
+    # A study drives each row over a split's 100 maps in turn: all of them must still be
+    # cached when the next row comes back to the first (a replay map's raster takes seconds).
+    import dataclasses
+
+    from map_sim.observe import map_mask
+    from tests.builders import straight_road
+
+    maps = [dataclasses.replace(straight_road(0.0, 20.0), map_id=f"test:cache:{k}") for k in range(map_mask.MAX_CACHED_MAPS + 1)]
+    first = map_mask.world_raster(maps[0], 0.5)
+    for road_map in maps[1:100]:
+        map_mask.world_raster(road_map, 0.5)
+    assert map_mask.world_raster(maps[0], 0.5) is first  # 100 maps: none rebuilt
+    for road_map in maps[100:]:
+        map_mask.world_raster(road_map, 0.5)
+    assert map_mask.world_raster(maps[0], 0.5) is not first  # bounded: the oldest went
