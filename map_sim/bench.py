@@ -116,10 +116,21 @@ def by_route_command(records: list[dict]) -> dict[str, dict]:
 
 @dataclass(frozen=True)
 class BenchRun:
-    """One policy's part of a benchmark and the directory its results go to."""
+    """One policy's part of a benchmark and the directory its results go to. ``share`` (k, n):
+    the run drives every n-th of the benchmark's seeds from the k-th (k = 0..n-1), so n runs
+    of one head's training seeds split the episodes between them; (0, 1), every seed."""
 
     policy: PolicyRecipe
     out_dir: Path
+    share: tuple[int, int] = (0, 1)
+
+    def seeds(self, seeds: list[int]) -> list[int]:
+        k, n = self.share
+        if not 0 <= k < n:
+            raise ValueError(f"{self.policy.label}: share {self.share} must be (k, n) with 0 <= k < n")
+        if len(seeds) < n:
+            raise ValueError(f"{self.policy.label}: {len(seeds)} episodes cannot be shared by {n} runs")
+        return seeds[k::n]
 
 
 def run_description(scenario_id: str, recipe: PolicyRecipe, config: RunConfig, scenario_options: dict | None = None) -> dict:
@@ -172,6 +183,7 @@ def run_bench(
     spec = get_scenario(scenario).with_options(options)
     seeds = spec.split_seeds(split, seed, episodes)
     writers = {}
+    run_seeds = {run.policy.label: run.seeds(seeds) for run in runs}
     for run in runs:
         writer = EpisodeWriter(run.out_dir, run_description(spec.id, run.policy, config, options))
         writers[run.policy.label] = writer
@@ -179,7 +191,7 @@ def run_bench(
             if on_recovered:
                 on_recovered(line)
         for record in writer.records:
-            if on_episode and record["seed"] in seeds:
+            if on_episode and record["seed"] in run_seeds[run.policy.label]:
                 on_episode(run.policy.label, record)
     products = {"recording": RecordRerun(str(record_dir), config_dict(config))} if record_dir is not None else {}
     if trace_planner:
@@ -188,7 +200,7 @@ def run_bench(
     jobs = [
         EpisodeJob(spec.id, s, run.policy, config, sinks, scenario_options=tuple(sorted(options.items())))
         for run in runs
-        for s in seeds
+        for s in run_seeds[run.policy.label]
         if s not in writers[run.policy.label].done_seeds
     ]
     failures: dict[str, list[dict]] = {label: [] for label in writers}
@@ -206,8 +218,10 @@ def run_bench(
     for run in runs:
         label = run.policy.label
         summary = bench_summary(
-            spec.id, run.policy, seeds, config, writers[label].records, failures[label], executor, split
+            spec.id, run.policy, run_seeds[label], config, writers[label].records, failures[label], executor, split
         )
+        if run.share != (0, 1):
+            summary["share"] = {"of": len(seeds), "every": run.share[1], "from": run.share[0]}
         if options:
             summary = {"scenario": summary["scenario"], "scenario_options": dict(sorted(options.items())), **summary}
         write_summary(run.out_dir, summary)
@@ -254,11 +268,39 @@ def bench_summary(
         "config": config_dict(config),
         "config_hash": config_hash(config),
         "executor": executor.description,
-        "metrics": aggregate([r["metrics"] for r in chosen]) if chosen else {},
-        "terminations": count_terminations(chosen),
-        "by_command": by_route_command(chosen),
-        **planner_info(chosen),
-        **v2x_summary(chosen),
+        **episode_statistics(chosen),
+    }
+
+
+def episode_statistics(records: list[dict]) -> dict:
+    """What a summary says about its episode ``records``: metrics with intervals, terminations,
+    the same by route command, planner traces and V2X accounting."""
+    return {
+        "metrics": aggregate([r["metrics"] for r in records]) if records else {},
+        "terminations": count_terminations(records),
+        "by_command": by_route_command(records),
+        **planner_info(records),
+        **v2x_summary(records),
+    }
+
+
+def pooled_summary(label: str, parts: list[tuple[dict, list[dict]]]) -> dict:
+    """One summary of several runs' episodes, ``parts`` (summary, its episode records): the
+    training seeds of one head that shared a family's episodes (``BenchRun.share``), scored
+    as one run over all of them."""
+    summaries = [s for s, _ in parts]
+    records = sorted((r for _, rs in parts for r in rs), key=lambda r: r["seed"])
+    return {
+        "scenario": summaries[0]["scenario"],
+        "policy": label,
+        "pooled_from": [s["policy"] for s in summaries],
+        "checkpoint_sha256": [s["checkpoint_sha256"] for s in summaries],
+        "split": summaries[0]["split"],
+        "episodes": sum(s["episodes"] for s in summaries),
+        "seed": min(s["seed"] for s in summaries),
+        "completed": len(records),
+        "failures": [f for s in summaries for f in s["failures"]],
+        **episode_statistics(records),
     }
 
 

@@ -40,21 +40,43 @@ def _head_of(label: str) -> str | None:
 
 
 def closed_tables(family: str, rows: dict[str, dict]) -> list[str]:
-    some = next(iter(rows.values()))
-    lines = [f"### {family}: closed loop, {some['split']} split, {some['episodes']} episodes from seed {some['seed']} per row",
-             "", "| policy | " + " | ".join(name for _, name in CLOSED) + " | time-outs |",
-             "|---|" + "---|" * (len(CLOSED) + 1)]
+    whole = max(rows.values(), key=lambda s: s["episodes"])
+    shared = any("share" in s for s in rows.values())
+    lines = [f"### {family}: closed loop, {whole['split']} split, {whole['episodes']} episodes from seed {whole['seed']}", ""]
+    if shared:
+        lines += ["Each head's training seeds share these episodes (seed k of n drives every n-th, from the k-th), so "
+                  "a seed's row holds its share and the `(seeds pooled)` row all of them, each driven once; the "
+                  "baselines drive them all.", ""]
+    lines += ["| policy | episodes | " + " | ".join(name for _, name in CLOSED) + " | time-outs |",
+              "|---|---|" + "---|" * (len(CLOSED) + 1)]
     for label, s in rows.items():
         cells = [_ci(s["metrics"][key]) for key, _ in CLOSED]
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {s['terminations'].get('time_limit', 0)} |")
+        lines.append(f"| {label} | {s['completed']} | " + " | ".join(cells) + f" | {s['terminations'].get('time_limit', 0)} |")
     heads = _by_head(rows)
     if heads:
+        noise = " | success sd from episodes alone" if shared else ""
         lines += ["", f"Across training seeds (mean ± sd of the seeds' means, {family}):", "",
-                  "| head | seeds | " + " | ".join(name for _, name in CLOSED) + " |", "|---|---|" + "---|" * len(CLOSED)]
+                  "| head | seeds | " + " | ".join(name for _, name in CLOSED) + noise + " |",
+                  "|---|---|" + "---|" * (len(CLOSED) + bool(shared))]
         for head, members in heads.items():
             cells = [_spread([m["metrics"][key]["mean"] for m in members]) for key, _ in CLOSED]
+            if shared:
+                cells.append(f"{episode_noise_sd(members):.2g}")
             lines.append(f"| {head} | {len(members)} | " + " | ".join(cells) + " |")
+        if shared:
+            lines += ["", "Where the seeds drove different episodes, their means differ by episode-to-episode chance "
+                      "as well as by training seed: the last column is the sd the seeds' success rates would show "
+                      "from the episodes alone (√(p(1 − p)/n) at the pooled rate p and a seed's n episodes); a "
+                      "spread not above it says nothing about the training seed."]
     return lines + [""]
+
+
+def episode_noise_sd(members: list[dict]) -> float:
+    """The sd of a success rate over one seed's share of the episodes from sampling alone,
+    √(p(1 − p)/n), at the seeds' pooled rate p and their mean share n."""
+    n = [m["metrics"]["success_rate"]["n"] for m in members]
+    p = sum(m["metrics"]["success_rate"]["mean"] * k for m, k in zip(members, n)) / sum(n)
+    return (p * (1 - p) / statistics.mean(n)) ** 0.5
 
 
 def open_tables(family: str, rows: dict[str, dict]) -> list[str]:
@@ -385,7 +407,9 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
         lines += ["## Open-loop against closed-loop ranking", "", *rankings, ""]
     if sensitivity:
         lines += ["## Sensitivity: corrupted ego status and degraded map perception", "",
-                  "The expert is left out (its plans read the ground truth). Heads: mean ± sd across training seeds.", ""]
+                  "The expert is left out (its plans read the ground truth). Heads: "
+                  + ("mean ± sd across training seeds." if suite.sweep_seeds is None else
+                     f"training seed {', '.join(map(str, suite.sweep_seeds))} only (± 0 for one seed)."), ""]
         by_name = {sweep.name: sweep for sweep in suite.sweeps}
         for name, cells in sensitivity.items():
             lines += sweep_table(by_name[name], cells, suite.sweep_family, suite.sweep_episodes)

@@ -17,6 +17,7 @@ import shutil
 from pathlib import Path
 from typing import Callable
 
+from map_sim.bench import pooled_summary
 from map_sim.study.recipe import COMPLETE, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family
 
@@ -63,9 +64,13 @@ def trained(suite: Suite, root: Path) -> dict[tuple[str, int], Path]:
 
 def evaluated_policies(suite: Suite, root: Path) -> list[tuple[str, int | None, Path | None]]:
     """(policy, training seed or None, checkpoint or None) of every row the study scores."""
-    rows = [(b, None, None) for b in suite.baselines]
-    rows += [(head, seed, path) for (head, seed), path in trained(suite, root).items()]
-    return rows
+    paths = trained(suite, root)
+    return [(policy, seed, paths.get((policy, seed))) for policy, seed in suite.rows()]
+
+
+def family_rows(suite: Suite, root: Path, family: str) -> list[tuple[str, int | None, Path | None]]:
+    """The rows the closed phase drives on ``family`` (``Suite.drives``)."""
+    return [r for r in evaluated_policies(suite, root) if suite.drives(family, r[0])]
 
 
 def _row_dir(base: Path, policy: str, seed: int | None) -> Path:
@@ -80,11 +85,11 @@ def closed_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episod
     from map_sim.rollout import RunConfig
     from map_sim.runs import PolicyRecipe
 
-    rows = evaluated_policies(suite, root)
     out = {}
     for family in families or suite.families:
+        rows = family_rows(suite, root, family)
         base = Path(root) / "closed" / family
-        runs = [BenchRun(PolicyRecipe.of(p, ckpt), _row_dir(base, p, seed)) for p, seed, ckpt in rows]
+        runs = [BenchRun(PolicyRecipe.of(p, ckpt), _row_dir(base, p, seed), suite.share_of(seed)) for p, seed, ckpt in rows]
         labels = [r.policy.label for r in runs]
         if len(set(labels)) != len(labels):
             raise ValueError(f"two rows of suite {suite.name} load the same weights: {labels}")
@@ -107,9 +112,6 @@ def closed_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episod
 
 def _label(policy: str, seed: int | None) -> str:
     return policy if seed is None else f"{policy}/seed{seed}"
-
-
-OPEN_LOOP_BASELINES = ("constant-velocity",)  # the expert's own export is its open-loop answer (L2 0)
 
 
 def exported_spd(suite: Suite, root: Path, family: str, executor=None) -> tuple[Path, list[str]]:
@@ -157,8 +159,8 @@ def _open_row(path: Path, spd: Path, sequences: list[str], policy: str, ckpt: Pa
     return result
 
 
-def _open_rows(suite: Suite, root: Path) -> list[tuple[str, int | None, Path | None]]:
-    return [r for r in evaluated_policies(suite, root) if r[1] is not None or r[0] in OPEN_LOOP_BASELINES]
+def _open_rows(suite: Suite, root: Path, family: str) -> list[tuple[str, int | None, Path | None]]:
+    return [r for r in family_rows(suite, root, family) if suite.scored_open_loop(r[0], r[1])]
 
 
 def open_families(families: tuple[str, ...]) -> tuple[str, ...]:
@@ -170,13 +172,12 @@ def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None 
                families: tuple[str, ...] | None = None) -> dict[str, dict[str, dict]]:
     """Open loop: ``{family: {row label: result}}``, each row's result also written to disk
     with the checkpoint's hash; a result already there for the same weights is kept."""
-    rows = _open_rows(suite, root)
     out = {}
     for family in open_families(families or suite.families):
         spd, sequences = exported_spd(suite, root, family, executor)
         base = Path(root) / "open" / family
         out[family] = {}
-        for policy, seed, ckpt in rows:
+        for policy, seed, ckpt in _open_rows(suite, root, family):
             out[family][_label(policy, seed)] = _open_row(_row_dir(base, policy, seed).with_suffix(".json"), spd, sequences,
                                                           policy, ckpt)
             if on_row:
@@ -184,11 +185,13 @@ def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None 
     return out
 
 
-def _swept_rows(suite: Suite, root: Path, sweep=None) -> list[tuple[str, int | None, Path | None]]:
-    """The rows ``sweep`` runs: all but the expert, whose plans read the ground truth; for a
-    knob of the V2X link only the cooperative heads (the others never read the link)."""
-    rows = [r for r in evaluated_policies(suite, root) if r[0] != "expert"]
-    return [r for r in rows if r[0] in suite.cooperative_heads] if sweep is not None and sweep.v2x else rows
+def _swept_rows(suite: Suite, root: Path, sweep) -> list[tuple[str, int | None, Path | None]]:
+    """The rows ``sweep`` runs closed loop (``Suite.swept``)."""
+    return [r for r in evaluated_policies(suite, root) if suite.swept(sweep, r[0], r[1])]
+
+
+def _swept_open_rows(suite: Suite, root: Path, sweep) -> list[tuple[str, int | None, Path | None]]:
+    return [r for r in _open_rows(suite, root, suite.sweep_family) if suite.swept(sweep, r[0], r[1])]
 
 
 def _payload_groups(rows: list) -> dict[str, list]:
@@ -231,7 +234,7 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
                 cell["closed"].update({_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)})
             config = apply_overrides(RunConfig(), sweep.overrides(level))
             if sweep.open_loop:
-                for policy, seed, ckpt in _open_rows(suite, root):
+                for policy, seed, ckpt in _swept_open_rows(suite, root, sweep):
                     cell["open"][_label(policy, seed)] = _open_row(
                         _row_dir(base, policy, seed).with_suffix(".json"), spd, sequences, policy, ckpt, config)
                     if on_row:
@@ -249,19 +252,48 @@ def _read(path: Path, suite: Suite, phase: str) -> dict:
 
 
 def closed_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
-    """The closed phase's summaries as on disk, for a report without rerunning anything."""
-    return {
-        family: {_label(p, seed): _read(_row_dir(Path(root) / "closed" / family, p, seed) / "summary.json", suite, "closed")
-                 for p, seed, _ in evaluated_policies(suite, root)}
-        for family in suite.families
-    }
+    """The closed phase's summaries as on disk, for a report without rerunning anything. Where
+    a head's training seeds shared the episodes, a row ``<head> (seeds pooled)`` after its
+    seeds scores all of them as one run."""
+    out = {}
+    for family in suite.families:
+        rows = {}
+        for p, seed, _ in family_rows(suite, root, family):
+            row = _row_dir(Path(root) / "closed" / family, p, seed)
+            rows[_label(p, seed)] = _read(row / "summary.json", suite, "closed")
+            if suite.share_episodes and seed == suite.training_seeds[-1]:
+                parts = [(rows[_label(p, k)], _shared_records(_row_dir(Path(root) / "closed" / family, p, k),
+                                                              rows[_label(p, k)])) for k in suite.training_seeds]
+                rows[pooled_label(p)] = pooled_summary(pooled_label(p), parts)
+        out[family] = rows
+    return out
+
+
+def pooled_label(head: str) -> str:
+    return f"{head} (seeds pooled)"
+
+
+def _shared_records(row: Path, summary: dict) -> list[dict]:
+    """The episode records of ``row``'s share of the family's seeds (``summary["share"]``)."""
+    share = summary.get("share", {"of": summary["episodes"], "every": 1, "from": 0})
+    first = summary["seed"] - share["from"]
+    seeds = set(range(first, first + share["of"])[share["from"]::share["every"]])
+    records = []
+    for line in (row / "episodes.jsonl").read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut short by an interrupt: the episode is not finished
+        if record.get("seed") in seeds:
+            records.append(record)
+    return records
 
 
 def open_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     """The open phase's results as on disk."""
     return {
         family: {_label(p, seed): _read(_row_dir(Path(root) / "open" / family, p, seed).with_suffix(".json"), suite, "open")
-                 for p, seed, _ in _open_rows(suite, root)}
+                 for p, seed, _ in _open_rows(suite, root, family)}
         for family in open_families(suite.families)
     }
 
@@ -277,6 +309,6 @@ def sensitivity_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
                 "closed": {_label(p, seed): _read(_row_dir(base, p, seed) / "summary.json", suite, "sensitivity")
                            for p, seed, _ in rows},
                 "open": {_label(p, seed): _read(_row_dir(base, p, seed).with_suffix(".json"), suite, "sensitivity")
-                         for p, seed, _ in _open_rows(suite, root)} if sweep.open_loop else {},
+                         for p, seed, _ in _swept_open_rows(suite, root, sweep)} if sweep.open_loop else {},
             }
     return out

@@ -93,6 +93,7 @@ V2X_SWEEPS = (
 
 
 REPLAY_SCENARIO = "spd-replay-v1"
+OPEN_LOOP_BASELINES = ("constant-velocity",)
 
 
 def replayed_family(family: str) -> str | None:
@@ -113,7 +114,14 @@ class Suite:
     so the two rankings compare on identical inputs. Each
     of ``sweeps`` runs the heads and baselines but the expert (whose plans read the ground
     truth) on ``sweep_episodes`` test episodes of ``sweep_family`` at each of its levels,
-    closed loop and, for ego-status knobs, open loop."""
+    closed loop and, for ego-status knobs, open loop.
+
+    With ``share_episodes`` a head's training seeds split each family's ``episodes`` test
+    episodes between them (seed k of S drives episodes k, k + S, …), so a head's cell holds
+    ``episodes`` distinct episodes at the cost of one seed's; otherwise every seed drives all
+    of them. ``sweep_seeds`` are the training seeds the sweeps run (None: all of them). A
+    cooperative head drives only the families whose scenario declares roadside units (on any
+    other it would be its no-fusion twin with nothing to hear)."""
 
     name: str
     train_scenario: str
@@ -127,6 +135,8 @@ class Suite:
     sweeps: tuple[Sweep, ...] = ()
     sweep_family: str = ""
     sweep_episodes: int = 0
+    share_episodes: bool = False
+    sweep_seeds: tuple[int, ...] | None = None
     note: str = ""
 
     @property
@@ -149,6 +159,42 @@ class Suite:
             raise ValueError(f"suite {self.name}: a V2X sweep needs a cooperative head (one with a v2x payload)")
         if self.sweeps and (self.sweep_family not in self.families or self.sweep_episodes < 1):
             raise ValueError(f"suite {self.name}: sweeps need a sweep_family among {self.families} and sweep_episodes >= 1")
+        if self.share_episodes and self.episodes < len(self.training_seeds):
+            raise ValueError(f"suite {self.name}: {self.episodes} episodes cannot be shared by {len(self.training_seeds)} training seeds")
+        if self.sweep_seeds is not None and not set(self.sweep_seeds) <= set(self.training_seeds):
+            raise ValueError(f"suite {self.name}: sweep_seeds {self.sweep_seeds} must be among the training seeds {self.training_seeds}")
+
+    def rows(self) -> list[tuple[str, int | None]]:
+        """(policy, training seed; None for a baseline) of every row the study scores."""
+        return [(b, None) for b in self.baselines] + [(h, seed) for h in self.heads for seed in self.training_seeds]
+
+    def drives(self, family: str, policy: str) -> bool:
+        """Whether ``policy`` has a row on ``family``: all do but a cooperative head where no
+        roadside unit is there to hear (the family's scenario declares none, or, for a replay
+        family, the family it replays does not: the export writes that one's)."""
+        from map_sim.scenarios import get_scenario
+
+        return policy not in self.cooperative_heads or get_scenario(replayed_family(family) or family).roadside is not None
+
+    def scored_open_loop(self, policy: str, seed: int | None) -> bool:
+        """Whether a row is scored open loop: every head and constant velocity (the expert's
+        export is its own open-loop answer, L2 0)."""
+        return seed is not None or policy in OPEN_LOOP_BASELINES
+
+    def swept(self, sweep: Sweep, policy: str, seed: int | None) -> bool:
+        """Whether ``sweep`` runs a row: all but the expert (whose plans read the ground truth),
+        of the ``sweep_seeds``; for a knob of the V2X link only the cooperative heads (the
+        others never read the link)."""
+        if policy == "expert" or not (seed is None or self.sweep_seeds is None or seed in self.sweep_seeds):
+            return False
+        return policy in self.cooperative_heads or not sweep.v2x
+
+    def share_of(self, seed: int | None) -> tuple[int, int]:
+        """The (k, n) share of each family's test episodes a row of training ``seed`` drives
+        (``bench.BenchRun.share``); a baseline (seed None) drives them all."""
+        if seed is None or not self.share_episodes:
+            return (0, 1)
+        return (self.training_seeds.index(seed), len(self.training_seeds))
 
 
 QUICK = Suite(

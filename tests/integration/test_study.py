@@ -6,6 +6,7 @@ import json
 import pytest
 
 from map_sim.study.recipe import Collection, Recipe, Round
+from map_sim.study.report import closed_tables
 from map_sim.study.suites import Suite, Sweep
 from tests.cli_runner import assert_one_line_error, invoke
 
@@ -125,3 +126,73 @@ def test_a_cooperative_head_is_trained_driven_and_swept_over_its_own_link(tmp_pa
     text = (root / "STUDY.md").read_text()
     assert "### The V2X link" in text and (root / "figures" / "v2x-cost.png").exists()
 
+
+
+def _pretend_trained(root, suite, head, seeds, weights):
+    """Put ``weights`` where the train phase leaves ``head``'s final checkpoint of each seed."""
+    from map_sim.study.runner import head_checkpoint
+
+    for seed in seeds:
+        path = head_checkpoint(suite, root, head, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(weights.read_bytes())
+
+
+def test_training_seeds_that_share_the_episodes_drive_a_part_each_and_pool_to_one_run(tmp_path):
+    # Seed 0 gets the shipped map's weights, seed 1 its round 0's: the pooled row must score
+    # exactly the episodes each set of weights drives when run over all four on its own.
+    from policies.map.policy import packaged_checkpoint
+
+    from map_sim.bench import BenchRun, episode_statistics, run_bench
+    from map_sim.runs import PolicyRecipe
+    from map_sim.runs.executors import LocalExecutor
+    from map_sim.study.runner import closed_phase, closed_results
+
+    shared = Suite("micro-shared", train_scenario="intersection-v2", families=("intersection-v2",), heads=("map",),
+                   baselines=("constant-velocity",), training_seeds=(0, 1), recipe=MICRO.recipe, episodes=4,
+                   openloop_episodes=1, share_episodes=True)
+    root = tmp_path / "study"
+    weights = [packaged_checkpoint("map-small-intersection.safetensors"), packaged_checkpoint("map-round0-small-intersection.safetensors")]
+    for seed, path in enumerate(weights):
+        _pretend_trained(root, shared, "map", (seed,), path)
+    closed_phase(shared, root, LocalExecutor())
+
+    def episodes(directory):
+        return [json.loads(line) for line in (directory / "episodes.jsonl").read_text().splitlines()]
+
+    base = root / "closed" / "intersection-v2"
+    seeds = {row: [r["seed"] for r in episodes(base / row)] for row in ("map/seed0", "map/seed1", "constant-velocity")}
+    assert seeds == {"map/seed0": [200000, 200002], "map/seed1": [200001, 200003],
+                     "constant-velocity": [200000, 200001, 200002, 200003]}
+    rows = closed_results(shared, root)["intersection-v2"]
+    assert list(rows) == ["constant-velocity", "map/seed0", "map/seed1", "map (seeds pooled)"]
+    assert rows["map/seed1"]["share"] == {"of": 4, "every": 2, "from": 1} and rows["map/seed1"]["episodes"] == 2
+    alone = []
+    for k, path in enumerate(weights):
+        run_bench("intersection-v2", [BenchRun(PolicyRecipe.of("map", path), tmp_path / f"alone{k}")], 4, None,
+                  LocalExecutor(), trace_planner=True)
+        alone += [r for r in episodes(tmp_path / f"alone{k}") if (r["seed"] - 200000) % 2 == k]
+    expected = episode_statistics(sorted(alone, key=lambda r: r["seed"]))
+    pooled = rows["map (seeds pooled)"]
+    assert pooled["episodes"] == pooled["completed"] == 4 and pooled["pooled_from"] == [rows["map/seed0"]["policy"], rows["map/seed1"]["policy"]]
+    timed = lambda metrics: {k: v for k, v in metrics.items() if "latency" not in k}  # noqa: E731 (wall clock, not behaviour)
+    assert timed(pooled["metrics"]) == timed(expected["metrics"])
+    for key in ("terminations", "planner_info"):
+        assert pooled[key] == expected[key], key
+    assert pooled["by_command"].keys() == expected["by_command"].keys()
+    assert "| map (seeds pooled) | 4 |" in "\n".join(closed_tables("intersection-v2", rows))
+
+
+def test_a_cooperative_head_drives_only_families_with_roadside_units(tmp_path):
+    from map_sim.study.runner import family_rows
+
+    suite = Suite("micro-units", train_scenario="intersection-v2", families=("intersection-v2", "roundabout-v2"),
+                  heads=("map", "map-v2x-bev"), baselines=("constant-velocity",), training_seeds=(0,), recipe=MICRO.recipe,
+                  episodes=1, openloop_episodes=1)
+    for head in suite.heads:
+        path = tmp_path / "train" / head / "seed0" / "round1.safetensors"
+        path.parent.mkdir(parents=True)
+        path.write_bytes(b"")  # the rows are chosen before any weights are read
+    assert suite.drives("spd-replay-v1@intersection-v2", "map-v2x-bev") and not suite.drives("roundabout-v2", "map-v2x-bev")
+    assert [r[0] for r in family_rows(suite, tmp_path, "intersection-v2")] == ["constant-velocity", "map", "map-v2x-bev"]
+    assert [r[0] for r in family_rows(suite, tmp_path, "roundabout-v2")] == ["constant-velocity", "map"]

@@ -8,10 +8,10 @@ from map_sim.study.report import closed_tables, head_means, open_tables, ranking
 from map_sim.study.suites import QUICK
 
 
-def _summary(success, collision, time_limits=0):
-    metric = lambda m: {"mean": m, "ci95": [max(0.0, m - 0.1), min(1.0, m + 0.1)]}  # noqa: E731
+def _summary(success, collision, time_limits=0, episodes=10):
+    metric = lambda m: {"mean": m, "ci95": [max(0.0, m - 0.1), min(1.0, m + 0.1)], "n": episodes}  # noqa: E731
     return {
-        "split": "test", "episodes": 10, "seed": 200000, "terminations": {"time_limit": time_limits},
+        "split": "test", "episodes": episodes, "completed": episodes, "seed": 200000, "terminations": {"time_limit": time_limits},
         "metrics": {"success_rate": metric(success), "collision_rate": metric(collision),
                     "at_fault_collision_rate": metric(collision), "offroad_rate": metric(0.0), "route_completion": metric(0.5)},
     }
@@ -30,12 +30,25 @@ OPENED = {"constant-velocity": _open(6.0), "map/seed0": _open(1.0, score=-1.0), 
 
 def test_closed_rows_carry_their_intervals_and_heads_their_spread_across_seeds():
     lines = closed_tables("intersection-v2", CLOSED)
-    assert lines[0] == "### intersection-v2: closed loop, test split, 10 episodes from seed 200000 per row"
-    assert "| map/seed0 | 0.20 [0.10, 0.30] | 0.50 [0.40, 0.60] | 0.50 [0.40, 0.60] | 0.00 [0.00, 0.10] | 0.50 [0.40, 0.60] | 3 |" in lines
+    assert lines[0] == "### intersection-v2: closed loop, test split, 10 episodes from seed 200000"
+    assert not any("share" in line for line in lines)  # every row drove every episode
+    assert "| map/seed0 | 10 | 0.20 [0.10, 0.30] | 0.50 [0.40, 0.60] | 0.50 [0.40, 0.60] | 0.00 [0.00, 0.10] | 0.50 [0.40, 0.60] | 3 |" in lines
     # success 0.2 and 0.4: mean 0.3, sample sd sqrt(0.02) = 0.1414; collisions 0.5 and 0.3: 0.4 ± 0.14
     assert "| map | 2 | 0.3 ± 0.14 | 0.4 ± 0.14 | 0.4 ± 0.14 | 0 ± 0 | 0.5 ± 0 |" in lines
     assert "| univ2x-head | 2 | 0.1 ± 0 | 0.2 ± 0 | 0.2 ± 0 | 0 ± 0 | 0.5 ± 0 |" in lines
     assert not any(line.startswith("| expert | 1 |") for line in lines)  # baselines have no seeds
+
+
+def test_seeds_that_shared_the_episodes_are_said_to_and_get_the_episode_noise_beside_their_spread():
+    share = lambda k: {"of": 20, "every": 2, "from": k}  # noqa: E731
+    rows = {"expert": _summary(1.0, 0.0, episodes=20),
+            "map/seed0": {**_summary(0.2, 0.5), "share": share(0)}, "map/seed1": {**_summary(0.4, 0.3), "share": share(1)}}
+    lines = closed_tables("intersection-v2", rows)
+    assert lines[0] == "### intersection-v2: closed loop, test split, 20 episodes from seed 200000"
+    assert any("seed k of n drives every n-th" in line for line in lines)
+    assert any(line.startswith("| expert | 20 | ") for line in lines) and any(line.startswith("| map/seed1 | 10 | ") for line in lines)
+    # pooled success (0.2 * 10 + 0.4 * 10) / 20 = 0.3; sqrt(0.3 * 0.7 / 10) = 0.1449
+    assert "| map | 2 | 0.3 ± 0.14 | 0.4 ± 0.14 | 0.4 ± 0.14 | 0 ± 0 | 0.5 ± 0 | 0.14 |" in lines
 
 
 def test_open_rows_and_spread():
@@ -69,7 +82,7 @@ def test_the_report_holds_the_recipe_the_tables_and_the_figure(tmp_path):
                         ["map-sim study --quick"], {"map-sim": "0.1.0"})
     text = path.read_text()
     assert "| 1 | dagger-1: 3 from 1010 | 1 | 0.0003 | 3 | round 0 |" in text  # TINY's fine-tune round
-    assert "| map/seed1 | 0.40 [0.30, 0.50]" in text and "| univ2x-head/seed1 | 3.5 |" in text
+    assert "| map/seed1 | 10 | 0.40 [0.30, 0.50]" in text and "| univ2x-head/seed1 | 3.5 |" in text
     assert "![intersection-v2: open-loop L2 against closed-loop collision rate](figures/intersection-v2-l2-vs-collision.png)" in text
     assert (tmp_path / "figures" / "intersection-v2-l2-vs-collision.png").read_bytes()[:4] == b"\x89PNG"
 
