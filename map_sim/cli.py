@@ -658,14 +658,29 @@ def chain(
     console.print(f"checkpoint: {last}", highlight=False)
 
 
-STUDY_PHASES = ("train", "closed", "open", "sensitivity", "report", "all")
+STUDY_PHASES = ("train", "closed", "open", "sensitivity", "report", "all", "plan")
+
+
+def print_study_plan(suite, workers: int) -> None:
+    """The evaluation phases' work for ``suite`` and its estimated wall time on ``workers``."""
+    from map_sim.study.budget import evaluation_work, wall_hours
+
+    work = evaluation_work(suite)
+    table = Table("phase", "family", "what", "rows", "episodes / sequences", "h on 1 worker",
+                  title=f"suite {suite.name}: the evaluation phases from scratch (map_sim/study/budget.py costs)")
+    for w in work:
+        table.add_row(w.phase, w.family, w.what, str(w.rows), f"{w.units:,}", f"{w.seconds / 3600:.2f}")
+    console.print(table)
+    by_phase = {phase: wall_hours([w for w in work if w.phase == phase], workers) for phase in dict.fromkeys(w.phase for w in work)}
+    console.print(f"estimated wall time on {workers} worker(s): {wall_hours(work, workers):.2f} h ("
+                  + ", ".join(f"{phase} {hours:.2f} h" for phase, hours in by_phase.items()) + ")", highlight=False)
 
 
 @app.command()
 def study(
     suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick."),
     quick: bool = typer.Option(False, "--quick", help="The quick suite, a run of minutes (same as --suite quick)."),
-    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all."),
+    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all | plan (count the evaluation's episodes and estimate its time; runs nothing)."),
     out: Optional[Path] = typer.Option(None, help="Results root (default runs/study/SUITE); rerun to resume."),
     report: Optional[Path] = typer.Option(None, help="Where STUDY.md goes (default OUT/STUDY.md), its figures beside it."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
@@ -690,6 +705,9 @@ def study(
     if phase not in STUDY_PHASES:
         fail(f"--phase: unknown phase {phase!r}; valid: {', '.join(STUDY_PHASES)}")
     chosen = SUITES[name]
+    if phase == "plan":
+        print_study_plan(chosen, workers or 2)
+        return
     root = check_out_dir(out or Path("runs") / "study" / name, "--out")
     phases = ("train", "closed", "open", "sensitivity", "report") if phase == "all" else (phase,)
     pool = open_executor(executor, workers, ray_address, None, chosen.episodes) if set(phases) - {"report"} else None
