@@ -4,7 +4,9 @@
 Times ``--episodes`` dev episodes of each family for the shipped ``map`` (a small-config BEV
 head: every learned row of the study costs about this), constant velocity and the expert, one
 process, one torch thread (as an executor worker runs), and the open-loop scoring of the same
-number of exported expert episodes by ``map`` (per sequence). Dev episodes only: timing is not
+number of exported expert episodes by ``map`` (per sequence), once with each map's world
+raster still to build (cold) and once more with it cached, as every later row of a study
+finds it (warm). Dev episodes only: timing is not
 a result, but test episodes are for the one reported run.
 
     python benchmarks/study_episode_cost.py [--episodes 10] [--families intersection-v2,...]
@@ -48,9 +50,10 @@ def main() -> None:
             spd = Path(tmp) / family / "spd"
             info = export_spd(family, args.episodes, first, spd, executor=executor)
             executor.close()
-            t = time.perf_counter()
-            open_loop_result(spd, info["sequences"], "map")
-            row.append(f"open loop (map) {(time.perf_counter() - t) / args.episodes:5.2f}")
+            for kind in ("cold", "warm"):  # the first pass builds each map's world raster; the study's later rows reuse it
+                t = time.perf_counter()
+                open_loop_result(spd, info["sequences"], "map")
+                row.append(f"open loop (map, {kind}) {(time.perf_counter() - t) / args.episodes:5.2f}")
             print(f"{family:22s} s per episode: " + ", ".join(row), flush=True)
 
 

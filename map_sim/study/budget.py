@@ -1,12 +1,16 @@
 """What a suite's evaluation phase costs, counted before anything runs (``map-sim study
 --phase plan``): the episodes each phase drives and the sequences it scores, per family, and
-the wall time they take on this machine's workers at the measured cost of one.
+the wall time they take on this machine at the measured cost of one.
 
-The costs are seconds on one worker (one process, one torch thread) per closed-loop episode of
-a small-config BEV head (every learned row costs about this; the baselines less, so the
-estimate is an upper bound for them) and per open-loop sequence scored, measured by
-``python benchmarks/study_episode_cost.py`` (README, "The study"). An estimate, not a promise:
-route lengths and traffic vary by episode, and so does this machine.
+Closed-loop episodes (and the expert's exports) run on the executor's workers, spread evenly;
+open-loop scoring runs in the study's own process, one sequence at a time. The costs are
+seconds on one worker (one process, one torch thread) measured by ``python
+benchmarks/study_episode_cost.py`` (README, "The study"): per closed-loop episode of the
+shipped ``map`` (every learned row is a small-config BEV head and costs about this), of
+constant velocity and of the expert, and per open-loop sequence scored by ``map``, once with
+each map's world raster still to build (the first row of a family, per phase) and once with
+it cached (every later row). An estimate, not a promise: route lengths and traffic vary by
+episode, and so does this machine.
 """
 
 from __future__ import annotations
@@ -15,18 +19,26 @@ from dataclasses import dataclass
 
 from map_sim.study.suites import REPLAY_SCENARIO, Suite, replayed_family
 
-# benchmarks/study_episode_cost.py --episodes 10, twenty-third session, one process beside one
-# training chain (so upper bounds): seconds per episode of the shipped map / per sequence.
-CLOSED_EPISODE_S = {"intersection-v2": 3.2, "roundabout-v2": 1.0, "sumo-intersection-v1": 2.0, REPLAY_SCENARIO: 2.0}
-EXPORT_EPISODE_S = {"intersection-v2": 1.3, "roundabout-v2": 1.3, "sumo-intersection-v1": 2.0}  # the expert's
-OPEN_SEQUENCE_S = {"intersection-v2": 3.3, "roundabout-v2": 1.5, "sumo-intersection-v1": 3.0}
+LEARNED = "learned"
+# benchmarks/study_episode_cost.py --episodes 8, twenty-fourth session, alone on this machine:
+# seconds per dev episode. The replay family was not timed: its episodes are the intersection
+# family's exported ones, driven at about that family's cost.
+CLOSED_EPISODE_S = {
+    "intersection-v2": {LEARNED: 1.16, "expert": 0.73, "constant-velocity": 0.28},
+    "roundabout-v2": {LEARNED: 0.35, "expert": 0.79, "constant-velocity": 0.12},
+    "sumo-intersection-v1": {LEARNED: 0.96, "expert": 2.31, "constant-velocity": 0.13},
+}
+CLOSED_EPISODE_S[REPLAY_SCENARIO] = CLOSED_EPISODE_S["intersection-v2"]
+# seconds per sequence scored open loop: (cold, warm)
+OPEN_SEQUENCE_S = {"intersection-v2": (2.19, 0.40), "roundabout-v2": (1.02, 0.41), "sumo-intersection-v1": (2.63, 0.50)}
 
 
 @dataclass(frozen=True)
 class Work:
     """One phase's work on one family: ``rows`` policies (or checkpoints) each driving or
-    scoring ``units`` episodes in all (closed loop, export) or sequences (open loop), and the
-    seconds that takes on one worker."""
+    scoring ``units`` episodes in all (closed loop, export) or sequences (open loop), the
+    seconds that takes on one worker, and whether it is spread over the executor's workers
+    (``parallel``) or runs in the study's process."""
 
     phase: str
     family: str
@@ -34,10 +46,20 @@ class Work:
     rows: int
     units: int
     seconds: float
+    parallel: bool = True
 
 
-def _closed_cost(family: str) -> float:
-    return CLOSED_EPISODE_S[REPLAY_SCENARIO if replayed_family(family) else family]
+def episode_s(family: str, policy: str) -> float:
+    """Seconds of one closed-loop episode of ``policy`` on ``family`` (a replay family: its replays')."""
+    costs = CLOSED_EPISODE_S[REPLAY_SCENARIO if replayed_family(family) else family]
+    return costs.get(policy, costs[LEARNED])
+
+
+def _open_s(family: str, rows: int, sequences: int, first: bool = True) -> float:
+    """Seconds to score ``rows`` rows on ``sequences`` sequences in one process: the first row
+    of a phase (``first``) builds each map's world raster, the others find it cached."""
+    cold, warm = OPEN_SEQUENCE_S[family]
+    return sequences * (rows * warm + (cold - warm) * (first and rows > 0))
 
 
 def closed_work(suite: Suite) -> list[Work]:
@@ -45,37 +67,41 @@ def closed_work(suite: Suite) -> list[Work]:
     for family in suite.families:
         episodes = suite.openloop_episodes if replayed_family(family) else suite.episodes  # a replay family drives the exports
         rows = [(p, seed) for p, seed in suite.rows() if suite.drives(family, p)]
-        units = sum(episodes // suite.share_of(seed)[1] + (suite.share_of(seed)[0] < episodes % suite.share_of(seed)[1])
-                    for _, seed in rows)
-        out.append(Work("closed", family, f"{episodes} test episodes", len(rows), units, units * _closed_cost(family)))
+        shares = [(p, len(range(episodes)[suite.share_of(seed)[0]::suite.share_of(seed)[1]])) for p, seed in rows]
+        out.append(Work("closed", family, f"{episodes} test episodes", len(rows), sum(n for _, n in shares),
+                        sum(n * episode_s(family, p) for p, n in shares)))
     return out
 
 
 def open_work(suite: Suite) -> list[Work]:
     out = []
     for family in (f for f in suite.families if not replayed_family(f)):
-        out.append(Work("open", family, "export (expert)", 1, suite.openloop_episodes,
-                        suite.openloop_episodes * EXPORT_EPISODE_S[family]))
+        n = suite.openloop_episodes
+        out.append(Work("open", family, "export (expert)", 1, n, n * episode_s(family, "expert")))
         rows = [(p, seed) for p, seed in suite.rows() if suite.drives(family, p) and suite.scored_open_loop(p, seed)]
-        units = len(rows) * suite.openloop_episodes
-        out.append(Work("open", family, f"{suite.openloop_episodes} sequences", len(rows), units,
-                        units * OPEN_SEQUENCE_S[family]))
+        out.append(Work("open", family, f"{n} sequences", len(rows), len(rows) * n, _open_s(family, len(rows), n), False))
     return out
 
 
 def sensitivity_work(suite: Suite) -> list[Work]:
-    out = []
-    family = suite.sweep_family
+    """Each sweep's episodes and sequences; the unperturbed level, shared by every sweep whose
+    first level leaves the config at its default, counted once, for the first."""
+    out, family, driven = [], suite.sweep_family, set()
+    n_open, opened = suite.openloop_episodes, False
     for sweep in suite.sweeps:
         rows = [(p, seed) for p, seed in suite.rows() if suite.swept(sweep, p, seed)]
-        units = len(rows) * suite.sweep_episodes * len(sweep.levels)
+        runs = [(p, seed, level) for level in sweep.levels for p, seed in rows
+                if (p, seed, "unperturbed" if sweep.unperturbed(level) else (sweep.name, level)) not in driven]
+        driven |= {(p, seed, "unperturbed" if sweep.unperturbed(level) else (sweep.name, level)) for p, seed, level in runs}
         out.append(Work("sensitivity", family, f"{sweep.name}: {len(sweep.levels)} levels x {suite.sweep_episodes} episodes",
-                        len(rows), units, units * _closed_cost(family)))
+                        len(rows), len(runs) * suite.sweep_episodes,
+                        sum(suite.sweep_episodes * episode_s(family, p) for p, _, _ in runs)))
         if sweep.open_loop:
-            scored = [(p, seed) for p, seed in rows if suite.scored_open_loop(p, seed)]
-            units = len(scored) * suite.openloop_episodes * len(sweep.levels)
+            scored = [(p, seed, level) for p, seed, level in runs if suite.scored_open_loop(p, seed)]
             out.append(Work("sensitivity", family, f"{sweep.name}: open loop, {len(sweep.levels)} levels",
-                            len(scored), units, units * OPEN_SEQUENCE_S[family]))
+                            len({(p, seed) for p, seed, _ in scored}), len(scored) * n_open,
+                            _open_s(family, len(scored), n_open, not opened), False))
+            opened = opened or bool(scored)
     return out
 
 
@@ -85,6 +111,7 @@ def evaluation_work(suite: Suite) -> list[Work]:
 
 
 def wall_hours(work: list[Work], workers: int) -> float:
-    """Hours of wall time on ``workers`` workers: the work spread evenly, as the executors'
-    job queues spread it (a phase's last few episodes run on fewer workers; ignored)."""
-    return sum(w.seconds for w in work) / workers / 3600
+    """Hours of wall time: the parallel work spread evenly over ``workers`` (as the executors'
+    job queues spread it; a phase's last few episodes run on fewer workers, ignored), the rest
+    one after another."""
+    return (sum(w.seconds for w in work if w.parallel) / workers + sum(w.seconds for w in work if not w.parallel)) / 3600

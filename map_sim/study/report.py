@@ -408,8 +408,11 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
     if sensitivity:
         lines += ["## Sensitivity: corrupted ego status and degraded map perception", "",
                   "The expert is left out (its plans read the ground truth). Heads: "
-                  + ("mean ± sd across training seeds." if suite.sweep_seeds is None else
-                     f"training seed {', '.join(map(str, suite.sweep_seeds))} only (± 0 for one seed)."), ""]
+                  + ("mean ± sd across training seeds" if suite.sweep_seeds is None else
+                     f"training seed {', '.join(map(str, suite.sweep_seeds))} only (± 0 for one seed)")
+                  + ("" if suite.sweep_heads is None else
+                     f"; the ego-status and map sweeps run {', '.join(suite.sweep_heads)}, the V2X sweeps the cooperative heads")
+                  + ". The unperturbed level is one run, shared by every sweep that starts from it.", ""]
         by_name = {sweep.name: sweep for sweep in suite.sweeps}
         for name, cells in sensitivity.items():
             lines += sweep_table(by_name[name], cells, suite.sweep_family, suite.sweep_episodes)

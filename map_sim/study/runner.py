@@ -202,14 +202,18 @@ def _payload_groups(rows: list) -> dict[str, list]:
     return groups
 
 
-def sweep_dir(root: Path, family: str, sweep_name: str, level: str) -> Path:
-    return Path(root) / "sensitivity" / family / sweep_name / level
+def sweep_dir(root: Path, family: str, sweep, level: str) -> Path:
+    """Where ``sweep``'s ``level`` runs: ``ROOT/sensitivity/<family>/<sweep>/<level>``, but one
+    ``…/unperturbed`` for the level of every sweep that leaves the run config at its default."""
+    base = Path(root) / "sensitivity" / family
+    return base / "unperturbed" if sweep.unperturbed(level) else base / sweep.name / level
 
 
 def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episode: Callable | None = None,
                       on_row: Callable | None = None) -> dict[str, dict[str, dict]]:
     """Every sweep of the suite at each level: closed loop for every row but the expert
-    (``ROOT/sensitivity/<family>/<sweep>/<level>/<policy>[/seed<k>]``, planner calls traced)
+    (``sweep_dir``/<policy>[/seed<k>], planner calls traced; the unperturbed level, driven by
+    the first sweep, is read back by the others)
     and, for ego-status knobs, open loop on the family's exported replays (``….json`` beside
     them). Returns ``{sweep: {level: {"closed": {label: summary}, "open": {label: result}}}}``."""
     from map_sim.bench import BenchRun, run_bench
@@ -222,7 +226,7 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
         spd, sequences = exported_spd(suite, root, family, executor)  # once, not per level
     for sweep in suite.sweeps:
         for level in sweep.levels:
-            base = sweep_dir(root, family, sweep.name, level)
+            base = sweep_dir(root, family, sweep, level)
             cell = {"closed": {}, "open": {}}
             # each cooperative head over its own payload; a row that reads no link, over none
             for payload, rows in _payload_groups(_swept_rows(suite, root, sweep)).items():
@@ -304,7 +308,7 @@ def sensitivity_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
     for sweep in suite.sweeps:
         rows = _swept_rows(suite, root, sweep)
         for level in sweep.levels:
-            base = sweep_dir(root, suite.sweep_family, sweep.name, level)
+            base = sweep_dir(root, suite.sweep_family, sweep, level)
             out.setdefault(sweep.name, {})[level] = {
                 "closed": {_label(p, seed): _read(_row_dir(base, p, seed) / "summary.json", suite, "sensitivity")
                            for p, seed, _ in rows},

@@ -72,23 +72,33 @@ class Sweep:
     def overrides(self, level: str) -> list[str]:
         return [*self.fixed, f"{self.key}={level}"]
 
+    def unperturbed(self, level: str) -> bool:
+        """Whether ``level`` leaves the run config at its default: that level is the same run
+        in every sweep, so the study drives it once for all of them."""
+        from map_sim.config_overrides import apply_overrides
+        from map_sim.rollout import RunConfig
 
-# Ego-status robustness (issue 17, item 3): noise, a wheel-speed bias and dropped CAN frames.
+        return apply_overrides(RunConfig(), self.overrides(level)) == RunConfig()
+
+
+# Ego-status robustness (issue 17, item 3): noise, a wheel-speed bias and dropped CAN frames,
+# each at none, a moderate and a severe level (three levels each keep the full study's
+# evaluation within its two hours; the unperturbed level is driven once for all sweeps).
 EGO_SWEEPS = (
-    Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "0.5", "1", "2")),
-    Sweep("speed-bias", "observation.ego_status.speed_bias", ("0", "1", "2", "4")),
-    Sweep("can-drop", "observation.ego_status.drop", ("0", "0.25", "0.5", "0.75")),
+    Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "1", "2")),
+    Sweep("speed-bias", "observation.ego_status.speed_bias", ("0", "2", "4")),
+    Sweep("can-drop", "observation.ego_status.drop", ("0", "0.5", "0.75")),
 )
 # Map-perception sensitivity: blocks of road cells lost (0.05, the default, upwards).
-MAP_SWEEPS = (Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.2", "0.4", "0.6")),)
+MAP_SWEEPS = (Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.3", "0.6")),)
 # The V2X link (issue 18): latency, independent and bursty loss, and a bandwidth cap, from the
 # ideal link the cooperative heads were trained over. A unit's BEV is 25,016 B a frame (250 kB/s
 # at 10 Hz), its boxes ~0.2-1 kB a frame.
 V2X_SWEEPS = (
-    Sweep("v2x-latency", "observation.v2x.channel.latency_ms", ("0", "100", "200", "300", "500")),
-    Sweep("v2x-loss", "observation.v2x.channel.loss", ("0", "0.1", "0.25", "0.5")),
-    Sweep("v2x-bursty-loss", "observation.v2x.channel.loss", ("0", "0.1", "0.25", "0.5"), ("observation.v2x.channel.burst=5",)),
-    Sweep("v2x-bandwidth", "observation.v2x.channel.bandwidth_bps", ("none", "250000", "100000", "25000", "5000")),
+    Sweep("v2x-latency", "observation.v2x.channel.latency_ms", ("0", "200", "500")),
+    Sweep("v2x-loss", "observation.v2x.channel.loss", ("0", "0.25", "0.5")),
+    Sweep("v2x-bursty-loss", "observation.v2x.channel.loss", ("0", "0.25", "0.5"), ("observation.v2x.channel.burst=5",)),
+    Sweep("v2x-bandwidth", "observation.v2x.channel.bandwidth_bps", ("none", "100000", "5000")),
 )
 
 
@@ -119,7 +129,9 @@ class Suite:
     With ``share_episodes`` a head's training seeds split each family's ``episodes`` test
     episodes between them (seed k of S drives episodes k, k + S, …), so a head's cell holds
     ``episodes`` distinct episodes at the cost of one seed's; otherwise every seed drives all
-    of them. ``sweep_seeds`` are the training seeds the sweeps run (None: all of them). A
+    of them. ``sweep_seeds`` are the training seeds the sweeps run (None: all of them) and
+    ``sweep_heads`` the heads the sweeps of ego status and map perception run (None: all; the
+    V2X sweeps run every cooperative head). A
     cooperative head drives only the families whose scenario declares roadside units (on any
     other it would be its no-fusion twin with nothing to hear)."""
 
@@ -137,6 +149,7 @@ class Suite:
     sweep_episodes: int = 0
     share_episodes: bool = False
     sweep_seeds: tuple[int, ...] | None = None
+    sweep_heads: tuple[str, ...] | None = None
     note: str = ""
 
     @property
@@ -163,6 +176,8 @@ class Suite:
             raise ValueError(f"suite {self.name}: {self.episodes} episodes cannot be shared by {len(self.training_seeds)} training seeds")
         if self.sweep_seeds is not None and not set(self.sweep_seeds) <= set(self.training_seeds):
             raise ValueError(f"suite {self.name}: sweep_seeds {self.sweep_seeds} must be among the training seeds {self.training_seeds}")
+        if self.sweep_heads is not None and not set(self.sweep_heads) <= set(self.heads):
+            raise ValueError(f"suite {self.name}: sweep_heads {self.sweep_heads} must be among the heads {self.heads}")
 
     def rows(self) -> list[tuple[str, int | None]]:
         """(policy, training seed; None for a baseline) of every row the study scores."""
@@ -184,10 +199,12 @@ class Suite:
     def swept(self, sweep: Sweep, policy: str, seed: int | None) -> bool:
         """Whether ``sweep`` runs a row: all but the expert (whose plans read the ground truth),
         of the ``sweep_seeds``; for a knob of the V2X link only the cooperative heads (the
-        others never read the link)."""
+        others never read the link), for any other knob the baselines and ``sweep_heads``."""
         if policy == "expert" or not (seed is None or self.sweep_seeds is None or seed in self.sweep_seeds):
             return False
-        return policy in self.cooperative_heads or not sweep.v2x
+        if sweep.v2x:
+            return policy in self.cooperative_heads
+        return seed is None or self.sweep_heads is None or policy in self.sweep_heads
 
     def share_of(self, seed: int | None) -> tuple[int, int]:
         """The (k, n) share of each family's test episodes a row of training ``seed`` drives
@@ -219,8 +236,11 @@ QUICK = Suite(
 # (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes), three training seeds
 # of the shipped recipe each, on the generated intersections and roundabouts, the SUMO junction
 # (a simulator the heads were not trained in, without the signals channel they never saw) and
-# the intersections' exported test episodes replayed. Its training phase is ~85 min per BEV
-# head and seed here.
+# the intersections' exported test episodes replayed. Sized so that its evaluation runs in
+# under two hours on this machine's two workers (``map-sim study --phase plan``): a head's three
+# seeds share each family's 100 test episodes, and the sweeps run training seed 0 of the
+# no-fusion heads (the cooperative heads: over their link) on 30 episodes. Its training phase
+# is ~85 min per BEV head and seed here.
 FULL = Suite(
     "full",
     train_scenario="intersection-v2",
@@ -234,7 +254,10 @@ FULL = Suite(
     openloop_episodes=20,
     sweeps=EGO_SWEEPS + MAP_SWEEPS + V2X_SWEEPS,
     sweep_family="intersection-v2",
-    sweep_episodes=50,
+    sweep_episodes=30,
+    share_episodes=True,
+    sweep_seeds=(0,),
+    sweep_heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ"),
 )
 
 SUITES = {s.name: s for s in (QUICK, FULL)}

@@ -61,6 +61,8 @@ def test_a_study_trains_evaluates_reports_and_resumes_without_redoing_anything(t
     assert json.loads((noisy / "map" / "seed0" / "summary.json").read_text())["config"]["observation"]["ego_status"]["speed_noise"] == 3
     assert json.loads((noisy / "constant-velocity.json").read_text())["settings"]["ego_status"]["speed_noise"] == 3
     assert not (noisy / "expert").exists()
+    unperturbed = root / "sensitivity" / "intersection-v2" / "unperturbed"  # its level 0: the run every sweep shares
+    assert (unperturbed / "map" / "seed0" / "summary.json").exists() and not (noisy.parent / "0").exists()
     assert "### speed-noise (`--set observation.ego_status.speed_noise=LEVEL`)" in text
     assert (root / "figures" / "sweep-speed-noise.png").exists()
 
@@ -80,7 +82,7 @@ def test_evaluating_an_untrained_suite_names_the_train_phase(tmp_path, micro):
 
 @pytest.mark.parametrize(("args", "message"), [
     (("--suite", "nope"), "--suite: unknown suite 'nope'; valid: quick, full"),
-    (("--phase", "nope"), "--phase: unknown phase 'nope'; valid: train, closed, open, sensitivity, report, all"),
+    (("--phase", "nope"), "--phase: unknown phase 'nope'; valid: train, closed, open, sensitivity, report, all, plan"),
 ])
 def test_bad_flags_are_refused_in_one_line(tmp_path, args, message):
     assert_one_line_error(invoke("study", "--out", tmp_path, *args), message)

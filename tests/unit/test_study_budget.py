@@ -1,0 +1,65 @@
+"""The evaluation's cost counted before it runs (``map-sim study --phase plan``), on a suite
+whose every episode and sequence is counted by hand, at round costs."""
+
+import pytest
+
+from map_sim.study import budget
+from map_sim.study.recipe import TINY
+from map_sim.study.runner import sweep_dir
+from map_sim.study.suites import Suite, Sweep
+
+NOISE = Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "1"))
+BIAS = Sweep("speed-bias", "observation.ego_status.speed_bias", ("0", "2"))
+DROPOUT = Sweep("road-dropout", "observation.perception.dropout", ("0.05", "0.5"))
+SUITE = Suite("counted", train_scenario="intersection-v2", families=("intersection-v2",), heads=("map",),
+              baselines=("expert", "constant-velocity"), training_seeds=(0, 1, 2), recipe=TINY, episodes=10,
+              openloop_episodes=2, sweeps=(NOISE, BIAS, DROPOUT), sweep_family="intersection-v2", sweep_episodes=3,
+              share_episodes=True, sweep_seeds=(0,))
+
+
+@pytest.fixture
+def round_costs(monkeypatch):
+    monkeypatch.setattr(budget, "CLOSED_EPISODE_S", {"intersection-v2": {"learned": 1.0, "expert": 2.0, "constant-velocity": 0.5}})
+    monkeypatch.setattr(budget, "OPEN_SEQUENCE_S", {"intersection-v2": (3.0, 1.0)})
+
+
+def test_every_episode_and_sequence_of_the_evaluation_is_counted_once(round_costs):
+    work = budget.evaluation_work(SUITE)
+    assert [(w.what, w.rows, w.units, w.seconds, w.parallel) for w in work] == [
+        # map's three seeds share the 10 episodes (4 + 3 + 3 at 1 s), the baselines drive all 10
+        ("10 test episodes", 5, 30, 10 * 1.0 + 10 * 2.0 + 10 * 0.5, True),
+        ("export (expert)", 1, 2, 2 * 2.0, True),
+        # map's three seeds and constant velocity on 2 sequences: the first row builds the rasters (3 s)
+        ("2 sequences", 4, 8, 2 * (3.0 + 3 * 1.0), False),
+        # seed 0 and constant velocity at both levels, 3 episodes each
+        ("speed-noise: 2 levels x 3 episodes", 2, 12, 2 * 3 * (1.0 + 0.5), True),
+        ("speed-noise: open loop, 2 levels", 2, 8, 2 * (3.0 + 3 * 1.0), False),
+        # level 0 is the unperturbed run speed-noise drove: only level 2 is new; its rasters are cached
+        ("speed-bias: 2 levels x 3 episodes", 2, 6, 3 * (1.0 + 0.5), True),
+        ("speed-bias: open loop, 2 levels", 2, 4, 4 * 1.0, False),
+        ("road-dropout: 2 levels x 3 episodes", 2, 6, 3 * (1.0 + 0.5), True),  # 0.05 is the default
+    ]
+    parallel, serial = 35 + 4 + 9 + 4.5 + 4.5, 12 + 12 + 4
+    assert budget.wall_hours(work, workers=2) == pytest.approx((parallel / 2 + serial) / 3600)
+
+
+def test_the_sweeps_share_one_unperturbed_run(tmp_path):
+    assert sweep_dir(tmp_path, "intersection-v2", NOISE, "0") == sweep_dir(tmp_path, "intersection-v2", DROPOUT, "0.05")
+    assert sweep_dir(tmp_path, "intersection-v2", NOISE, "0").name == "unperturbed"
+    assert sweep_dir(tmp_path, "intersection-v2", DROPOUT, "0.5") == tmp_path / "sensitivity" / "intersection-v2" / "road-dropout" / "0.5"
+
+
+def test_the_sweeps_run_only_the_named_heads_and_seeds():
+    import dataclasses
+
+    suite = dataclasses.replace(SUITE, heads=("map", "univ2x-head"), sweep_heads=("univ2x-head",))
+    assert [row for row in suite.rows() if suite.swept(NOISE, *row)] == [("constant-velocity", None), ("univ2x-head", 0)]
+    with pytest.raises(ValueError, match=r"sweep_heads \('ad-mlp',\) must be among the heads"):
+        dataclasses.replace(SUITE, sweep_heads=("ad-mlp",))
+
+
+def test_the_full_suite_is_planned_within_its_two_hours():
+    # at the measured costs (benchmarks/study_episode_cost.py): the budget issue 17 sets
+    from map_sim.study.suites import FULL
+
+    assert budget.wall_hours(budget.evaluation_work(FULL), workers=2) <= 2.0
