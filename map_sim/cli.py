@@ -729,7 +729,7 @@ def study(
                 path = write_report(
                     chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),
                     [f"map-sim study --suite {name} --out {root}"], package_versions(),
-                    runner.sensitivity_results(chosen, root) if chosen.sweeps else None,
+                    runner.sensitivity_results(chosen, root) if chosen.sweeps else None, runner.training_cost(chosen, root),
                 )
                 console.print(f"report: {path}", highlight=False)
     except KeyboardInterrupt:

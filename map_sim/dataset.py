@@ -30,6 +30,7 @@ episode: seeds with ``seed % 10 == 9`` are validation, the rest training.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -215,7 +216,9 @@ def collect(
     ``driver`` "expert": the expert drives and its executed future is the target. Any other
     registered policy (with ``driver_checkpoint``'s weights if given): that policy drives and
     the expert's plan at each visited state is the target (DAgger-style). An episode that
-    still fails after ``retries`` is left out and listed in ``meta.json``'s ``failed``.
+    still fails after ``retries`` is left out and listed in ``meta.json``'s ``failed``. The
+    collection's wall time (s) and executor are recorded as ``elapsed_s`` and ``executor``:
+    what a study reports its training phase cost.
     """
     from map_sim.rollout import RunConfig
     from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
@@ -256,6 +259,8 @@ def collect(
     jobs = [EpisodeJob(spec.id, s, recipe, config, (sink,)) for s in range(seed, seed + episodes)]
     owned = executor is None
     executor = executor or make_executor("local")
+    writer.meta["executor"] = executor.description
+    started = time.perf_counter()
     try:
         for outcome in run_jobs(jobs, executor, retries):
             if not outcome.ok:
@@ -266,6 +271,7 @@ def collect(
             if on_episode:
                 on_episode(outcome.job.seed, len(samples["command"]))
     finally:
+        writer.meta["elapsed_s"] = round(time.perf_counter() - started, 1)
         writer.flush()
         if owned:
             executor.close()

@@ -9,7 +9,7 @@ collection, ``round<k>.safetensors`` per round), so a chain started by the scrip
 
 Resuming: a collection marked ``COMPLETE`` is kept and an unfinished one collected again from
 scratch (collection is deterministic); a finished training is marked
-``round<k>.safetensors.COMPLETE`` and kept, an unfinished one resumes from its last finished
+``round<k>.safetensors.COMPLETE`` (holding its training seconds, ``train_s``) and kept, an unfinished one resumes from its last finished
 epoch. A finished round's checkpoint and marker are all a later run needs of it: given them,
 the collections are collected again (the same data, from the same seeds and drivers) and the
 training is not repeated, so a chain can be carried on where its data was lost. Every seed a recipe names must be in the scenario's train
@@ -214,10 +214,10 @@ def run_recipe(
             emit(RecipeEvent("kept", k, str(out)))
             continue
         emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(data)} collection(s) into {out}"))
-        train(
+        last = train(
             list(data), recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
             init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
             threads=threads, shift_px=rnd.shift_px,
         )
-        done.touch()
+        done.write_text(json.dumps({"train_s": last.get("elapsed_s")}))  # the round's training time, resumes included
     return round_checkpoint(workdir, len(recipe.rounds) - 1)

@@ -358,10 +358,37 @@ def v2x_figure(path: Path, suite: Suite, sensitivity: dict[str, dict], closed: d
     return path
 
 
+def training_table(cost: dict[str, dict]) -> list[str]:
+    """The train phase's cost (``runner.training_cost``): hours of training and of collection
+    per head, summed over its seeds, the expert's shared episodes, and the total."""
+    def hours(seconds: float) -> str:
+        return f"{seconds / 3600:.2f}"
+
+    lines = ["## Training phase", "",
+             "Wall time on this machine, as each round's training and each collection recorded it (a chain "
+             "carried on from kept rounds collects its data again: that time is counted).", "",
+             "| head | seeds | rounds | training h | collection h | total h |", "|---|---|---|---|---|---|"]
+    total, unknown = 0.0, 0
+    for head, seeds in cost.items():
+        if head == "expert-data":
+            continue
+        train, collect = sum(c["train_s"] for c in seeds.values()), sum(c["collect_s"] for c in seeds.values())
+        total, unknown = total + train + collect, unknown + sum(c["unknown"] for c in seeds.values())
+        lines.append(f"| {head} | {len(seeds)} | {sum(c['rounds'] for c in seeds.values())} | {hours(train)} | "
+                     f"{hours(collect)} | {hours(train + collect)} |")
+    shared = cost.get("expert-data", {"collect_s": 0.0, "unknown": 0})
+    total, unknown = total + shared["collect_s"], unknown + shared["unknown"]
+    lines += [f"| expert episodes (round 0, shared) | | | | {hours(shared['collect_s'])} | {hours(shared['collect_s'])} |", "",
+              f"Total: **{hours(total)} h**" + (f" and {unknown} round(s) or collection(s) whose time was not kept "
+                                               "(finished before times were recorded)." if unknown else "."), ""]
+    return lines
+
+
 def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], opened: dict[str, dict[str, dict]],
-                 commands: list[str], versions: dict[str, str], sensitivity: dict[str, dict] | None = None) -> Path:
+                 commands: list[str], versions: dict[str, str], sensitivity: dict[str, dict] | None = None,
+                 training: dict[str, dict] | None = None) -> Path:
     """STUDY.md at ``path`` and its figures beside it (``figures/``); ``sensitivity`` as
-    ``runner.sensitivity_phase`` returns it."""
+    ``runner.sensitivity_phase`` returns it, ``training`` as ``runner.training_cost`` does."""
     path = Path(path)
     recipe = suite.recipe
     lines = [f"# Study `{suite.name}`", "",
@@ -382,7 +409,7 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
     for k, r in enumerate(recipe.rounds):
         data = ", ".join(f"{c.name}: {c.episodes} from {c.seed}" for c in r.collections)
         lines.append(f"| {k} | {data} | {r.epochs} | {r.lr:g} | {r.shift_px} | {'round ' + str(k - 1) if r.fine_tune else 'scratch'} |")
-    lines += ["", "## Results", ""]
+    lines += [""] + (training_table(training) if training is not None else []) + ["## Results", ""]
     rankings = []
     for family in suite.families:
         source = replayed_family(family)

@@ -49,6 +49,37 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
     return done
 
 
+def _seconds(path: Path, key: str) -> float | None:
+    """``key`` of the JSON file at ``path``; None where it is missing, empty (a marker written
+    before times were kept) or not a number."""
+    try:
+        value = json.loads(path.read_text()).get(key)
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+    return float(value) if isinstance(value, (int, float)) else None
+
+
+def training_cost(suite: Suite, root: Path) -> dict[str, dict]:
+    """What the train phase cost on disk: ``{head: {seed: {"train_s", "collect_s", "rounds",
+    "unknown"}}}`` with the seconds of every finished round's training (its ``COMPLETE``
+    marker) and of every collection in the head's working directory (``meta.json``), and
+    ``"expert-data"``: ``{"collect_s", "unknown"}`` for round 0's expert episodes, collected
+    once for all heads. ``unknown`` counts the rounds and collections whose time was not kept."""
+    out: dict[str, dict] = {}
+    shared = sorted((Path(root) / "train" / "expert-data").glob(f"*/{COMPLETE}"))
+    times = [_seconds(done.parent / "meta.json", "elapsed_s") for done in shared]
+    out["expert-data"] = {"collect_s": sum(t for t in times if t is not None), "unknown": times.count(None)}
+    for head in suite.heads:
+        for seed in suite.training_seeds:
+            workdir = head_dir(root, head, seed)
+            rounds = [_seconds(done, "train_s") for done in sorted(workdir.glob(f"round*.safetensors.{COMPLETE}"))]
+            collected = [_seconds(done.parent / "meta.json", "elapsed_s") for done in sorted((workdir / "data").glob(f"*/{COMPLETE}"))]
+            out.setdefault(head, {})[seed] = {
+                "train_s": sum(t for t in rounds if t is not None), "collect_s": sum(t for t in collected if t is not None),
+                "rounds": len(rounds), "unknown": (rounds + collected).count(None)}
+    return out
+
+
 def trained(suite: Suite, root: Path) -> dict[tuple[str, int], Path]:
     """Every head × seed's final checkpoint; FileNotFoundError naming the first one missing."""
     out = {}

@@ -48,6 +48,10 @@ def test_a_study_trains_evaluates_reports_and_resumes_without_redoing_anything(t
     assert opened["checkpoint"] == str(checkpoint) and opened["l2"]["avg"] > 0
     text = (root / "STUDY.md").read_text()
     assert "| map/seed0 |" in text and "| constant-velocity |" in text and "| map | 1 |" in text
+    # the training phase's cost, from what each round and collection kept
+    assert json.loads((checkpoint.parent / "round1.safetensors.COMPLETE").read_text())["train_s"] > 0
+    assert json.loads((root / "train" / "expert-data" / "expert" / "meta.json").read_text())["elapsed_s"] > 0
+    assert "## Training phase" in text and "| map | 1 | 2 |" in text
     assert (root / "figures" / "intersection-v2-l2-vs-collision.png").exists()
     # the exported test episode driven again, as a replay: same seeds of the same split
     replayed = json.loads((root / "closed" / "spd-replay-v1@intersection-v2" / "map" / "seed0" / "summary.json").read_text())

@@ -36,6 +36,7 @@ def recorded(monkeypatch):
     def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px):
         calls.append(("train", out.name, [d.name for d in data], init_from and init_from.name, epochs, lr, shift_px))
         out.write_bytes(b"weights")
+        return {"epoch": epochs, "elapsed_s": 2.5 * epochs}  # the last epoch's record, as the trainer returns it
 
     monkeypatch.setattr(map_sim.dataset, "collect", collect)
     real = map_sim.registry.load_entry_point
@@ -56,6 +57,9 @@ def test_a_run_collects_with_the_previous_round_driving_and_trains_on_everything
         ("train", "round1.safetensors", ["expert", "dagger-1a", "dagger-1b"], "round0.safetensors", 2, 3e-4, 3),
     ]
     assert all((tmp_path / "data" / n / COMPLETE).exists() for n in ("expert", "dagger-1a", "dagger-1b"))
+    # each round's marker keeps its training time, which the study's report sums
+    assert [json.loads((tmp_path / f"round{k}.safetensors.{COMPLETE}").read_text()) for k in (0, 1)] == [
+        {"train_s": 2.5}, {"train_s": 5.0}]
 
 
 def test_a_rerun_keeps_finished_collections_and_collects_an_unfinished_one_again(tmp_path, recorded):

@@ -121,3 +121,32 @@ def test_a_sweep_is_tabulated_per_level_with_the_spread_across_seeds(tmp_path):
     assert "| map | α (all calls) | 0.5 ± 0 | – |" in lines  # (0.2·1 + 0.6·3) / 4, one seed traced
     assert "| constant-velocity | open-loop L2 m | 5 ± 0 | 9 ± 0 |" in lines
     assert sweep_figure(tmp_path / "sweep.png", sweep, cells).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_training_phase_cost_is_summed_from_what_each_round_and_collection_kept(tmp_path):
+    import dataclasses
+    import json
+
+    from map_sim.study.report import training_table
+    from map_sim.study.runner import training_cost
+
+    expert = tmp_path / "train" / "expert-data" / "expert"
+    expert.mkdir(parents=True)
+    (expert / "COMPLETE").touch()
+    (expert / "meta.json").write_text(json.dumps({"elapsed_s": 1800.0}))
+    head = tmp_path / "train" / "map" / "seed0"
+    (head / "data" / "dagger-1").mkdir(parents=True)
+    (head / "data" / "dagger-1" / "COMPLETE").touch()
+    (head / "data" / "dagger-1" / "meta.json").write_text(json.dumps({"elapsed_s": 900.0}))
+    (head / "data" / "dagger-2").mkdir()  # unfinished: no marker, not counted
+    (head / "data" / "dagger-2" / "meta.json").write_text(json.dumps({"elapsed_s": 5.0}))
+    (head / "round0.safetensors.COMPLETE").write_text(json.dumps({"train_s": 3600.0}))
+    (head / "round1.safetensors.COMPLETE").touch()  # a marker from before times were kept
+    suite = dataclasses.replace(QUICK, heads=("map",), training_seeds=(0,))
+    cost = training_cost(suite, tmp_path)
+    assert cost == {"expert-data": {"collect_s": 1800.0, "unknown": 0},
+                    "map": {0: {"train_s": 3600.0, "collect_s": 900.0, "rounds": 2, "unknown": 1}}}
+    lines = training_table(cost)
+    assert "| map | 1 | 2 | 1.00 | 0.25 | 1.25 |" in lines
+    assert "| expert episodes (round 0, shared) | | | | 0.50 | 0.50 |" in lines
+    assert "Total: **1.75 h** and 1 round(s) or collection(s) whose time was not kept (finished before times were recorded)." in lines
