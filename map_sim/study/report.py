@@ -401,7 +401,8 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
                        f"{len(suite.recipe_of(h).rounds)} round(s))" for h in suite.heads if suite.recipe_of(h) is not recipe) + ".",
              f"- Baselines: {', '.join(suite.baselines)}.",
              f"- Closed loop: {suite.episodes} test episodes of {', '.join(f for f in suite.families if not replayed_family(f))} "
-             f"per row; open loop: the expert's first {suite.openloop_episodes} test episodes of each of them, exported as "
+             + ("per cell, shared by each head's training seeds" if suite.share_episodes else "per row")
+             + f"; open loop: the expert's first {suite.openloop_episodes} test episodes of each of them, exported as "
              "SPD replays" + "".join(f"; {f}: those of {replayed_family(f)} replayed closed loop"
                                      for f in suite.families if replayed_family(f)) + ".",
              "- Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".", "",
