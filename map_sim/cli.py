@@ -531,6 +531,9 @@ def train(
     mask_targets: str = typer.Option(
         "area", help="area: each mask cell's covered fraction | lines: the same, but 1 in every divider or boundary cell a line crosses."
     ),
+    plan_head: str = typer.Option(
+        "gaussian", help="gaussian: the decoder predicts each step's mu, sigma and rho (UniV2X) | mean: mu alone (no unsupervised sigma and rho)."
+    ),
     drop_channels: str = typer.Option(
         "", help="Comma-separated BEV channels (names as in the data's meta.json) the network never sees, e.g. road_surface,lane_markings."
     ),
@@ -568,7 +571,7 @@ def train(
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                 threads=threads, shift_px=shift_px, collision_loss=collision_loss, gaussian_nll=gaussian_nll,
-                mask_targets=mask_targets, drop_channels=drop_channels, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
+                mask_targets=mask_targets, drop_channels=drop_channels, plan_head=plan_head, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
                 overwrite=overwrite, allow_test_split=allow_test_split,
             )
         except FileExistsError as exc:

@@ -55,9 +55,14 @@ class Round:
 
 @dataclass(frozen=True)
 class Recipe:
+    """Rounds trained with the model ``config`` (policies/map/config.py) and ``plan_head``, what
+    its decoder predicts per step (``PLAN_HEADS``: "gaussian", UniV2X's μ, σ, ρ with σ and ρ
+    unsupervised; "mean", μ alone)."""
+
     name: str
     rounds: tuple[Round, ...]
-    config: str = "small"  # the model config (policies/map/config.py)
+    config: str = "small"
+    plan_head: str = "gaussian"
 
     def __post_init__(self) -> None:
         if not self.rounds or self.rounds[0].fine_tune:
@@ -91,23 +96,30 @@ DAGGER_8 = Recipe(
     ),
 )
 
+# The study's recipe: map's, with the decoder's σ and ρ removed (issue 17 asks for them
+# supervised or removed; at round 0 the NLL term moved nothing beyond the training-seed spread
+# on dev, README "Measured at round 0"), so every head of the study predicts μ alone.
+DAGGER_8_MEAN = Recipe("dagger-8-mean", DAGGER_8.rounds, plan_head="mean")
+
 # Small enough for CI and `map-sim study --quick`: an expert round and one fine-tuning round
-# (seed 1009 is the validation episode: seed % 10 == 9, map_sim/dataset.py).
+# (seed 1009 is the validation episode: seed % 10 == 9, map_sim/dataset.py), with the study
+# recipe's plan head.
 TINY = Recipe(
     "tiny",
     (
         Round((Collection("expert", 6, 1004),), 1, 1e-3),
         Round((Collection("dagger-1", 3, 1010),), 1, 3e-4, 3, True),
     ),
+    plan_head="mean",
 )
 
 # The `paper` config (UniV2X's planner size, ~6 M parameters, ~40x the small config's training
 # cost a sample here) by round 0 of map's recipe: the expert's 200 episodes, 8 epochs. Its peer
 # is the shipped `map-round0`, the small config by the same round. No DAgger rounds: each one
 # would add hours of CPU.
-PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper")
+PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper", plan_head="mean")  # as the study's heads
 
-RECIPES = {r.name: r for r in (DAGGER_8, TINY, PAPER_ROUND0)}
+RECIPES = {r.name: r for r in (DAGGER_8, DAGGER_8_MEAN, TINY, PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)
@@ -183,7 +195,10 @@ def run_recipe(
     config = RunConfig(observation=ObservationConfig(signals=bev_signals, v2x=V2XConfig(v2x)))
     workdir = Path(workdir)
     cooperative = {"v2x": v2x} if v2x != "none" else {}  # absent otherwise: older pins stay valid
-    pin_workdir(workdir, {"recipe": asdict(recipe), "scenario": scenario, "fusion": fusion, "driver": driver,
+    pinned = asdict(recipe)
+    if recipe.plan_head == "gaussian":
+        del pinned["plan_head"]  # absent: pins written before the field stay valid
+    pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
                           "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
     if cooperative:
         shared_data = None  # the expert's data carries the fused BEV: its own
@@ -217,7 +232,7 @@ def run_recipe(
         last = train(
             list(data), recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
             init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
-            threads=threads, shift_px=rnd.shift_px,
+            threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head,
         )
         done.write_text(json.dumps({"train_s": last.get("elapsed_s")}))  # the round's training time, resumes included
     return round_checkpoint(workdir, len(recipe.rounds) - 1)

@@ -19,6 +19,9 @@ COLLISION_TERMS = {"single": ((0.0, 1.0),), "univ2x": ((0.0, 2.5), (0.5, 1.0), (
 # (a line one or two pixels wide covers at most half a 2 m cell, so its area target never
 # exceeds the 0.5 at which the IoU counts a cell: the line classes' IoU is ~0 by construction).
 MASK_TARGETS = ("area", "lines")
+# The planning decoder's outputs per future step: "gaussian", UniV2X's bivariate Gaussian (μ, σ,
+# ρ; σ and ρ meaningful only under the NLL term); "mean", μ alone.
+PLAN_HEADS = ("gaussian", "mean")
 # The training objectives a run can choose (map-sim train --collision-loss): LossWeights fields set.
 COLLISION_LOSSES = {"single": {}, "univ2x": {"collision": 1.0, "collision_terms": "univ2x"}}
 
@@ -73,7 +76,8 @@ class MapConfig:
     ``dropped_channels``: comma-separated indices of BEV channels the network zeroes before it
     sees them (a run without the road channels, whose map can then only come through POM);
     ``cooperative``: the V2X payload whose received messages are fused into the input BEV
-    (``map_sim.v2x.fusion.fused_bev``; "none": the ego's BEV alone)."""
+    (``map_sim.v2x.fusion.fused_bev``; "none": the ego's BEV alone); ``plan_head``: a
+    ``PLAN_HEADS`` key, what the decoder predicts per step ("mean" needs no Gaussian NLL)."""
 
     name: str = "small"
     bev_channels: int = 5
@@ -93,11 +97,16 @@ class MapConfig:
     inference_batch: int = 256
     dropped_channels: str = ""
     cooperative: str = "none"
+    plan_head: str = "gaussian"
     loss: LossWeights = dataclasses.field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.plan_head not in PLAN_HEADS:
+            raise ValueError(f"plan_head must be one of {', '.join(PLAN_HEADS)}, got {self.plan_head!r}")
+        if self.plan_head == "mean" and self.loss.gaussian_nll:
+            raise ValueError("plan_head 'mean' has no σ and ρ: a Gaussian NLL weight needs plan_head 'gaussian'")
         if self.bev_size % self.stride or self.bev_size % self.mask_stride or self.stride % self.mask_stride:
             raise ValueError(
                 f"bev_size ({self.bev_size}) must be divisible by stride ({self.stride}) and mask_stride "

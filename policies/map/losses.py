@@ -302,16 +302,16 @@ def total_loss(out: MapOutput, batch: dict, weights: LossWeights, resolution: fl
         target = occupied_cells(batch, out.occupancy_logits.shape[-1], resolution)
         terms["occupancy"] = occupancy_loss(out.occupancy_logits, target, batch["future_valid"])
     terms.update(adaptive_loss(out, batch, weights, resolution))
-    # The decoder's Gaussian is over each step's displacement (traj is their running sum).
-    start = out.traj.new_zeros(out.traj[:, :1].shape)
-    valid = batch["future_valid"]
-    terms["gaussian_nll"] = gaussian_nll_loss(
-        torch.diff(out.traj, dim=1, prepend=start),
-        out.sigma,
-        out.rho,
-        torch.diff(batch["future_xy"], dim=1, prepend=start),
-        valid & torch.cat([valid[:, :1], valid[:, :-1]], dim=1),
-    )
+    if out.sigma is not None:  # the decoder's Gaussian is over each step's displacement (traj is their running sum)
+        start = out.traj.new_zeros(out.traj[:, :1].shape)
+        valid = batch["future_valid"]
+        terms["gaussian_nll"] = gaussian_nll_loss(
+            torch.diff(out.traj, dim=1, prepend=start),
+            out.sigma,
+            out.rho,
+            torch.diff(batch["future_xy"], dim=1, prepend=start),
+            valid & torch.cat([valid[:, :1], valid[:, :-1]], dim=1),
+        )
     terms["loss"] = (
         weights.map * terms["map"] + weights.ade * terms["ade"] + weights.collision * terms["collision"] + terms["adaptive"]
     )

@@ -205,14 +205,15 @@ class OccupancyBranch(nn.Module):
 
 @dataclass
 class MapOutput:
-    """Network outputs. traj (B, T, 2) waypoints m; sigma (B, T, 2) m; rho (B, T);
+    """Network outputs. traj (B, T, 2) waypoints m; sigma (B, T, 2) m and rho (B, T) of the
+    Gaussian plan head (None from the "mean" head);
     alpha (B,) fusion weight (NaN for the UniV2X head); mask_logits / presence_logits one
     entry per decoder layer: (B, Q, h, w) and (B, Q); occupancy_logits (B, T, h, w), the
     agents' future occupancy, from the collision-aware head only (else None)."""
 
     traj: torch.Tensor
-    sigma: torch.Tensor
-    rho: torch.Tensor
+    sigma: torch.Tensor | None
+    rho: torch.Tensor | None
     alpha: torch.Tensor
     mask_logits: list[torch.Tensor]
     presence_logits: list[torch.Tensor]
@@ -224,9 +225,14 @@ def bivariate_gaussian_activation(raw: torch.Tensor) -> tuple[torch.Tensor, torc
     return raw[..., :2], torch.exp(raw[..., 2:4]), torch.tanh(raw[..., 4])
 
 
+def plan_outputs(cfg: MapConfig) -> int:
+    """Decoder outputs per future step: μ (2), then raw σ (2) and raw ρ for the Gaussian head."""
+    return 5 if cfg.plan_head == "gaussian" else 2
+
+
 def plan_decoder(cfg: MapConfig) -> nn.Sequential:
-    """The planning query (B, D) -> per future step μ (2), raw σ (2) and raw ρ: (B, T·5)."""
-    return nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * 5))
+    """The planning query (B, D) -> per future step ``plan_outputs``: (B, T·k)."""
+    return nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.ReLU(inplace=True), nn.Linear(cfg.dim, cfg.future_steps * plan_outputs(cfg)))
 
 
 class MapNet(nn.Module):
@@ -286,7 +292,8 @@ class MapNet(nn.Module):
         parts = [self(bev[k : k + n], ego_status[k : k + n], command[k : k + n]) for k in range(0, len(bev), n)]
         layers = range(len(parts[0].mask_logits))
         return MapOutput(
-            *(torch.cat([getattr(p, f) for p in parts]) for f in ("traj", "sigma", "rho", "alpha")),
+            *(None if getattr(parts[0], f) is None else torch.cat([getattr(p, f) for p in parts])
+              for f in ("traj", "sigma", "rho", "alpha")),
             [torch.cat([p.mask_logits[k] for p in parts]) for k in layers],
             [torch.cat([p.presence_logits[k] for p in parts]) for k in layers],
             None if parts[0].occupancy_logits is None else torch.cat([p.occupancy_logits for p in parts]),
@@ -330,8 +337,9 @@ class MapNet(nn.Module):
     def _decode(
         self, query: torch.Tensor, alpha: torch.Tensor, masks: list, presence: list, occupancy: torch.Tensor | None = None
     ) -> MapOutput:
-        """The planning query (B, D) through the bivariate-Gaussian decoder to waypoints."""
-        raw = self.decoder(query).view(query.shape[0], self.cfg.future_steps, 5)
-        mu, sigma, rho = bivariate_gaussian_activation(raw)
+        """The planning query (B, D) through the decoder to waypoints (and, from the Gaussian
+        head, each step's σ and ρ)."""
+        raw = self.decoder(query).view(query.shape[0], self.cfg.future_steps, plan_outputs(self.cfg))
+        mu, sigma, rho = bivariate_gaussian_activation(raw) if self.cfg.plan_head == "gaussian" else (raw, None, None)
         return MapOutput(torch.cumsum(mu, dim=1), sigma, rho, alpha, masks, presence, occupancy)
 

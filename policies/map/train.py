@@ -17,7 +17,7 @@ import torch
 
 from map_sim.dataset import SampleSet, test_split_datasets
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
-from policies.map.config import COLLISION_LOSSES, MASK_TARGETS, get_config
+from policies.map.config import COLLISION_LOSSES, MASK_TARGETS, PLAN_HEADS, get_config
 from policies.map.losses import map_targets, occupied_cells, total_loss
 from policies.map.model import MapNet
 
@@ -37,6 +37,7 @@ class TrainConfig:
     shift_probability: float = 0.5
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
     gaussian_nll: float = 0.0  # weight of the decoder's Gaussian NLL (0: σ and ρ unsupervised)
+    plan_head: str = "gaussian"  # a config.PLAN_HEADS key: "mean" predicts μ alone (no σ, ρ)
     mask_targets: str = "area"  # a config.MASK_TARGETS key: how the map masks are supervised
     drop_channels: str = ""  # comma-separated BEV channel names (meta.json) the network never sees
 
@@ -182,7 +183,11 @@ def train(
         raise ValueError(f"--mask-targets: {cfg.mask_targets!r} is not one of {', '.join(MASK_TARGETS)}")
     loss = dataclasses.replace(model_cfg.loss, **COLLISION_LOSSES[cfg.collision_loss], gaussian_nll=cfg.gaussian_nll,
                                mask_targets=cfg.mask_targets)
-    model_cfg = dataclasses.replace(model_cfg, loss=loss)
+    if cfg.plan_head not in PLAN_HEADS:
+        raise ValueError(f"--plan-head: {cfg.plan_head!r} is not one of {', '.join(PLAN_HEADS)}")
+    if cfg.plan_head == "mean" and cfg.gaussian_nll:
+        raise ValueError("--gaussian-nll: the 'mean' plan head has no σ and ρ to supervise; use --plan-head gaussian")
+    model_cfg = dataclasses.replace(model_cfg, loss=loss, plan_head=cfg.plan_head)
     meta_grid, meta_channels = train_set.meta["grid"], train_set.meta["channels"]
     if meta_channels[-1:] == ["signals"]:  # collected with --bev-signals: one input channel more
         model_cfg = dataclasses.replace(model_cfg, bev_channels=model_cfg.bev_channels + 1)
@@ -204,7 +209,7 @@ def train(
     if init_from is not None:
         model, _ = load_checkpoint(init_from)
         if model.cfg != model_cfg:
-            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels")
+            raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -215,7 +220,7 @@ def train(
             raise FileNotFoundError(f"{out}.state.pt: no training state to resume from")
         model, _ = load_checkpoint(out)
         if model.cfg != model_cfg:
-            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels")
+            raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
         optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])

@@ -145,6 +145,19 @@ def test_the_gaussian_nll_enters_the_objective_only_with_a_weight():
     assert off_grad == 0.0 and on_grad > 0.0  # sigma and rho learn only from the NLL
 
 
+def test_the_mean_head_is_trained_by_the_same_objective_without_an_nll_term():
+    import dataclasses
+
+    torch.manual_seed(0)
+    batch = _batch()
+    gaussian, mean = (MapNet(dataclasses.replace(get_config("small"), plan_head=h)) for h in ("gaussian", "mean"))
+    terms = {h: total_loss(m(batch["bev"], batch["ego_status"], batch["command"]), batch, LossWeights(), 0.512)
+             for h, m in (("gaussian", gaussian), ("mean", mean))}
+    assert set(terms["gaussian"]) - set(terms["mean"]) == {"gaussian_nll"}
+    terms["mean"]["loss"].backward()
+    assert mean.decoder[-1].weight.grad.abs().sum() > 0
+
+
 def _boxes(*rows, valid=None):
     """(1, 1, K, 5) obstacles from K (x, y, yaw, length, width) rows, all valid unless given."""
     obstacles = torch.tensor(rows, dtype=torch.float32).view(1, 1, len(rows), 5)

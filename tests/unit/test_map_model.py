@@ -238,3 +238,34 @@ def test_plan_runs_large_batches_in_chunks_of_the_configured_size():
         assert torch.equal(out.mask_logits[k], torch.cat([c.mask_logits[k] for c in chunks]))
         assert torch.equal(out.presence_logits[k], torch.cat([c.presence_logits[k] for c in chunks]))
     assert get_config("paper").inference_batch == 1
+
+
+def test_the_mean_plan_head_predicts_the_waypoints_alone_and_refuses_an_nll_term():
+    from policies.map.config import LossWeights, MapConfig
+
+    cfg = dataclasses.replace(get_config("small"), plan_head="mean", inference_batch=1)
+    torch.manual_seed(0)
+    model = MapNet(cfg).eval()
+    assert model.decoder[-1].out_features == 10 * 2  # μ per step, no σ or ρ to carry unused
+    out = model.plan(*inputs(batch=3))  # in chunks of one frame
+    assert out.traj.shape == (3, 10, 2) and out.sigma is None and out.rho is None
+    with pytest.raises(ValueError, match="plan_head 'mean' has no σ and ρ"):
+        dataclasses.replace(cfg, loss=LossWeights(gaussian_nll=0.1))
+    with pytest.raises(ValueError, match="plan_head must be one of gaussian, mean, got 'median'"):
+        dataclasses.replace(cfg, plan_head="median")
+    # a checkpoint from before the field was written has the Gaussian head
+    stored = get_config("small").to_dict()
+    del stored["plan_head"]
+    assert MapConfig.from_dict(stored).plan_head == "gaussian"
+
+
+def test_a_mean_head_checkpoint_round_trips(tmp_path):
+    from policies.map.checkpoint import load_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)
+    model = MapNet(dataclasses.replace(get_config("small"), plan_head="mean")).eval()
+    save_checkpoint(tmp_path / "mean.safetensors", model)
+    loaded, _ = load_checkpoint(tmp_path / "mean.safetensors")
+    assert loaded.cfg.plan_head == "mean"
+    with torch.no_grad():
+        assert torch.equal(loaded(*inputs()).traj, model(*inputs()).traj)

@@ -33,8 +33,9 @@ def recorded(monkeypatch):
         (out / "meta.json").write_text("{}")
         return {"failed": [{"seed": seed, "reason": "boom"}] if out.name in failing else []}
 
-    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px):
-        calls.append(("train", out.name, [d.name for d in data], init_from and init_from.name, epochs, lr, shift_px))
+    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px, plan_head):
+        calls.append(("train", out.name, [d.name for d in data], init_from and init_from.name, epochs, lr, shift_px)
+                     + (() if plan_head == "gaussian" else (plan_head,)))
         out.write_bytes(b"weights")
         return {"epoch": epochs, "elapsed_s": 2.5 * epochs}  # the last epoch's record, as the trainer returns it
 
@@ -111,6 +112,21 @@ def test_a_directory_made_by_another_run_is_refused_naming_what_differs(tmp_path
         run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map", seed=1, bev_signals=True)
 
 
+def test_a_mean_head_recipe_trains_every_round_so_and_is_pinned_as_such(tmp_path, recorded):
+    import dataclasses
+
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path / "gaussian", "intersection-v2", "adaptive", "map")
+    assert "plan_head" not in json.loads((tmp_path / "gaussian" / PIN).read_text())["recipe"]  # as pins before the field
+    calls.clear()
+    mean = dataclasses.replace(TWO_ROUNDS, plan_head="mean")
+    run_recipe(mean, tmp_path / "mean", "intersection-v2", "adaptive", "map")
+    assert [c[-1] for c in calls if c[0] == "train"] == ["mean", "mean"]
+    assert json.loads((tmp_path / "mean" / PIN).read_text())["recipe"]["plan_head"] == "mean"
+    with pytest.raises(ValueError, match="trained with other recipe"):
+        run_recipe(mean, tmp_path / "gaussian", "intersection-v2", "adaptive", "map")
+
+
 def test_a_recipe_must_start_from_scratch():
     with pytest.raises(ValueError, match="round 0 must train from scratch"):
         Recipe("bad", (Round((Collection("expert", 1, 0),), 1, 1e-3, fine_tune=True),))
@@ -125,6 +141,16 @@ def test_dagger_8_is_the_shipped_recipe():
         (8, 1e-3, 0, False), (4, 1e-3, 0, False), (8, 1e-3, 3, False), (2, 3e-4, 3, True),
         *[(1, 3e-4, 3, True)] * 5,
     ]
+
+
+
+def test_the_study_trains_every_head_by_the_shipped_recipe_with_sigma_and_rho_removed():
+    import dataclasses
+
+    from map_sim.study.suites import FULL, QUICK
+
+    assert FULL.recipe == dataclasses.replace(DAGGER_8, name="dagger-8-mean", plan_head="mean") and DAGGER_8.plan_head == "gaussian"
+    assert QUICK.recipe.plan_head == "mean" and FULL.recipe_of("map-paper").plan_head == "mean"
 
 
 def test_the_chain_command_runs_a_recipe_and_names_its_checkpoint(tmp_path, recorded, monkeypatch):
@@ -150,7 +176,7 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, tiny, paper-round0"),
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, dagger-8-mean, tiny, paper-round0"),
     (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
