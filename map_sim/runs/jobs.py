@@ -3,6 +3,8 @@
 An ``EpisodeJob`` names everything that decides the episode (scenario id and options, seed,
 policy recipe, run config) and what to bring back (sink recipes, the log). Identical jobs give identical
 episodes on any executor; ``run_key`` is how result files recognise an episode already run.
+An ``OpenLoopJob`` is one policy's open-loop scoring of an SPD export, run by the same
+executors (a study scores many rows on one export).
 """
 
 from __future__ import annotations
@@ -87,12 +89,34 @@ class EpisodeJob:
 
 
 @dataclass(frozen=True)
+class OpenLoopJob:
+    """``policy`` scored open loop on ``sequences`` of the SPD export at ``spd_root``
+    (``dair.side_by_side.open_loop_result``), the ego status corrupted by ``ego_status`` (an
+    ``EgoStatusPerturbation``) if given, the replays' roadside units heard over an ideal link
+    with payload ``v2x`` unless "none". Its outcome's ``record`` is the result."""
+
+    spd_root: str
+    sequences: tuple[str, ...]
+    policy: PolicyRecipe
+    ego_status: Any = None
+    v2x: str = "none"
+
+    def run(self) -> dict:
+        from map_sim.dair.side_by_side import open_loop_result
+        from map_sim.v2x.link import V2XConfig
+
+        checkpoint = Path(self.policy.checkpoint) if self.policy.checkpoint else None
+        return open_loop_result(Path(self.spd_root), list(self.sequences), self.policy.name, checkpoint,
+                                ego_status=self.ego_status, v2x=V2XConfig(self.v2x) if self.v2x != "none" else None)
+
+
+@dataclass(frozen=True)
 class EpisodeOutcome:
     """What came back from one job: its episode ``record`` (see ``bench.episode_record``),
     the sinks' products, the log if asked for, or a ``failure`` reason instead. ``attempts``
     counts tries (retries + 1); ``worker`` names who ran the last one; ``wall_s`` its time."""
 
-    job: EpisodeJob
+    job: EpisodeJob | OpenLoopJob
     record: dict | None = None
     products: tuple = ()
     log: Any = None

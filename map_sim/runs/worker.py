@@ -12,7 +12,7 @@ import time
 import traceback
 
 from map_sim.rollout import ClosedLoop, run_episode
-from map_sim.runs.jobs import EpisodeJob, EpisodeOutcome, PolicyRecipe
+from map_sim.runs.jobs import EpisodeJob, EpisodeOutcome, OpenLoopJob, PolicyRecipe
 
 
 def set_torch_threads(threads: int) -> None:
@@ -54,12 +54,18 @@ class EpisodeWorker:
             self._loops[key] = ClosedLoop(spec, job.config)
         return self._loops[key]
 
-    def run(self, job: EpisodeJob) -> EpisodeOutcome:
+    def run(self, job: EpisodeJob | OpenLoopJob) -> EpisodeOutcome:
         """The job's outcome; an exception in the episode becomes a failure outcome (and the
-        simulator it may have left half-stepped is rebuilt for the next job)."""
+        simulator it may have left half-stepped is rebuilt for the next job). An open-loop
+        job's result is its outcome's record."""
         from map_sim.bench import episode_record
 
         start = time.perf_counter()
+        if isinstance(job, OpenLoopJob):
+            try:
+                return EpisodeOutcome(job, job.run(), worker=self.name, wall_s=time.perf_counter() - start)
+            except Exception as exc:  # noqa: BLE001 - reported like an episode's failure
+                return EpisodeOutcome(job, failure=_reason(exc), worker=self.name, wall_s=time.perf_counter() - start)
         try:
             loop = self._loop(job)
             sinks = tuple(recipe.make(self.policy) for recipe in job.sinks)
@@ -68,9 +74,7 @@ class EpisodeWorker:
             products = tuple(sink.result() for sink in sinks)
         except Exception as exc:  # noqa: BLE001 - every failure is reported, with where it happened
             self._drop_loop(job)
-            where = traceback.extract_tb(exc.__traceback__)[-1]
-            reason = f"{type(exc).__name__}: {exc} ({os.path.basename(where.filename)}:{where.lineno})"
-            return EpisodeOutcome(job, failure=reason, worker=self.name, wall_s=time.perf_counter() - start)
+            return EpisodeOutcome(job, failure=_reason(exc), worker=self.name, wall_s=time.perf_counter() - start)
         return EpisodeOutcome(
             job, record, products, log if job.keep_log else None, worker=self.name, wall_s=time.perf_counter() - start
         )
@@ -87,3 +91,9 @@ class EpisodeWorker:
         for loop in self._loops.values():
             loop.close()
         self._loops.clear()
+
+
+def _reason(exc: Exception) -> str:
+    """A failure as one line: the exception and where it was raised."""
+    where = traceback.extract_tb(exc.__traceback__)[-1]
+    return f"{type(exc).__name__}: {exc} ({os.path.basename(where.filename)}:{where.lineno})"

@@ -2,15 +2,16 @@
 --phase plan``): the episodes each phase drives and the sequences it scores, per family, and
 the wall time they take on this machine at the measured cost of one.
 
-Closed-loop episodes (and the expert's exports) run on the executor's workers, spread evenly;
-open-loop scoring runs in the study's own process, one sequence at a time. The costs are
+Closed-loop episodes, the expert's exports and open-loop scoring (one job per row) all run on
+the executor's workers, spread evenly. The costs are
 seconds on one worker (one process, one torch thread) measured by ``python
 benchmarks/study_episode_cost.py`` (README, "The study"): per closed-loop episode of the
 shipped ``map`` (every learned row is a small-config BEV head and costs about this), of
 constant velocity and of the expert, and per open-loop sequence scored by ``map``, once with
 each map's world raster still to build (the first row of a family, per phase) and once with
-it cached (every later row). An estimate, not a promise: route lengths and traffic vary by
-episode, and so does this machine.
+it cached (every later row; each further worker builds the rasters once more, ~40 s a family,
+left out). An estimate, not a promise: route lengths and traffic vary by episode, and so does
+this machine.
 """
 
 from __future__ import annotations
@@ -37,8 +38,7 @@ OPEN_SEQUENCE_S = {"intersection-v2": (2.19, 0.40), "roundabout-v2": (1.02, 0.41
 class Work:
     """One phase's work on one family: ``rows`` policies (or checkpoints) each driving or
     scoring ``units`` episodes in all (closed loop, export) or sequences (open loop), the
-    seconds that takes on one worker, and whether it is spread over the executor's workers
-    (``parallel``) or runs in the study's process."""
+    seconds that takes on one worker."""
 
     phase: str
     family: str
@@ -46,7 +46,6 @@ class Work:
     rows: int
     units: int
     seconds: float
-    parallel: bool = True
 
 
 def episode_s(family: str, policy: str) -> float:
@@ -79,7 +78,7 @@ def open_work(suite: Suite) -> list[Work]:
         n = suite.openloop_episodes
         out.append(Work("open", family, "export (expert)", 1, n, n * episode_s(family, "expert")))
         rows = [(p, seed) for p, seed in suite.rows() if suite.drives(family, p) and suite.scored_open_loop(p, seed)]
-        out.append(Work("open", family, f"{n} sequences", len(rows), len(rows) * n, _open_s(family, len(rows), n), False))
+        out.append(Work("open", family, f"{n} sequences", len(rows), len(rows) * n, _open_s(family, len(rows), n)))
     return out
 
 
@@ -100,7 +99,7 @@ def sensitivity_work(suite: Suite) -> list[Work]:
             scored = [(p, seed, level) for p, seed, level in runs if suite.scored_open_loop(p, seed)]
             out.append(Work("sensitivity", family, f"{sweep.name}: open loop, {len(sweep.levels)} levels",
                             len({(p, seed) for p, seed, _ in scored}), len(scored) * n_open,
-                            _open_s(family, len(scored), n_open, not opened), False))
+                            _open_s(family, len(scored), n_open, not opened)))
             opened = opened or bool(scored)
     return out
 
@@ -111,7 +110,6 @@ def evaluation_work(suite: Suite) -> list[Work]:
 
 
 def wall_hours(work: list[Work], workers: int) -> float:
-    """Hours of wall time: the parallel work spread evenly over ``workers`` (as the executors'
-    job queues spread it; a phase's last few episodes run on fewer workers, ignored), the rest
-    one after another."""
-    return (sum(w.seconds for w in work if w.parallel) / workers + sum(w.seconds for w in work if not w.parallel)) / 3600
+    """Hours of wall time: the work spread evenly over ``workers``, as the executors' job
+    queues spread it (a phase's last few jobs run on fewer workers: ignored)."""
+    return sum(w.seconds for w in work) / workers / 3600

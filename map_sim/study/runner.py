@@ -163,31 +163,51 @@ def exported_spd(suite: Suite, root: Path, family: str, executor=None) -> tuple[
     return spd, json.loads((spd / COMPLETE).read_text())["sequences"]
 
 
-def _open_row(path: Path, spd: Path, sequences: list[str], policy: str, ckpt: Path | None, config=None) -> dict:
-    """One policy's open-loop result at ``path``: read back where it was scored with the same
-    weights and settings, else scored (ego status as ``config.observation`` corrupts it; a
-    cooperative head hears the replays' roadside units over an ideal link) and written."""
-    from map_sim.dair.side_by_side import open_loop_result
+def scored_open_loop(items: list[tuple[str, Path, str, Path | None, object]], spd: Path, sequences: list[str],
+                     executor=None, retries: int = 1, on_row: Callable[[str], None] | None = None) -> list[dict]:
+    """The open-loop results of ``items`` (row label, path, policy, checkpoint or None, run
+    config or None) on ``sequences`` of ``spd``, in order: each read back from its path where it was
+    scored with the same weights and settings, the rest scored as ``OpenLoopJob``s on
+    ``executor`` (default: in this process) and each written as it comes back (ego status as
+    the config's observation corrupts it; a cooperative head hears the replays' roadside units
+    over an ideal link). ``on_row`` gets each row's label as its result is ready."""
     from map_sim.policy import file_sha256
     from map_sim.results import config_dict
-    from map_sim.v2x.link import V2XConfig
+    from map_sim.runs import OpenLoopJob, PolicyRecipe, run_jobs
+    from map_sim.runs.executors import LocalExecutor
 
-    observation = config.observation if config is not None else None
-    settings = {"ego_status": config_dict(observation.ego_status)} if observation else {}
-    payload = HEADS[policy].v2x if policy in HEADS else "none"
-    if payload != "none":
-        settings["v2x"] = payload
-    sha = file_sha256(ckpt) if ckpt else None
-    if path.exists():
-        found = json.loads(path.read_text())
-        if found.get("checkpoint_sha256") == sha and found.get("settings", {}) == settings:
-            return found
-    result = {"policy": policy, "checkpoint": str(ckpt) if ckpt else None, "checkpoint_sha256": sha, "settings": settings,
-              **open_loop_result(spd, sequences, policy, ckpt, ego_status=observation and observation.ego_status,
-                                 v2x=V2XConfig(payload) if payload != "none" else None)}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2))
-    return result
+    results, todo = {}, []
+    for label, path, policy, ckpt, config in items:
+        observation = config.observation if config is not None else None
+        settings = {"ego_status": config_dict(observation.ego_status)} if observation else {}
+        payload = HEADS[policy].v2x if policy in HEADS else "none"
+        if payload != "none":
+            settings["v2x"] = payload
+        sha = file_sha256(ckpt) if ckpt else None
+        found = json.loads(path.read_text()) if path.exists() else {}
+        if found.get("checkpoint_sha256") == sha and found.get("settings", {}) == settings and "policy" in found:
+            results[path] = found
+            if on_row:
+                on_row(label)
+            continue
+        job = OpenLoopJob(str(spd), tuple(sequences), PolicyRecipe.of(policy, ckpt), observation and observation.ego_status, payload)
+        todo.append((label, path, job, {"policy": policy, "checkpoint": str(ckpt) if ckpt else None, "checkpoint_sha256": sha,
+                                 "settings": settings}))
+    owned = executor is None
+    executor = executor or LocalExecutor()
+    try:
+        for (label, path, job, head), outcome in zip(todo, run_jobs([job for *_, job, _ in todo], executor, retries)):
+            if not outcome.ok:
+                raise RuntimeError(f"{path}: scoring {head['policy']} open loop failed: {outcome.failure}")
+            results[path] = {**head, **outcome.record}
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(results[path], indent=2))
+            if on_row:
+                on_row(label)
+    finally:
+        if owned:
+            executor.close()
+    return [results[path] for _, path, *_ in items]
 
 
 def _open_rows(suite: Suite, root: Path, family: str) -> list[tuple[str, int | None, Path | None]]:
@@ -201,18 +221,18 @@ def open_families(families: tuple[str, ...]) -> tuple[str, ...]:
 
 def open_phase(suite: Suite, root: Path, executor=None, on_row: Callable | None = None,
                families: tuple[str, ...] | None = None) -> dict[str, dict[str, dict]]:
-    """Open loop: ``{family: {row label: result}}``, each row's result also written to disk
-    with the checkpoint's hash; a result already there for the same weights is kept."""
+    """Open loop: ``{family: {row label: result}}``, scored on ``executor``'s workers, each
+    row's result also written to disk with the checkpoint's hash; a result already there for
+    the same weights is kept."""
     out = {}
     for family in open_families(families or suite.families):
         spd, sequences = exported_spd(suite, root, family, executor)
         base = Path(root) / "open" / family
-        out[family] = {}
-        for policy, seed, ckpt in _open_rows(suite, root, family):
-            out[family][_label(policy, seed)] = _open_row(_row_dir(base, policy, seed).with_suffix(".json"), spd, sequences,
-                                                          policy, ckpt)
-            if on_row:
-                on_row(family, _label(policy, seed))
+        rows = _open_rows(suite, root, family)
+        results = scored_open_loop([(_label(p, seed), _row_dir(base, p, seed).with_suffix(".json"), p, ckpt, None)
+                                    for p, seed, ckpt in rows],
+                                   spd, sequences, executor, on_row=on_row and (lambda label: on_row(family, label)))
+        out[family] = {_label(p, seed): result for (p, seed, _), result in zip(rows, results)}
     return out
 
 
@@ -269,11 +289,11 @@ def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_e
                 cell["closed"].update({_label(p, seed): summaries[run.policy.label] for (p, seed, _), run in zip(rows, runs)})
             config = apply_overrides(RunConfig(), sweep.overrides(level))
             if sweep.open_loop:
-                for policy, seed, ckpt in _swept_open_rows(suite, root, sweep):
-                    cell["open"][_label(policy, seed)] = _open_row(
-                        _row_dir(base, policy, seed).with_suffix(".json"), spd, sequences, policy, ckpt, config)
-                    if on_row:
-                        on_row(family, _label(policy, seed))
+                rows = _swept_open_rows(suite, root, sweep)
+                results = scored_open_loop([(_label(p, seed), _row_dir(base, p, seed).with_suffix(".json"), p, ckpt, config)
+                                            for p, seed, ckpt in rows],
+                                           spd, sequences, executor, retries, on_row and (lambda label: on_row(family, label)))
+                cell["open"].update({_label(p, seed): result for (p, seed, _), result in zip(rows, results)})
             out.setdefault(sweep.name, {})[level] = cell
     return out
 

@@ -202,3 +202,26 @@ def test_a_cooperative_head_drives_only_families_with_roadside_units(tmp_path):
     assert suite.drives("spd-replay-v1@intersection-v2", "map-v2x-bev") and not suite.drives("roundabout-v2", "map-v2x-bev")
     assert [r[0] for r in family_rows(suite, tmp_path, "intersection-v2")] == ["constant-velocity", "map", "map-v2x-bev"]
     assert [r[0] for r in family_rows(suite, tmp_path, "roundabout-v2")] == ["constant-velocity", "map"]
+
+
+def test_open_loop_rows_are_scored_on_the_executors_workers_as_in_process(tmp_path):
+    from map_sim.runs.executors import LocalExecutor, ProcessExecutor
+    from map_sim.study.runner import exported_spd, scored_open_loop
+
+    spd, sequences = exported_spd(MICRO, tmp_path, "intersection-v2", LocalExecutor())
+    rows = [("constant-velocity", None), ("map", None), ("univ2x-head", None)]
+    items = lambda base: [(p, tmp_path / base / f"{p}.json", p, ckpt, None) for p, ckpt in rows]  # noqa: E731
+    local = scored_open_loop(items("local"), spd, sequences)
+    pool = ProcessExecutor(2)
+    try:
+        pooled = scored_open_loop(items("pool"), spd, sequences, pool)
+    finally:
+        pool.close()
+    timeless = lambda results: [{k: v for k, v in r.items() if not k.startswith("plan_latency")} for r in results]  # noqa: E731
+    assert timeless(pooled) == timeless(local) and [r["policy"] for r in pooled] == [p for p, _ in rows]
+    assert json.loads((tmp_path / "pool" / "map.json").read_text()) == pooled[1]  # written as it came back
+    again = scored_open_loop(items("pool"), spd, sequences, ProcessExecutor(1))  # read back, nothing scored
+    assert again == pooled
+    with pytest.raises(RuntimeError, match=r"nope\.json: scoring map open loop failed: .*"):
+        scored_open_loop([("map", tmp_path / "nope.json", "map", None, None)], spd, ["no-such-sequence"])
+    assert not (tmp_path / "nope.json").exists()

@@ -25,22 +25,21 @@ def round_costs(monkeypatch):
 
 def test_every_episode_and_sequence_of_the_evaluation_is_counted_once(round_costs):
     work = budget.evaluation_work(SUITE)
-    assert [(w.what, w.rows, w.units, w.seconds, w.parallel) for w in work] == [
+    assert [(w.what, w.rows, w.units, w.seconds) for w in work] == [
         # map's three seeds share the 10 episodes (4 + 3 + 3 at 1 s), the baselines drive all 10
-        ("10 test episodes", 5, 30, 10 * 1.0 + 10 * 2.0 + 10 * 0.5, True),
-        ("export (expert)", 1, 2, 2 * 2.0, True),
+        ("10 test episodes", 5, 30, 10 * 1.0 + 10 * 2.0 + 10 * 0.5),
+        ("export (expert)", 1, 2, 2 * 2.0),
         # map's three seeds and constant velocity on 2 sequences: the first row builds the rasters (3 s)
-        ("2 sequences", 4, 8, 2 * (3.0 + 3 * 1.0), False),
+        ("2 sequences", 4, 8, 2 * (3.0 + 3 * 1.0)),
         # seed 0 and constant velocity at both levels, 3 episodes each
-        ("speed-noise: 2 levels x 3 episodes", 2, 12, 2 * 3 * (1.0 + 0.5), True),
-        ("speed-noise: open loop, 2 levels", 2, 8, 2 * (3.0 + 3 * 1.0), False),
+        ("speed-noise: 2 levels x 3 episodes", 2, 12, 2 * 3 * (1.0 + 0.5)),
+        ("speed-noise: open loop, 2 levels", 2, 8, 2 * (3.0 + 3 * 1.0)),
         # level 0 is the unperturbed run speed-noise drove: only level 2 is new; its rasters are cached
-        ("speed-bias: 2 levels x 3 episodes", 2, 6, 3 * (1.0 + 0.5), True),
-        ("speed-bias: open loop, 2 levels", 2, 4, 4 * 1.0, False),
-        ("road-dropout: 2 levels x 3 episodes", 2, 6, 3 * (1.0 + 0.5), True),  # 0.05 is the default
+        ("speed-bias: 2 levels x 3 episodes", 2, 6, 3 * (1.0 + 0.5)),
+        ("speed-bias: open loop, 2 levels", 2, 4, 4 * 1.0),
+        ("road-dropout: 2 levels x 3 episodes", 2, 6, 3 * (1.0 + 0.5)),  # 0.05 is the default
     ]
-    parallel, serial = 35 + 4 + 9 + 4.5 + 4.5, 12 + 12 + 4
-    assert budget.wall_hours(work, workers=2) == pytest.approx((parallel / 2 + serial) / 3600)
+    assert budget.wall_hours(work, workers=2) == pytest.approx((35 + 4 + 12 + 9 + 12 + 4.5 + 4 + 4.5) / 2 / 3600)
 
 
 def test_the_sweeps_share_one_unperturbed_run(tmp_path):
