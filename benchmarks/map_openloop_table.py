@@ -14,8 +14,16 @@ import argparse
 from pathlib import Path
 
 from policies.map.checkpoint import read_metadata
-from policies.map.policy import CHECKPOINTS, shipped_checkpoint
+from policies.map.policy import shipped_checkpoint
 
+
+
+def shipped_heads() -> list[str]:
+    """Every registered policy that ships weights (a ``shipped_file``)."""
+    from map_sim.policy import GROUP, policy_names
+    from map_sim.registry import load_entry_point
+
+    return [name for name in policy_names() if getattr(load_entry_point(GROUP, name), "shipped_file", None)]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -27,7 +35,7 @@ def main() -> None:
         from map_sim.dataset import SampleSet
 
         val = SampleSet.open(args.data, "val")
-    paths = args.checkpoints or [shipped_checkpoint(f) for f in CHECKPOINTS if shipped_checkpoint(f).exists()]
+    paths = args.checkpoints or [shipped_checkpoint(p) for p in shipped_heads()]
     print("| checkpoint | fusion | epochs | train time (min) | val samples | L2 1 s | L2 2 s | L2 3 s | L2 4 s | L2 5 s | L2 avg | map mIoU |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in paths:

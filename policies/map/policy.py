@@ -13,26 +13,21 @@ from map_sim.v2x.fusion import fused_bev
 from policies.map.checkpoint import load_checkpoint
 from policies.map.model import MapNet, MapOutput
 
-CHECKPOINTS = {
-    "adaptive": "map-small-intersection.safetensors",
-    "no_pom": "map-no-pom-small-intersection.safetensors",
-    "no_ep": "map-no-ep-small-intersection.safetensors",
-    "univ2x": "univ2x-head-small-intersection.safetensors",
-    "ego_mlp": "ad-mlp-small-intersection.safetensors",
-}
-
-
 def packaged_checkpoint(name: str) -> Path:
     """Path of the checkpoint file ``name`` shipped in the package."""
     return Path(str(resources.files("policies.map") / "checkpoints" / name))
 
 
-def shipped_checkpoint(fusion: str = "adaptive") -> Path:
-    """Path of the checkpoint shipped in the package for ``fusion`` (trained on highway-env's
-    intersections); FileNotFoundError for a head that ships none yet."""
-    if fusion not in CHECKPOINTS:
-        raise FileNotFoundError(f"no shipped checkpoint for fusion {fusion!r}: pass --checkpoint (train one with map-sim chain)")
-    return packaged_checkpoint(CHECKPOINTS[fusion])
+def shipped_checkpoint(policy: str = "map") -> Path:
+    """The weights the registered policy ``policy`` ships (its class's ``shipped_file``);
+    FileNotFoundError for a head that ships none yet."""
+    from map_sim.policy import GROUP
+    from map_sim.registry import load_entry_point
+
+    file = getattr(load_entry_point(GROUP, policy), "shipped_file", None)
+    if file is None:
+        raise FileNotFoundError(f"no shipped checkpoint for {policy}: pass --checkpoint (train one with map-sim chain --head {policy})")
+    return packaged_checkpoint(file)
 
 
 class MapPolicy:
@@ -45,8 +40,7 @@ class MapPolicy:
     name = "map"
     fusion = "adaptive"
     cooperative = "none"  # the V2X payload fused into the input BEV (v2x.fusion.fused_bev)
-    ships_weights = True  # False: a head whose weights come only from --checkpoint
-    shipped_file: str | None = None  # the shipped weights when they are not CHECKPOINTS[fusion]
+    shipped_file: str | None = "map-small-intersection.safetensors"  # None: weights only from --checkpoint
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
     shipped_recipe = (
@@ -56,13 +50,10 @@ class MapPolicy:
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
         """``threads``: torch intra-op threads; None leaves the process's setting (an executor's
         worker sets it so that workers × threads fit the cores)."""
-        if checkpoint is None and not self.ships_weights:
+        if checkpoint is None and self.shipped_file is None:
             raise FileNotFoundError(f"no shipped checkpoint for {self.name}: pass --checkpoint "
                                     f"(train one with map-sim chain --head {self.name})")
-        if checkpoint:
-            self.checkpoint = Path(checkpoint)
-        else:
-            self.checkpoint = shipped_checkpoint(self.fusion) if self.shipped_file is None else packaged_checkpoint(self.shipped_file)
+        self.checkpoint = Path(checkpoint) if checkpoint else packaged_checkpoint(self.shipped_file)
         if threads is not None:
             torch.set_num_threads(threads)
         self.model, self.info = load_checkpoint(self.checkpoint)
@@ -121,6 +112,7 @@ class MapNoPomPolicy(MapPolicy):
     """Ablation: without Plan-enhancing Online Mapping (alpha = 1)."""
 
     name, fusion = "map-no-pom", "no_pom"
+    shipped_file = "map-no-pom-small-intersection.safetensors"
     shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2 (not like for like with map's round 0, law v3)"
 
 
@@ -128,6 +120,7 @@ class MapNoEpPolicy(MapPolicy):
     """Ablation: without Ego-status-guided Planning (alpha = 0)."""
 
     name, fusion = "map-no-ep", "no_ep"
+    shipped_file = "map-no-ep-small-intersection.safetensors"
     shipped_recipe = "round 0 only (expert data, 8 epochs), intersection-v2 train seeds 1000-1199 (train maps only), tracker law v2 (not like for like with map's round 0, law v3)"
 
 
@@ -136,6 +129,7 @@ class AdMlpPolicy(MapPolicy):
     (Zhai et al., 2023); it never looks at the BEV (tested)."""
 
     name, fusion = "ad-mlp", "ego_mlp"
+    shipped_file = "ad-mlp-small-intersection.safetensors"
     shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
 
 
@@ -143,6 +137,7 @@ class Univ2xHeadPolicy(MapPolicy):
     """Baseline head: map queries and ego embedding concatenated, MLP-fused, then over BEV."""
 
     name, fusion = "univ2x-head", "univ2x"
+    shipped_file = "univ2x-head-small-intersection.safetensors"
     shipped_recipe = (
         "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), "
         "tracker law v1, before the feed-forward (not like for like with map, law v3)"
@@ -166,7 +161,7 @@ class MapOccPolicy(MapPolicy):
     cross-attended by the planning query), as the paper's future work proposes."""
 
     name, fusion = "map-occ", "occ"
-    ships_weights = False
+    shipped_file = None
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-occ (map's recipe)"
 
 
@@ -175,7 +170,7 @@ class MapPaperPolicy(MapPolicy):
     masks); refuses weights of another size."""
 
     name, fusion = "map-paper", "adaptive"
-    ships_weights = False
+    shipped_file = None
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-paper (recipe paper-round0)"
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
@@ -189,7 +184,7 @@ class MapV2xBevPolicy(MapPolicy):
     moved into the ego frame, added to the ego's BEV (run it with ``--v2x bev``)."""
 
     name, cooperative = "map-v2x-bev", "bev"
-    ships_weights = False
+    shipped_file = None
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-bev (map's recipe, ideal link)"
 
 
@@ -198,7 +193,7 @@ class MapV2xBoxesPolicy(MapPolicy):
     agents layer (run it with ``--v2x boxes``)."""
 
     name, cooperative = "map-v2x-boxes", "boxes"
-    ships_weights = False
+    shipped_file = None
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-boxes (map's recipe, ideal link)"
 
 
@@ -206,7 +201,7 @@ class Univ2xHeadV2xBevPolicy(Univ2xHeadPolicy):
     """The UniV2X-style head with the unit's BEV added to the ego's (``--v2x bev``)."""
 
     name, cooperative = "univ2x-head-v2x-bev", "bev"
-    ships_weights = False
+    shipped_file = None
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head univ2x-head-v2x-bev (map's recipe, ideal link)"
 
 
@@ -214,5 +209,5 @@ class Univ2xHeadV2xBoxesPolicy(Univ2xHeadPolicy):
     """The UniV2X-style head with the unit's boxes drawn into the ego's agents layer (``--v2x boxes``)."""
 
     name, cooperative = "univ2x-head-v2x-boxes", "boxes"
-    ships_weights = False
+    shipped_file = None
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head univ2x-head-v2x-boxes (map's recipe, ideal link)"

@@ -41,7 +41,7 @@ def test_policy_contract(name, intersection_observation, tmp_path):
     from map_sim.registry import load_entry_point
 
     cls = load_entry_point(GROUP, name)
-    unshipped = getattr(cls, "ships_weights", True) is False
+    unshipped = getattr(cls, "shipped_file", "") is None
     policy = make_policy(name, _untrained_weights(cls, tmp_path) if unshipped else None)
     obs = intersection_observation
     if getattr(policy, "bev_channels", len(obs.channels)) == len(obs.channels) + 1:  # trained with --bev-signals

@@ -43,9 +43,9 @@ def test_two_checkpoints_of_one_name_are_two_runs(tmp_path):
     from map_sim.policy import policy_label
 
     a, b = tmp_path / "a" / "x.safetensors", tmp_path / "b" / "x.safetensors"
-    for path, fusion in ((a, "adaptive"), (b, "adaptive")):
+    for path in (a, b):
         path.parent.mkdir()
-        shutil.copy(shipped_checkpoint(fusion), path)
+        shutil.copy(shipped_checkpoint(), path)
     b.write_bytes(b.read_bytes() + b" ")  # same weights, other bytes: another file
     assert policy_label("map", a) != policy_label("map", b)  # and so are their default --out directories
     assert policy_label("map", a).split("-")[-1] == policy_label("map", shipped_checkpoint()).split("-")[-1]

@@ -53,7 +53,7 @@ def test_shipped_checkpoint_loads_and_plans(observations):
 
 def test_fusion_mismatch_is_an_error():
     with pytest.raises(ValueError, match="trained with fusion 'adaptive', not 'no_ep'"):
-        MapNoEpPolicy(checkpoint=shipped_checkpoint("adaptive"))
+        MapNoEpPolicy(checkpoint=shipped_checkpoint("map"))
 
 
 def test_the_paper_size_head_takes_only_paper_size_weights(tmp_path):
@@ -67,7 +67,7 @@ def test_the_paper_size_head_takes_only_paper_size_weights(tmp_path):
     with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-paper: pass --checkpoint"):
         MapPaperPolicy()
     with pytest.raises(ValueError, match="a 'small' config, not 'paper'"):
-        MapPaperPolicy(checkpoint=shipped_checkpoint("adaptive"))
+        MapPaperPolicy(checkpoint=shipped_checkpoint("map"))
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "paper.safetensors", MapNet(get_config("paper")))
     assert MapPaperPolicy(checkpoint=tmp_path / "paper.safetensors").model.cfg.dim == 256
