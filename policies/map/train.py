@@ -35,6 +35,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     shift_px: int = 0  # lateral shift augmentation: up to this many BEV cells either way
     shift_probability: float = 0.5
+    speed_dropout: float = 0.0  # per training sample, the chance its ego speed and acceleration read 0
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
     gaussian_nll: float = 0.0  # weight of the decoder's Gaussian NLL (0: σ and ρ unsupervised)
     plan_head: str = "gaussian"  # a config.PLAN_HEADS key: "mean" predicts μ alone (no σ, ρ)
@@ -74,6 +75,19 @@ def shift_laterally(batch: dict[str, np.ndarray], shifts_px: np.ndarray, resolut
     out["future_xy"][..., 1] -= d[:, None]
     out["obstacles"] = batch["obstacles"].copy()
     out["obstacles"][..., 1] -= d[:, None, None]
+    return out
+
+
+SPEED_FIELDS = slice(0, 2)  # ego_status's speed and longitudinal acceleration (CanBus.vector)
+
+
+def drop_speed(batch: dict[str, np.ndarray], dropped: np.ndarray) -> dict[str, np.ndarray]:
+    """The batch with the speed and longitudinal acceleration of the ``dropped`` (B,) bool
+    samples' ego status zeroed, their targets kept: the plan must then come from the BEV, not
+    from the ego's own motion (a head that plans to keep its current speed stalls once slow)."""
+    out = dict(batch)
+    out["ego_status"] = batch["ego_status"].copy()
+    out["ego_status"][dropped, SPEED_FIELDS] = 0.0
     return out
 
 
@@ -230,6 +244,7 @@ def train(
         model.train()
         order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train_set))
         shift_rng = np.random.default_rng([cfg.seed, epoch, 1])
+        speed_rng = np.random.default_rng([cfg.seed, epoch, 2])
         running = 0.0
         for step in range(steps_per_epoch):
             batch = train_set.batch(np.sort(order[step * cfg.batch_size : (step + 1) * cfg.batch_size]))
@@ -237,6 +252,8 @@ def train(
                 n = len(batch["command"])
                 k = shift_rng.integers(-cfg.shift_px, cfg.shift_px + 1, n) * (shift_rng.random(n) < cfg.shift_probability)
                 batch = shift_laterally(batch, k, resolution)
+            if cfg.speed_dropout:
+                batch = drop_speed(batch, speed_rng.random(len(batch["command"])) < cfg.speed_dropout)
             b = to_torch(batch)
             out_ = model(b["bev"], b["ego_status"], b["command"])
             terms = total_loss(out_, b, model_cfg.loss, resolution)

@@ -323,3 +323,16 @@ def test_lateral_shift_moves_rasters_and_targets_consistently():
     assert out["future_xy"][:, :, 0] == pytest.approx(batch["future_xy"][:, :, 0])  # along the heading: unchanged
     assert out["obstacles"][0, :, 0, 1] == pytest.approx([-1.024, -1.024])
     assert batch["bev"][0, 0, 0, 2] == 1  # the input batch is left as it was
+
+
+def test_speed_dropout_zeroes_the_chosen_samples_speed_and_acceleration_only():
+    import numpy as np
+
+    from policies.map.train import drop_speed
+
+    status = np.arange(15, dtype=np.float32).reshape(3, 5) + 1  # speed, accel_lon, accel_lat, yaw_rate, heading
+    batch = {"ego_status": status, "future_xy": np.ones((3, 10, 2), np.float32)}
+    out = drop_speed(batch, np.array([True, False, True]))
+    assert out["ego_status"].tolist() == [[0, 0, 3, 4, 5], [6, 7, 8, 9, 10], [0, 0, 13, 14, 15]]
+    assert out["future_xy"] is batch["future_xy"]  # the targets are the real ones
+    assert batch["ego_status"][0, 0] == 1  # the input batch is left as it was
