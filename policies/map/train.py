@@ -36,6 +36,7 @@ class TrainConfig:
     shift_px: int = 0  # lateral shift augmentation: up to this many BEV cells either way
     shift_probability: float = 0.5
     speed_dropout: float = 0.0  # per training sample, the chance its ego speed and acceleration read 0
+    speed_dropout_below: float = math.inf  # only samples slower than this (m/s) are dropped
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
     gaussian_nll: float = 0.0  # weight of the decoder's Gaussian NLL (0: σ and ρ unsupervised)
     plan_head: str = "gaussian"  # a config.PLAN_HEADS key: "mean" predicts μ alone (no σ, ρ)
@@ -89,6 +90,12 @@ def drop_speed(batch: dict[str, np.ndarray], dropped: np.ndarray) -> dict[str, n
     out["ego_status"] = batch["ego_status"].copy()
     out["ego_status"][dropped, SPEED_FIELDS] = 0.0
     return out
+
+
+def speed_dropped(speed: np.ndarray, rng: np.random.Generator, chance: float, below: float) -> np.ndarray:
+    """(B,) bool: which samples of ego ``speed`` (B,) m/s lose it, each slower than ``below``
+    with ``chance`` (one draw per sample, whatever its speed, so the stream does not depend on it)."""
+    return (rng.random(len(speed)) < chance) & (speed < below)
 
 
 def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -253,7 +260,8 @@ def train(
                 k = shift_rng.integers(-cfg.shift_px, cfg.shift_px + 1, n) * (shift_rng.random(n) < cfg.shift_probability)
                 batch = shift_laterally(batch, k, resolution)
             if cfg.speed_dropout:
-                batch = drop_speed(batch, speed_rng.random(len(batch["command"])) < cfg.speed_dropout)
+                batch = drop_speed(batch, speed_dropped(batch["ego_status"][:, 0], speed_rng, cfg.speed_dropout,
+                                                        cfg.speed_dropout_below))
             b = to_torch(batch)
             out_ = model(b["bev"], b["ego_status"], b["command"])
             terms = total_loss(out_, b, model_cfg.loss, resolution)

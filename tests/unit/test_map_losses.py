@@ -336,3 +336,17 @@ def test_speed_dropout_zeroes_the_chosen_samples_speed_and_acceleration_only():
     assert out["ego_status"].tolist() == [[0, 0, 3, 4, 5], [6, 7, 8, 9, 10], [0, 0, 13, 14, 15]]
     assert out["future_xy"] is batch["future_xy"]  # the targets are the real ones
     assert batch["ego_status"][0, 0] == 1  # the input batch is left as it was
+
+
+def test_speed_dropout_can_be_kept_to_slow_samples():
+    import numpy as np
+
+    from policies.map.train import speed_dropped
+
+    speed = np.array([0.0, 1.0, 5.0, 10.0, 0.5])
+    everyone = speed_dropped(speed, np.random.default_rng(0), 1.0, np.inf)
+    slow = speed_dropped(speed, np.random.default_rng(0), 1.0, 2.0)
+    assert everyone.all() and slow.tolist() == [True, True, False, False, True]
+    assert not speed_dropped(speed, np.random.default_rng(0), 0.0, np.inf).any()
+    draws = np.random.default_rng(1).random(5) < 0.5
+    assert (speed_dropped(speed, np.random.default_rng(1), 0.5, 2.0) == (draws & (speed < 2.0))).all()
