@@ -161,8 +161,8 @@ class MapOccPolicy(MapPolicy):
     cross-attended by the planning query), as the paper's future work proposes."""
 
     name, fusion = "map-occ", "occ"
-    shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-occ (map's recipe)"
+    shipped_file = "map-occ-small-intersection.safetensors"
+    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
 
 
 class MapPaperPolicy(MapPolicy):

@@ -203,8 +203,8 @@ def test_the_collision_aware_head_trains_reports_its_occupancy_and_drives(datase
     log = run_episode(get_scenario("intersection-v1"), MapOccPolicy(checkpoint=out), 8, RunConfig(time_limit_s=2.0))
     calls = [f.plan_call for f in log.frames if f.plan_call is not None]
     assert calls and not any(c.invalid for c in calls) and all(0.0 <= c.plan.info["alpha"] <= 1.0 for c in calls)
-    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-occ: pass --checkpoint"):
-        MapOccPolicy()
+    shipped = MapOccPolicy()  # its chain's round 8, shipped
+    assert shipped.checkpoint.name == "map-occ-small-intersection.safetensors" and shipped.model.cfg.fusion == "occ"
     with pytest.raises(ValueError, match="trained with fusion 'occ', not 'adaptive'"):
         from policies.map.policy import MapPolicy
 
