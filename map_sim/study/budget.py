@@ -89,9 +89,8 @@ def sensitivity_work(suite: Suite) -> list[Work]:
     n_open, opened = suite.openloop_episodes, False
     for sweep in suite.sweeps:
         rows = [(p, seed) for p, seed in suite.rows() if suite.swept(sweep, p, seed)]
-        runs = [(p, seed, level) for level in sweep.levels for p, seed in rows
-                if (p, seed, "unperturbed" if sweep.unperturbed(level) else (sweep.name, level)) not in driven]
-        driven |= {(p, seed, "unperturbed" if sweep.unperturbed(level) else (sweep.name, level)) for p, seed, level in runs}
+        runs = [(p, seed, level) for level in sweep.levels for p, seed in rows if (p, seed, sweep.run_name(level)) not in driven]
+        driven |= {(p, seed, sweep.run_name(level)) for p, seed, level in runs}
         out.append(Work("sensitivity", family, f"{sweep.name}: {len(sweep.levels)} levels x {suite.sweep_episodes} episodes",
                         len(rows), len(runs) * suite.sweep_episodes,
                         sum(suite.sweep_episodes * episode_s(family, p) for p, _, _ in runs)))

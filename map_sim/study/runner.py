@@ -256,8 +256,7 @@ def _payload_groups(rows: list) -> dict[str, list]:
 def sweep_dir(root: Path, family: str, sweep, level: str) -> Path:
     """Where ``sweep``'s ``level`` runs: ``ROOT/sensitivity/<family>/<sweep>/<level>``, but one
     ``…/unperturbed`` for the level of every sweep that leaves the run config at its default."""
-    base = Path(root) / "sensitivity" / family
-    return base / "unperturbed" if sweep.unperturbed(level) else base / sweep.name / level
+    return Path(root) / "sensitivity" / family / sweep.run_name(level)
 
 
 def sensitivity_phase(suite: Suite, root: Path, executor, retries: int = 1, on_episode: Callable | None = None,

@@ -80,6 +80,11 @@ class Sweep:
 
         return apply_overrides(RunConfig(), self.overrides(level)) == RunConfig()
 
+    def run_name(self, level: str) -> str:
+        """The run ``level`` is, by name: ``<sweep>/<level>``, or ``unperturbed`` for the level
+        every sweep starting from the default config shares (driven once, counted once)."""
+        return "unperturbed" if self.unperturbed(level) else f"{self.name}/{level}"
+
 
 # Ego-status robustness (issue 17, item 3): noise, a wheel-speed bias and dropped CAN frames,
 # each at none, a moderate and a severe level (three levels each keep the full study's
