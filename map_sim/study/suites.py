@@ -33,6 +33,7 @@ HEADS = {
         Head("map-paper", "adaptive", PAPER_ROUND0),
         Head("map-v2x-bev", "adaptive", v2x="bev"),
         Head("map-v2x-boxes", "adaptive", v2x="boxes"),
+        Head("map-v2x-map", "adaptive", v2x="map"),
         Head("univ2x-head-v2x-bev", "univ2x", v2x="bev"),
         Head("univ2x-head-v2x-boxes", "univ2x", v2x="boxes"),
     )
@@ -238,7 +239,7 @@ QUICK = Suite(
 
 # The study of issue 17 as far as it is built: the paper's head, its two ablations, the
 # UniV2X-style head, the ego-status-only MLP, the collision-aware MAP and the cooperative heads
-# (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes), three training seeds
+# (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes, and MAP fed its map), three training seeds
 # each of the shipped recipe with σ and ρ removed (dagger-8-mean), on the generated intersections and roundabouts, the SUMO junction
 # (a simulator the heads were not trained in, without the signals channel they never saw) and
 # the intersections' exported test episodes replayed. Sized so that its evaluation runs in
@@ -251,7 +252,7 @@ FULL = Suite(
     train_scenario="intersection-v2",
     families=("intersection-v2", "roundabout-v2", "sumo-intersection-v1", "spd-replay-v1@intersection-v2"),
     heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ",
-           "map-v2x-bev", "map-v2x-boxes", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
+           "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
     recipe=DAGGER_8_MEAN,

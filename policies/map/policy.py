@@ -197,6 +197,16 @@ class MapV2xBoxesPolicy(MapPolicy):
     shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-boxes (map's recipe, ideal link)"
 
 
+class MapV2xMapPolicy(MapPolicy):
+    """Cooperative MAP fed the unit's map: its drivable area added to the ego's road-surface
+    channel and its dividers and boundaries to the lane markings (``v2x.fusion.MAP_TO_BEV``;
+    run it with ``--v2x map``)."""
+
+    name, cooperative = "map-v2x-map", "map"
+    shipped_file = None
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-map (map's recipe, ideal link)"
+
+
 class Univ2xHeadV2xBevPolicy(Univ2xHeadPolicy):
     """The UniV2X-style head with the unit's BEV added to the ego's (``--v2x bev``)."""
 

@@ -117,7 +117,7 @@ def test_a_planner_that_ignores_the_link_drives_exactly_as_without_it():
 def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_path):
     from map_sim.dataset import SampleSet, collect
     from policies.map.checkpoint import load_checkpoint
-    from policies.map.policy import MapPolicy, MapV2xBevPolicy
+    from policies.map.policy import MapPolicy, MapV2xBevPolicy, MapV2xMapPolicy
     from policies.map.train import TrainConfig, train
     from tests.cli_runner import invoke
 
@@ -129,6 +129,8 @@ def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_pa
     assert load_checkpoint(tmp_path / "coop.safetensors")[0].cfg.cooperative == "bev"
     with pytest.raises(ValueError, match="trained with cooperative input 'bev', not 'none'"):
         MapPolicy(checkpoint=tmp_path / "coop.safetensors")
+    with pytest.raises(ValueError, match="trained with cooperative input 'bev', not 'map'"):
+        MapV2xMapPolicy(checkpoint=tmp_path / "coop.safetensors")  # the head of the unit's map payload
     with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-v2x-bev: pass --checkpoint"):
         MapV2xBevPolicy()
     r = invoke("bench", "--scenario", SCENARIO, "--split", "dev", "--episodes", "1", "--policy", "map-v2x-bev",
