@@ -7,7 +7,7 @@ import json
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -130,7 +130,13 @@ class BenchRun:
             raise ValueError(f"{self.policy.label}: share {self.share} must be (k, n) with 0 <= k < n")
         if len(seeds) < n:
             raise ValueError(f"{self.policy.label}: {len(seeds)} episodes cannot be shared by {n} runs")
-        return seeds[k::n]
+        return shared_seeds(seeds, self.share)
+
+
+def shared_seeds(seeds: Sequence[int], share: tuple[int, int]) -> list[int]:
+    """The seeds that share (k, n) drives: every n-th of ``seeds`` from the k-th."""
+    k, n = share
+    return list(seeds[k::n])
 
 
 def run_description(scenario_id: str, recipe: PolicyRecipe, config: RunConfig, scenario_options: dict | None = None) -> dict:

@@ -84,6 +84,39 @@ def check_record(record: object, where: str) -> dict:
     return record
 
 
+@dataclasses.dataclass(frozen=True)
+class EpisodeLines:
+    """What an ``episodes.jsonl`` holds: its valid ``records`` with their 1-based file ``lines``,
+    notes on what was ``recovered`` (a last line cut short), and whether the file ends a line
+    (``complete``)."""
+
+    records: list[dict]
+    lines: list[int]
+    recovered: list[str]
+    complete: bool
+
+
+def read_episodes(path: Path) -> EpisodeLines:
+    """Every episode record of ``path``, each checked by ``check_record``; reads only. A last
+    line cut short by a kill is left out (its episode is not finished); any other bad line
+    raises EpisodeFileError naming the file and line."""
+    text = Path(path).read_bytes().decode("utf-8", errors="replace")
+    numbered = [(n, line) for n, line in enumerate(text.split("\n"), 1) if line.strip()]
+    records, lines, recovered = [], [], []
+    for position, (n, line) in enumerate(numbered):
+        where = f"{path}:{n}"
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if position == len(numbered) - 1:  # an append cut short by a kill: rerun that episode
+                recovered.append(f"{where}: incomplete last line dropped; its episode runs again")
+                continue
+            raise EpisodeFileError(f"{where}: not an episode record ({exc.msg})") from None
+        records.append(check_record(record, where))
+        lines.append(n)
+    return EpisodeLines(records, lines, recovered, text.endswith("\n"))
+
+
 class EpisodeWriter:
     """Appends one JSON line per episode to ``DIR/episodes.jsonl``, flushed and synced at once.
 
@@ -123,25 +156,13 @@ class EpisodeWriter:
             raise EpisodeFileError(f"{self.dir} holds episodes of another run ({diff}); choose another --out")
 
     def _load(self) -> None:
-        text = self.path.read_bytes().decode("utf-8", errors="replace")
-        lines = text.split("\n")
-        complete = text.endswith("\n")
+        episodes = read_episodes(self.path)
+        self.recovered.extend(episodes.recovered)
         seen: dict[int, int] = {}
-        kept: list[str] = []
-        numbered = [(n, line) for n, line in enumerate(lines, 1) if line.strip()]
-        for position, (n, line) in enumerate(numbered):
-            last = position == len(numbered) - 1
+        want = tuple(self.run.get(k) for k in RUN_FIELDS)
+        for n, record in zip(episodes.lines, episodes.records):
             where = f"{self.path}:{n}"
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError as exc:
-                if last:  # an append cut short by a kill: rerun that episode
-                    self.recovered.append(f"{where}: incomplete last line dropped; its episode runs again")
-                    continue
-                raise EpisodeFileError(f"{where}: not an episode record ({exc.msg})") from None
-            record = check_record(record, where)
             key = (record["scenario"], record["policy"], record.get("checkpoint_sha256"), record.get("config_hash"))
-            want = tuple(self.run.get(k) for k in RUN_FIELDS)
             if key != want:
                 raise EpisodeFileError(
                     f"{where}: an episode of another run ({_differences(dict(zip(RUN_FIELDS, key)), self.run)}); "
@@ -151,11 +172,10 @@ class EpisodeWriter:
                 raise EpisodeFileError(f"{where}: seed {record['seed']} is recorded twice (also line {seen[record['seed']]})")
             seen[record["seed"]] = n
             self.records.append(record)
-            kept.append(line)
-        if self.recovered or not complete:
+        if self.recovered or not episodes.complete:
             # Rewrite whole lines only, so the next append starts on a fresh line.
             tmp = self.path.with_suffix(".jsonl.tmp")
-            tmp.write_text("".join(line + "\n" for line in kept))
+            tmp.write_text("".join(json.dumps(r) + "\n" for r in self.records))
             tmp.replace(self.path)
 
     @property

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from map_sim.bench import shared_seeds
 from map_sim.study.suites import REPLAY_SCENARIO, Suite, replayed_family
 
 LEARNED = "learned"
@@ -66,7 +67,7 @@ def closed_work(suite: Suite) -> list[Work]:
     for family in suite.families:
         episodes = suite.openloop_episodes if replayed_family(family) else suite.episodes  # a replay family drives the exports
         rows = [(p, seed) for p, seed in suite.rows() if suite.drives(family, p)]
-        shares = [(p, len(range(episodes)[suite.share_of(seed)[0]::suite.share_of(seed)[1]])) for p, seed in rows]
+        shares = [(p, len(shared_seeds(range(episodes), suite.share_of(seed)))) for p, seed in rows]
         out.append(Work("closed", family, f"{episodes} test episodes", len(rows), sum(n for _, n in shares),
                         sum(n * episode_s(family, p) for p, n in shares)))
     return out

@@ -17,7 +17,8 @@ import shutil
 from pathlib import Path
 from typing import Callable
 
-from map_sim.bench import pooled_summary
+from map_sim.bench import pooled_summary, shared_seeds
+from map_sim.results import read_episodes
 from map_sim.study.recipe import COMPLETE, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family
 
@@ -330,17 +331,9 @@ def pooled_label(head: str) -> str:
 def _shared_records(row: Path, summary: dict) -> list[dict]:
     """The episode records of ``row``'s share of the family's seeds (``summary["share"]``)."""
     share = summary.get("share", {"of": summary["episodes"], "every": 1, "from": 0})
-    first = summary["seed"] - share["from"]
-    seeds = set(range(first, first + share["of"])[share["from"]::share["every"]])
-    records = []
-    for line in (row / "episodes.jsonl").read_text().splitlines():
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut short by an interrupt: the episode is not finished
-        if record.get("seed") in seeds:
-            records.append(record)
-    return records
+    first = summary["seed"] - share["from"]  # a share's summary names its own first seed
+    seeds = set(shared_seeds(range(first, first + share["of"]), (share["from"], share["every"])))
+    return [r for r in read_episodes(row / "episodes.jsonl").records if r["seed"] in seeds]
 
 
 def open_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:

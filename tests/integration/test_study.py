@@ -150,6 +150,7 @@ def test_training_seeds_that_share_the_episodes_drive_a_part_each_and_pool_to_on
     from policies.map.policy import packaged_checkpoint
 
     from map_sim.bench import BenchRun, episode_statistics, run_bench
+    from map_sim.results import comparable_summary
     from map_sim.runs import PolicyRecipe
     from map_sim.runs.executors import LocalExecutor
     from map_sim.study.runner import closed_phase, closed_results
@@ -181,8 +182,8 @@ def test_training_seeds_that_share_the_episodes_drive_a_part_each_and_pool_to_on
     expected = episode_statistics(sorted(alone, key=lambda r: r["seed"]))
     pooled = rows["map (seeds pooled)"]
     assert pooled["episodes"] == pooled["completed"] == 4 and pooled["pooled_from"] == [rows["map/seed0"]["policy"], rows["map/seed1"]["policy"]]
-    timed = lambda metrics: {k: v for k, v in metrics.items() if "latency" not in k}  # noqa: E731 (wall clock, not behaviour)
-    assert timed(pooled["metrics"]) == timed(expected["metrics"])
+    # Wall-clock metrics (latency, plans over budget) differ between any two runs of a loaded machine.
+    assert comparable_summary(pooled)["metrics"] == comparable_summary(expected)["metrics"]
     for key in ("terminations", "planner_info"):
         assert pooled[key] == expected[key], key
     assert pooled["by_command"].keys() == expected["by_command"].keys()

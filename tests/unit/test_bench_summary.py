@@ -1,6 +1,9 @@
 import pytest
 
-from map_sim.bench import by_route_command, count_terminations
+from pathlib import Path
+
+from map_sim.bench import BenchRun, by_route_command, count_terminations, shared_seeds
+from map_sim.runs.jobs import PolicyRecipe
 from map_sim.metrics.registry import METRICS
 
 
@@ -36,3 +39,19 @@ def test_groups_by_route_command_with_their_own_means():
 
 def test_no_route_commands_gives_no_groups():
     assert by_route_command([record(None, "route_end", 1.0, 1.0)]) == {}
+
+
+def test_runs_sharing_the_seeds_drive_each_once():
+    seeds = list(range(100, 107))
+    parts = [BenchRun(PolicyRecipe("map"), Path("x"), (k, 3)).seeds(seeds) for k in range(3)]
+    assert parts == [[100, 103, 106], [101, 104], [102, 105]]
+    assert shared_seeds(range(7), (1, 3)) == [1, 4]
+
+
+@pytest.mark.parametrize(("share", "seeds", "message"), [
+    ((3, 3), [1, 2, 3], r"map: share \(3, 3\) must be \(k, n\) with 0 <= k < n"),
+    ((0, 3), [1, 2], "map: 2 episodes cannot be shared by 3 runs"),
+])
+def test_a_bad_share_is_refused_naming_the_policy(share, seeds, message):
+    with pytest.raises(ValueError, match=message):
+        BenchRun(PolicyRecipe("map"), Path("x"), share).seeds(seeds)

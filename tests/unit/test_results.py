@@ -5,7 +5,7 @@ import json
 import pytest
 
 from map_sim.metrics.registry import METRICS
-from map_sim.results import EpisodeFileError, EpisodeWriter, comparable_summary, write_summary
+from map_sim.results import EpisodeFileError, EpisodeWriter, comparable_summary, read_episodes, write_summary
 
 RUN = {"scenario": "intersection-v1", "policy": "expert", "checkpoint": None, "checkpoint_sha256": None,
        "config_hash": "abc", "config": {"sim_hz": 10, "time_limit_s": None}}
@@ -54,6 +54,16 @@ def test_a_truncated_last_line_is_dropped_and_its_episode_rerun(tmp_path):
     assert w.done_seeds == {0} and len(w.recovered) == 1 and "episodes.jsonl:2: incomplete last line" in w.recovered[0]
     w.append(record(1))
     assert [json.loads(x)["seed"] for x in (tmp_path / "episodes.jsonl").read_text().splitlines()] == [0, 1]
+
+
+def test_reading_episodes_writes_nothing_and_leaves_out_a_cut_last_line(tmp_path):
+    text = "\n" + json.dumps(record(4)) + "\n\n" + json.dumps(record(5))[:40]
+    (tmp_path / "episodes.jsonl").write_text(text)
+    episodes = read_episodes(tmp_path / "episodes.jsonl")
+    assert [r["seed"] for r in episodes.records] == [4] and episodes.lines == [2]
+    assert episodes.recovered == [f"{tmp_path / 'episodes.jsonl'}:4: incomplete last line dropped; its episode runs again"]
+    assert not episodes.complete
+    assert (tmp_path / "episodes.jsonl").read_text() == text and sorted(p.name for p in tmp_path.iterdir()) == ["episodes.jsonl"]
 
 
 def test_a_complete_last_line_without_newline_is_kept(tmp_path):
