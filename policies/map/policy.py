@@ -184,8 +184,11 @@ class MapV2xBevPolicy(MapPolicy):
     moved into the ego frame, added to the ego's BEV (run it with ``--v2x bev``)."""
 
     name, cooperative = "map-v2x-bev", "bev"
-    shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-bev (map's recipe, ideal link)"
+    shipped_file = "map-v2x-bev-small-intersection.safetensors"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
+        "the roadside unit's BEV fused over an ideal link, tracker law v3"
+    )
 
 
 class MapV2xBoxesPolicy(MapPolicy):

@@ -61,6 +61,26 @@ def test_a_message_is_exactly_its_latency_old_and_the_ego_sees_itself_where_it_w
         loop.close()
 
 
+@pytest.mark.parametrize(("payload", "layer"), [("bev", "road_surface"), ("map", "drivable")])
+def test_the_units_road_lands_on_the_egos_true_drivable_area(payload, layer):
+    # Registration end to end: the unit renders from its own pose, the ego resamples into its
+    # frame; a rotation or offset error would put the unit's road off the ground-truth road.
+    loop = _loop(payload, PerceptionConfig(jitter_m=0.0))
+    try:
+        for _ in range(6):
+            obs = loop.observe(True)
+            if obs.v2x:
+                (message,) = obs.v2x
+                road = message.raster[message.channels.index(layer)] > 0
+                truth = obs.privileged.map_masks[0] > 0
+                assert road.sum() > 1000 and (road & truth).sum() / road.sum() > 0.98  # measured 0.99
+                assert (road & ~(obs.bev[obs.channels.index("road_surface")] > 0)).sum() > 100  # and road the ego does not see
+            if loop.advance(AHEAD):
+                break
+    finally:
+        loop.close()
+
+
 def test_a_lost_message_is_never_used():
     loop = _loop("boxes", loss=0.6, burst=2.0, latency_ms=100)
     try:
@@ -117,7 +137,7 @@ def test_a_planner_that_ignores_the_link_drives_exactly_as_without_it():
 def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_path):
     from map_sim.dataset import SampleSet, collect
     from policies.map.checkpoint import load_checkpoint
-    from policies.map.policy import MapPolicy, MapV2xBevPolicy, MapV2xMapPolicy
+    from policies.map.policy import MapPolicy, MapV2xMapPolicy
     from policies.map.train import TrainConfig, train
     from tests.cli_runner import invoke
 
@@ -131,8 +151,8 @@ def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_pa
         MapPolicy(checkpoint=tmp_path / "coop.safetensors")
     with pytest.raises(ValueError, match="trained with cooperative input 'bev', not 'map'"):
         MapV2xMapPolicy(checkpoint=tmp_path / "coop.safetensors")  # the head of the unit's map payload
-    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-v2x-bev: pass --checkpoint"):
-        MapV2xBevPolicy()
+    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for map-v2x-map: pass --checkpoint"):
+        MapV2xMapPolicy()
     r = invoke("bench", "--scenario", SCENARIO, "--split", "dev", "--episodes", "1", "--policy", "map-v2x-bev",
                "--checkpoint", tmp_path / "coop.safetensors", "--no-calibrate", "--v2x", "bev", "--latency-ms", "100",
                "--time-limit", "3", "--workers", "1", "--out", tmp_path / "bench")
