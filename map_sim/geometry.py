@@ -59,7 +59,25 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Separating-axis test for convex quadrilaterals a, b (..., 4, 2), broadcast; -> (...) bool.
 
     Touching edges count as overlap (a closed-set test, as a polygon intersection would).
+    Pairs whose bounding circles are apart cannot overlap and are settled by that alone: in a
+    planner's conflict check most pairs are far apart, so the full test runs on the rest only
+    (the same answers as ``separating_axis_overlap`` on every pair; benchmarks/bench_boxes_overlap.py).
     """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    centre_a, centre_b = a.mean(-2), b.mean(-2)  # on the inputs' own shapes, before broadcasting
+    radius_a = np.sqrt(((a - centre_a[..., None, :]) ** 2).sum(-1).max(-1))
+    radius_b = np.sqrt(((b - centre_b[..., None, :]) ** 2).sum(-1).max(-1))
+    reach = (radius_a + radius_b) ** 2
+    near = ((centre_a - centre_b) ** 2).sum(-1) <= reach * (1 + 1e-9) + 1e-12  # a hair wide: never misses a touch
+    a, b = np.broadcast_arrays(a, b)
+    near = np.broadcast_to(near, a.shape[:-2])
+    out = np.zeros(a.shape[:-2], dtype=bool)
+    out[near] = separating_axis_overlap(a[near], b[near])
+    return out
+
+
+def separating_axis_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The separating-axis test itself on every pair of a, b (..., 4, 2), broadcast; -> (...) bool."""
     a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
     overlap = np.ones(a.shape[:-2], dtype=bool)
     for poly in (a, b):

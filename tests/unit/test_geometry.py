@@ -15,6 +15,7 @@ from map_sim.geometry import (
     project_to_polyline,
     rasterize_boxes,
     rasterize_world,
+    separating_axis_overlap,
     to_local,
     to_parent,
     wrap_angle,
@@ -50,6 +51,24 @@ def test_boxes_overlap_broadcasts():
     b = box_corners(np.array([[3.0, 0.0], [5.0, 0.0]]), np.zeros(2), np.full(2, 4.0), np.full(2, 2.0))
     assert boxes_overlap(a[:, None], b[None]).shape == (3, 2)
     assert boxes_overlap(a[0], b).tolist() == [True, False]
+
+
+def test_the_circle_prefilter_gives_the_full_tests_answers():
+    rng = np.random.default_rng(3)
+    a = box_corners(rng.uniform(-30, 30, (40, 2)), rng.uniform(-4, 4, 40), rng.uniform(0.5, 8, 40), rng.uniform(0.5, 3, 40))
+    b = box_corners(rng.uniform(-30, 30, (50, 2)), rng.uniform(-4, 4, 50), rng.uniform(0.5, 8, 50), rng.uniform(0.5, 3, 50))
+    b[7] = np.nan  # an unused agent slot overlaps nothing
+    got = boxes_overlap(a[:, None], b[None])
+    assert got.shape == (40, 50) and 0 < got.sum() < got.size  # some pairs overlap, most do not
+    assert (got == separating_axis_overlap(a[:, None], b[None])).all() and not got[:, 7].any()
+
+
+def test_boxes_that_only_touch_overlap():
+    square = box_corners(np.zeros(2), 0.0, 2.0, 2.0)
+    edge = box_corners(np.array([2.0, 0.0]), 0.0, 2.0, 2.0)  # shares the edge x = 1
+    corner = box_corners(np.array([2.0, 2.0]), 0.0, 2.0, 2.0)  # shares the corner (1, 1) on the centres' line
+    apart = box_corners(np.array([2.0 + 1e-6, 2.0]), 0.0, 2.0, 2.0)
+    assert boxes_overlap(square, edge) and boxes_overlap(square, corner) and not boxes_overlap(square, apart)
 
 
 @given(coord, coord, angle, coord, coord)
