@@ -13,7 +13,6 @@ checks that they give the same answers.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
@@ -22,6 +21,7 @@ from map_sim.geometry import boxes_overlap, separating_axis_overlap
 from map_sim.policy import make_policy
 from map_sim.rollout import ClosedLoop
 from map_sim.scenarios import get_scenario
+from speedup import each, interleaved_totals, print_speedup
 
 
 def record_calls(episodes: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -51,23 +51,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     calls = record_calls(args.episodes)
-    tests = {"separating axis on every pair (reference)": separating_axis_overlap, "circles first": boxes_overlap}
-    totals = dict.fromkeys(tests, 0.0)
-    for _ in range(args.repeats):
-        for name, test in tests.items():
-            t = time.perf_counter()
-            for a, b in calls:
-                test(a, b)
-            totals[name] += time.perf_counter() - t
+    totals = interleaved_totals({
+        "separating axis on every pair (reference)": lambda: each(separating_axis_overlap, calls),
+        "circles first": lambda: each(boxes_overlap, calls),
+    }, args.repeats)
     for a, b in calls:
         assert (boxes_overlap(a, b) == separating_axis_overlap(a, b)).all(), "the tests disagree"
     pairs = np.mean([np.prod(np.broadcast_shapes(a.shape[:-2], b.shape[:-2])) for a, b in calls])
-    n = len(calls) * args.repeats
-    for name, total in totals.items():
-        print(f"{name:44s} {total / n * 1e3:7.3f} ms per call")
-    ref, ours = totals.values()
-    print(f"{len(calls)} calls, {pairs:,.0f} box pairs each on average; speed-up {ref / ours:.1f}x, same answers")
-
+    print_speedup(totals, len(calls) * args.repeats, f"{len(calls)} calls, {pairs:,.0f} box pairs each on average, same answers")
 
 if __name__ == "__main__":
     main()

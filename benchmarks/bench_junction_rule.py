@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import argparse
 import copy
-import time
 
 from highway_env.road.regulation import RegulatedRoad
 
 from map_sim.policy import make_policy
 from map_sim.rollout import ClosedLoop
 from map_sim.scenarios import get_scenario
+from speedup import each, interleaved_totals, print_speedup
 
 
 def record_states(episodes: int) -> list:
@@ -47,26 +47,19 @@ def main() -> None:
     args = parser.parse_args()
     states = record_states(args.episodes)
     rules = {"highway-env (reference)": RegulatedRoad.enforce_road_rules, "ours": type(states[0]).enforce_road_rules}
-    totals = dict.fromkeys(rules, 0.0)
-    for _ in range(args.repeats):
-        for name, rule in rules.items():
-            roads = [copy.deepcopy(road) for road in states]  # fresh, untimed: a rule mutates them
-            t = time.perf_counter()
-            for road in roads:
-                rule(road)
-            totals[name] += time.perf_counter() - t
-            if name == "ours":
-                reference = [copy.deepcopy(road) for road in states]
-                for road in reference:
-                    RegulatedRoad.enforce_road_rules(road)
-                assert [yields(r) for r in roads] == [yields(r) for r in reference], "the rules disagree"
-    cars = sum(len(road.vehicles) for road in states) / len(states)
-    calls = len(states) * args.repeats
-    for name, total in totals.items():
-        print(f"{name:24s} {total / calls * 1e3:7.3f} ms per call")
-    ref, ours = totals.values()
-    print(f"{len(states)} states, {cars:.1f} cars on average; speed-up {ref / ours:.1f}x, same yields")
 
+    def on_fresh_copies(rule):  # untimed: a rule mutates the roads
+        roads = [copy.deepcopy(road) for road in states]
+        return each(rule, [(road,) for road in roads])
+
+    totals = interleaved_totals({name: lambda rule=rule: on_fresh_copies(rule) for name, rule in rules.items()}, args.repeats)
+    ours, reference = ([copy.deepcopy(road) for road in states] for _ in range(2))
+    for road, other in zip(ours, reference):
+        rules["ours"](road)
+        RegulatedRoad.enforce_road_rules(other)
+    assert [yields(r) for r in ours] == [yields(r) for r in reference], "the rules disagree"
+    cars = sum(len(road.vehicles) for road in states) / len(states)
+    print_speedup(totals, len(states) * args.repeats, f"{len(states)} states, {cars:.1f} cars on average, same yields")
 
 if __name__ == "__main__":
     main()
