@@ -344,6 +344,10 @@ class SampleSet:
     def __len__(self) -> int:
         return len(self.index)
 
+    def field(self, name: str) -> np.ndarray:
+        """Field ``name`` (not a raster) of every sample of this split, in order."""
+        return np.concatenate([np.asarray(a) for a in self.arrays[name]])[self.index]
+
     def batch(self, positions: np.ndarray) -> dict[str, np.ndarray]:
         """Samples at ``positions`` (into this split) with rasters unpacked to uint8 0/1."""
         rows = self.index[np.asarray(positions)]

@@ -37,6 +37,8 @@ class TrainConfig:
     shift_probability: float = 0.5
     speed_dropout: float = 0.0  # per training sample, the chance its ego speed and acceleration read 0
     speed_dropout_below: float = math.inf  # only samples slower than this (m/s) are dropped
+    oversample_starts: int = 1  # each start sample (start_samples) is drawn this many times an epoch
+    start_below: float = 1.0  # m/s: a start sample is slower than this
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
     gaussian_nll: float = 0.0  # weight of the decoder's Gaussian NLL (0: σ and ρ unsupervised)
     plan_head: str = "gaussian"  # a config.PLAN_HEADS key: "mean" predicts μ alone (no σ, ρ)
@@ -96,6 +98,28 @@ def speed_dropped(speed: np.ndarray, rng: np.random.Generator, chance: float, be
     """(B,) bool: which samples of ego ``speed`` (B,) m/s lose it, each slower than ``below``
     with ``chance`` (one draw per sample, whatever its speed, so the stream does not depend on it)."""
     return (rng.random(len(speed)) < chance) & (speed < below)
+
+
+START_GO_M = 5.0  # a plan that ends at least this far away (m, at 5 s) goes; a shorter one stays
+
+
+def start_samples(speed: np.ndarray, future_xy: np.ndarray, future_valid: np.ndarray, below: float) -> np.ndarray:
+    """(N,) bool: samples whose ego, slower than ``below`` m/s, is labelled to go (its 10-step
+    future (N, 10, 2) m ends valid and at least START_GO_M away). Where a learner stands, the
+    expert's labels say stay more often than go (README, "Where the shipped map loses its
+    routes"), so an L2 head averages them into a creep; drawing these more often tips it."""
+    return (speed < below) & future_valid[:, -1] & (np.linalg.norm(future_xy[:, -1], axis=-1) >= START_GO_M)
+
+
+def epoch_pool(train_set: SampleSet, cfg: TrainConfig) -> np.ndarray:
+    """The sample positions one epoch draws from: every sample once, each start sample
+    ``cfg.oversample_starts`` times."""
+    pool = np.arange(len(train_set))
+    if cfg.oversample_starts > 1:
+        starts = np.flatnonzero(start_samples(train_set.field("ego_status")[:, 0], train_set.field("future_xy"),
+                                              train_set.field("future_valid"), cfg.start_below))
+        pool = np.concatenate([pool, np.repeat(starts, cfg.oversample_starts - 1)])
+    return pool
 
 
 def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -232,7 +256,10 @@ def train(
         if model.cfg != model_cfg:
             raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
+    if cfg.oversample_starts < 1:
+        raise ValueError(f"--oversample-starts: must be >= 1, got {cfg.oversample_starts}")
+    pool = epoch_pool(train_set, cfg)
+    steps_per_epoch = math.ceil(len(pool) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
     start_epoch, history, elapsed = 0, [], 0.0
     if resume and Path(out).exists():
@@ -249,7 +276,7 @@ def train(
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.perf_counter()
         model.train()
-        order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train_set))
+        order = np.random.default_rng([cfg.seed, epoch]).permutation(pool)
         shift_rng = np.random.default_rng([cfg.seed, epoch, 1])
         speed_rng = np.random.default_rng([cfg.seed, epoch, 2])
         running = 0.0
@@ -283,6 +310,7 @@ def train(
             "data": _names(data_dir),
             "init_from": str(init_from) if init_from is not None else None,
             "train_samples": len(train_set),
+            "epoch_draws": len(pool),  # train_samples, plus the start samples drawn again
             "val_samples": len(val_set),
             "train_config": dataclasses.asdict(cfg),
             "test_split_data": test_data,  # non-empty only under --allow-test-split

@@ -230,6 +230,16 @@ def test_a_mean_head_is_trained_with_speed_dropout_recorded_and_refuses_an_nll_w
     model, info = load_checkpoint(out)
     assert model.cfg.plan_head == "mean" and info["train_config"]["plan_head"] == "mean" and final["l2_avg_m"] > 0
     assert info["train_config"]["speed_dropout"] == 0.5  # a training option, not the model's: kept with its run
+    from map_sim.dataset import SampleSet
+    from policies.map.train import epoch_pool, start_samples
+
+    data = SampleSet.open(dataset, "train")
+    starts = start_samples(data.field("ego_status")[:, 0], data.field("future_xy"), data.field("future_valid"), 1.0)
+    pool = epoch_pool(data, TrainConfig(oversample_starts=3))
+    assert starts.any() and np.bincount(pool, minlength=len(data)).tolist() == (1 + 2 * starts).tolist()
+    assert (epoch_pool(data, TrainConfig()) == np.arange(len(data))).all()
+    with pytest.raises(ValueError, match="--oversample-starts: must be >= 1, got 0"):
+        train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(epochs=1, threads=1, oversample_starts=0))
     with pytest.raises(ValueError, match="--gaussian-nll: the 'mean' plan head has no σ and ρ to supervise"):
         train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(epochs=1, threads=1, plan_head="mean", gaussian_nll=0.1))
     with pytest.raises(ValueError, match="--plan-head: 'mode' is not one of gaussian, mean"):

@@ -350,3 +350,17 @@ def test_speed_dropout_can_be_kept_to_slow_samples():
     assert not speed_dropped(speed, np.random.default_rng(0), 0.0, np.inf).any()
     draws = np.random.default_rng(1).random(5) < 0.5
     assert (speed_dropped(speed, np.random.default_rng(1), 0.5, 2.0) == (draws & (speed < 2.0))).all()
+
+
+def test_a_start_sample_is_slow_and_labelled_to_go():
+    import numpy as np
+
+    from policies.map.train import start_samples
+
+    speed = np.array([0.5, 0.5, 0.5, 3.0, 0.9])
+    end = np.array([[0.0, 6.0], [0.0, 4.9], [0.0, 20.0], [0.0, 20.0], [3.0, 4.0]])  # 6, 4.9, 20, 20, 5 m away
+    future = np.zeros((5, 10, 2)) + end[:, None]
+    valid = np.ones((5, 10), bool)
+    valid[2, -1] = False  # the episode ends before 5 s: its plan's end is unknown
+    assert start_samples(speed, future, valid, 1.0).tolist() == [True, False, False, False, True]
+    assert start_samples(speed, future, valid, 0.5).tolist() == [False] * 5  # slower than 0.5 m/s: none
