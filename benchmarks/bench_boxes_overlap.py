@@ -60,5 +60,6 @@ def main() -> None:
     pairs = np.mean([np.prod(np.broadcast_shapes(a.shape[:-2], b.shape[:-2])) for a, b in calls])
     print_speedup(totals, len(calls) * args.repeats, f"{len(calls)} calls, {pairs:,.0f} box pairs each on average, same answers")
 
+
 if __name__ == "__main__":
     main()
