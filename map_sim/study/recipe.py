@@ -200,6 +200,12 @@ def run_recipe(
         del pinned["plan_head"]  # absent: pins written before the field stay valid
     pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
                           "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
+    final = round_checkpoint(workdir, len(recipe.rounds) - 1)
+    if final.exists() and final.with_name(final.name + "." + COMPLETE).exists():
+        # A finished chain is kept whole even where its data is gone (only checkpoints and
+        # markers survive a lost machine): nothing is left to train, so nothing is collected.
+        (on_event or (lambda event: None))(RecipeEvent("kept", len(recipe.rounds) - 1, str(final)))
+        return final
     if cooperative:
         shared_data = None  # the expert's data carries the fused BEV: its own
     data: list[Path] = []

@@ -73,7 +73,8 @@ def test_a_study_trains_evaluates_reports_and_resumes_without_redoing_anything(t
     weights, opened_at = checkpoint.read_bytes(), (root / "open" / "intersection-v2" / "map" / "seed0.json").stat().st_mtime_ns
     again = invoke("study", "--suite", "micro", "--out", root, "--workers", "1", "--threads", "1")
     assert again.exit_code == 0, again.stderr
-    assert "round 0: kept" in again.stdout and "collect " not in again.stdout
+    last = len(MICRO.recipe.rounds) - 1
+    assert f"round {last}: kept" in again.stdout and "collect " not in again.stdout and "train " not in again.stdout
     assert checkpoint.read_bytes() == weights
     assert (root / "open" / "intersection-v2" / "map" / "seed0.json").stat().st_mtime_ns == opened_at
 

@@ -68,9 +68,11 @@ def test_a_rerun_keeps_finished_collections_and_collects_an_unfinished_one_again
     run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
     (tmp_path / "data" / "dagger-1b" / COMPLETE).unlink()  # as if stopped while collecting
     (tmp_path / "data" / "dagger-1b" / "partial.npz").write_text("")
+    (tmp_path / "round1.safetensors").unlink()  # so round 1 is still to train
+    (tmp_path / "round1.safetensors.COMPLETE").unlink()
     calls.clear()
     run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
-    assert [c[:2] for c in calls] == [("collect", "dagger-1b")]  # finished trainings are kept
+    assert [c[:2] for c in calls] == [("collect", "dagger-1b"), ("train", "round1.safetensors")]  # round 0 kept
     assert not (tmp_path / "data" / "dagger-1b" / "partial.npz").exists()
 
 
@@ -86,6 +88,21 @@ def test_an_unfinished_training_is_resumed_and_a_finished_round_survives_losing_
     assert [c[:2] for c in calls] == [("collect", "expert"), ("collect", "dagger-1a"), ("collect", "dagger-1b"),
                                       ("train", "round1.safetensors")]  # round 0 not retrained; round 1 resumed
     assert calls[1][3] == "round0.safetensors"  # the kept round 0 drives again
+
+
+def test_a_finished_chain_without_its_data_is_kept_without_collecting(tmp_path, recorded):
+    import shutil
+
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    shutil.rmtree(tmp_path / "data")
+    (tmp_path / "round0.safetensors").unlink()  # only the last round kept, as chains/ keeps it
+    calls.clear()
+    events = []
+    assert run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map", on_event=events.append) == tmp_path / "round1.safetensors"
+    assert calls == [] and [(e.kind, e.round) for e in events] == [("kept", 1)]
+    with pytest.raises(ValueError):  # the pin is still checked first
+        run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map-occ")
 
 
 def test_round_0_data_can_live_in_a_shared_directory(tmp_path, recorded):
