@@ -139,6 +139,12 @@ def round_checkpoint(workdir: Path, k: int) -> Path:
     return Path(workdir) / f"round{k}.safetensors"
 
 
+def round_finished(workdir: Path, k: int) -> Path:
+    """Round ``k``'s marker: its checkpoint is final (it holds the training seconds)."""
+    out = round_checkpoint(workdir, k)
+    return out.with_name(out.name + "." + COMPLETE)
+
+
 def pin_workdir(workdir: Path, run: dict) -> None:
     """Record in ``workdir`` what trains there (``run``: recipe, scenario, head, seed, ...), or
     refuse a directory another run made: resuming it would mix two runs' rounds."""
@@ -200,16 +206,17 @@ def run_recipe(
         del pinned["plan_head"]  # absent: pins written before the field stay valid
     pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
                           "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
-    final = round_checkpoint(workdir, len(recipe.rounds) - 1)
-    if final.exists() and final.with_name(final.name + "." + COMPLETE).exists():
+    emit = on_event or (lambda event: None)
+    last_round = len(recipe.rounds) - 1
+    final = round_checkpoint(workdir, last_round)
+    if final.exists() and round_finished(workdir, last_round).exists():
         # A finished chain is kept whole even where its data is gone (only checkpoints and
         # markers survive a lost machine): nothing is left to train, so nothing is collected.
-        (on_event or (lambda event: None))(RecipeEvent("kept", len(recipe.rounds) - 1, str(final)))
+        emit(RecipeEvent("kept", last_round, str(final)))
         return final
     if cooperative:
         shared_data = None  # the expert's data carries the fused BEV: its own
     data: list[Path] = []
-    emit = on_event or (lambda event: None)
     for k, rnd in enumerate(recipe.rounds):
         previous = round_checkpoint(workdir, k - 1) if k else None
         for c in rnd.collections:
@@ -230,7 +237,7 @@ def run_recipe(
                                    f"{meta['failed'][0]['reason']}; rerun to collect it again")
             (out / COMPLETE).touch()
         out = round_checkpoint(workdir, k)
-        done = out.with_name(out.name + "." + COMPLETE)
+        done = round_finished(workdir, k)
         if done.exists() and out.exists():
             emit(RecipeEvent("kept", k, str(out)))
             continue
@@ -241,4 +248,4 @@ def run_recipe(
             threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head,
         )
         done.write_text(json.dumps({"train_s": last.get("elapsed_s")}))  # the round's training time, resumes included
-    return round_checkpoint(workdir, len(recipe.rounds) - 1)
+    return final
