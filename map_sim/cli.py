@@ -665,6 +665,43 @@ def chain(
     console.print(f"checkpoint: {last}", highlight=False)
 
 
+def _collections_cell(collections) -> str:
+    return ", ".join(c.name if c.state == "complete" else f"{c.name} ({c.state}, {c.written}/{c.episodes})"
+                     if c.state == "partial" else f"{c.name} (missing)" for c in collections)
+
+
+@app.command("chain-status")
+def chain_status(
+    out: Path = typer.Argument(..., help="A chain's working directory (map-sim chain --out)."),
+    shared_data: Optional[Path] = typer.Option(None, help="Where round 0's expert collections live if not in OUT/data (a study's ROOT/train/expert-data)."),
+) -> None:
+    """Where a chain stands, read from its directory alone: each round's collections, its
+    training (finished, epochs saved so far, or waiting), train samples, the validation L2 of
+    its last saved epoch, training minutes and the checkpoint's sha256."""
+    from map_sim.study.chain_status import chain_status as read_status
+
+    try:
+        pin, rounds = read_status(out, shared_data)
+    except (FileNotFoundError, ValueError) as exc:
+        fail(one_line(str(exc)))
+    v2x = f", v2x {pin['v2x']}" if "v2x" in pin else ""
+    table = Table(title=f"{out}: {pin['recipe'].get('name', 'recipe')}, head {pin.get('driver')} (fusion {pin.get('fusion')}), "
+                        f"{pin.get('scenario')}, training seed {pin.get('seed')}{v2x}")
+    for column in ("round", "collections", "training", "train samples", "val L2 avg (m)", "train min", "sha256"):
+        table.add_column(column, justify="left" if column in ("collections", "training") else "right")
+    fmt = lambda v, spec: "" if v is None else format(v, spec)  # noqa: E731
+    for r in rounds:
+        plan = f"{r.epochs} epoch{'s' if r.epochs != 1 else ''}, {'fine-tune' if r.fine_tune else 'from scratch'}"
+        training = {"finished": f"finished ({plan})", "training": f"epoch {r.epochs_done} saved ({plan})",
+                    "waiting": f"waiting ({plan})"}[r.state]
+        table.add_row(str(r.round), escape(_collections_cell(r.collections)), training, fmt(r.train_samples, "d"),
+                      fmt(r.val_l2_m, ".3f"), fmt(r.train_min, ".1f"), (r.sha256 or "")[:8])
+    console.print(table)
+    finished = sum(r.state == "finished" for r in rounds)
+    minutes = sum(r.train_min or 0.0 for r in rounds)
+    console.print(f"{finished} of {len(rounds)} rounds finished; {minutes:.0f} min of training so far", highlight=False)
+
+
 STUDY_PHASES = ("train", "closed", "open", "sensitivity", "report", "all", "plan")
 
 

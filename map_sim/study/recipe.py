@@ -145,6 +145,12 @@ def round_finished(workdir: Path, k: int) -> Path:
     return out.with_name(out.name + "." + COMPLETE)
 
 
+def collection_dir(workdir: Path, k: int, name: str, shared_data: Path | None = None) -> Path:
+    """Where round ``k``'s collection ``name`` lives: ``shared_data`` for round 0's when given
+    (a study collects the expert's episodes once for every head), else ``workdir/data``."""
+    return (Path(shared_data) if k == 0 and shared_data is not None else Path(workdir) / "data") / name
+
+
 def pin_workdir(workdir: Path, run: dict) -> None:
     """Record in ``workdir`` what trains there (``run``: recipe, scenario, head, seed, ...), or
     refuse a directory another run made: resuming it would mix two runs' rounds."""
@@ -220,7 +226,7 @@ def run_recipe(
     for k, rnd in enumerate(recipe.rounds):
         previous = round_checkpoint(workdir, k - 1) if k else None
         for c in rnd.collections:
-            out = (shared_data if k == 0 and shared_data is not None else workdir / "data") / c.name
+            out = collection_dir(workdir, k, c.name, shared_data)
             data.append(out)
             if (out / COMPLETE).exists():
                 emit(RecipeEvent("kept", k, str(out)))
