@@ -67,7 +67,10 @@ def test_round_0_data_is_looked_for_where_the_study_shares_it(tmp_path):
     assert chain_status(tmp_path / "chain", tmp_path / "expert-data")[1][0].collections[0].state == "complete"
 
 
-def test_the_command_prints_every_round_and_the_total(tmp_path):
+def test_the_command_prints_every_round_and_the_total(tmp_path, monkeypatch):
+    import map_sim.cli
+
+    monkeypatch.setattr(map_sim.cli.console, "width", 250)  # a row on one line, whatever the terminal
     build_chain(tmp_path)
     result = invoke("chain-status", tmp_path)
     assert result.exit_code == 0, result.stderr
