@@ -44,7 +44,7 @@ class MapPolicy:
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
     shipped_recipe = (
-        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
+        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
     )
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
@@ -130,7 +130,7 @@ class AdMlpPolicy(MapPolicy):
 
     name, fusion = "ad-mlp", "ego_mlp"
     shipped_file = "ad-mlp-small-intersection.safetensors"
-    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
+    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
 
 
 class Univ2xHeadPolicy(MapPolicy):
@@ -139,7 +139,7 @@ class Univ2xHeadPolicy(MapPolicy):
     name, fusion = "univ2x-head", "univ2x"
     shipped_file = "univ2x-head-small-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-2599 (train maps only), "
+        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
         "tracker law v1, before the feed-forward (not like for like with map, law v3)"
     )
 
@@ -162,7 +162,7 @@ class MapOccPolicy(MapPolicy):
 
     name, fusion = "map-occ", "occ"
     shipped_file = "map-occ-small-intersection.safetensors"
-    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-2599 (train maps only), tracker law v3"
+    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
 
 
 class MapPaperPolicy(MapPolicy):

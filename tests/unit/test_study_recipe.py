@@ -160,6 +160,21 @@ def test_dagger_8_is_the_shipped_recipe():
     ]
 
 
+def test_the_shipped_heads_of_map_s_recipe_state_its_seeds():
+    """``map-sim policies`` tells where each shipped file came from: a DAgger chain on
+    intersection-v2 names the episodes dagger-8 collects (expert 1000-1199, DAgger 1400-2359)."""
+    import policies.map.policy as shipped
+
+    expert, *dagger = DAGGER_8.collections
+    seeds = (f"train seeds {expert.seed}-{expert.seed + expert.episodes - 1} and "
+             f"{dagger[0].seed}-{dagger[-1].seed + dagger[-1].episodes - 1} (train maps only)")
+    chains = [cls for cls in vars(shipped).values()
+              if "DAgger chain, 8 rounds" in str(getattr(cls, "shipped_recipe", "")) and "intersection-v2" in cls.shipped_recipe]
+    assert len(chains) >= 5  # map, univ2x-head, ad-mlp, map-occ, map-v2x-bev
+    for cls in chains:
+        assert seeds in cls.shipped_recipe, (cls.__name__, cls.shipped_recipe)
+
+
 
 def test_the_study_trains_every_head_by_the_shipped_recipe_with_sigma_and_rho_removed():
     import dataclasses
