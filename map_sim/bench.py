@@ -269,6 +269,7 @@ def bench_summary(
         "split": split,
         "episodes": len(seeds),
         "seed": seeds[0],
+        "seeds": list(seeds),  # which episodes these are (a share's are every n-th of the split's)
         "completed": len(chosen),
         "failures": failures,
         "config": config_dict(config),
@@ -304,6 +305,7 @@ def pooled_summary(label: str, parts: list[tuple[dict, list[dict]]]) -> dict:
         "split": summaries[0]["split"],
         "episodes": sum(s["episodes"] for s in summaries),
         "seed": min(s["seed"] for s in summaries),
+        "seeds": sorted(seed for s in summaries for seed in s["seeds"]),
         "completed": len(records),
         "failures": [f for s in summaries for f in s["failures"]],
         **episode_statistics(records),

@@ -17,7 +17,7 @@ import shutil
 from pathlib import Path
 from typing import Callable
 
-from map_sim.bench import pooled_summary, shared_seeds
+from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
 from map_sim.study.recipe import COMPLETE, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family
@@ -329,10 +329,8 @@ def pooled_label(head: str) -> str:
 
 
 def _shared_records(row: Path, summary: dict) -> list[dict]:
-    """The episode records of ``row``'s share of the family's seeds (``summary["share"]``)."""
-    share = summary.get("share", {"of": summary["episodes"], "every": 1, "from": 0})
-    first = summary["seed"] - share["from"]  # a share's summary names its own first seed
-    seeds = set(shared_seeds(range(first, first + share["of"]), (share["from"], share["every"])))
+    """The episode records of the seeds ``row``'s summary drove (a share of the family's)."""
+    seeds = set(summary["seeds"])
     return [r for r in read_episodes(row / "episodes.jsonl").records if r["seed"] in seeds]
 
 

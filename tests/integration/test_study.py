@@ -175,6 +175,7 @@ def test_training_seeds_that_share_the_episodes_drive_a_part_each_and_pool_to_on
     rows = closed_results(shared, root)["intersection-v2"]
     assert list(rows) == ["constant-velocity", "map/seed0", "map/seed1", "map (seeds pooled)"]
     assert rows["map/seed1"]["share"] == {"of": 4, "every": 2, "from": 1} and rows["map/seed1"]["episodes"] == 2
+    assert rows["map/seed1"]["seeds"] == [200001, 200003] and rows["map (seeds pooled)"]["seeds"] == [200000, 200001, 200002, 200003]
     alone = []
     for k, path in enumerate(weights):
         run_bench("intersection-v2", [BenchRun(PolicyRecipe.of("map", path), tmp_path / f"alone{k}")], 4, None,
