@@ -523,6 +523,7 @@ def train(
     shift_px: int = typer.Option(0, min=0, help="Lateral shift augmentation: up to this many BEV cells either way (half the samples)."),
     speed_dropout: float = typer.Option(0.0, min=0.0, max=1.0, help="Chance per training sample that its ego speed and longitudinal acceleration read 0 (the plan must come from the BEV)."),
     speed_dropout_below: float = typer.Option(float("inf"), min=0.0, help="--speed-dropout only for samples slower than this (m/s)."),
+    speed_noise: float = typer.Option(0.0, min=0.0, help="Std (m/s) of Gaussian noise added to each training sample's ego speed, drawn afresh each time it is drawn."),
     oversample_starts: int = typer.Option(1, min=1, help="Draw each start sample (slower than --start-below, its label going >= 5 m in 5 s) this many times an epoch."),
     start_below: float = typer.Option(1.0, min=0.0, help="--oversample-starts: a start sample is slower than this (m/s)."),
     collision_loss: str = typer.Option(
@@ -574,7 +575,7 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, shift_px=shift_px, speed_dropout=speed_dropout, speed_dropout_below=speed_dropout_below, oversample_starts=oversample_starts, start_below=start_below, collision_loss=collision_loss, gaussian_nll=gaussian_nll,
+                threads=threads, shift_px=shift_px, speed_dropout=speed_dropout, speed_dropout_below=speed_dropout_below, speed_noise=speed_noise, oversample_starts=oversample_starts, start_below=start_below, collision_loss=collision_loss, gaussian_nll=gaussian_nll,
                 mask_targets=mask_targets, drop_channels=drop_channels, plan_head=plan_head, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
                 overwrite=overwrite, allow_test_split=allow_test_split,
             )

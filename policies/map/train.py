@@ -37,6 +37,7 @@ class TrainConfig:
     shift_probability: float = 0.5
     speed_dropout: float = 0.0  # per training sample, the chance its ego speed and acceleration read 0
     speed_dropout_below: float = math.inf  # only samples slower than this (m/s) are dropped
+    speed_noise: float = 0.0  # m/s: std of Gaussian noise on each training sample's ego speed, drawn per draw
     oversample_starts: int = 1  # each start sample (start_samples) is drawn this many times an epoch
     start_below: float = 1.0  # m/s: a start sample is slower than this
     collision_loss: str = "single"  # a COLLISION_LOSSES key: the objective's collision terms
@@ -98,6 +99,16 @@ def speed_dropped(speed: np.ndarray, rng: np.random.Generator, chance: float, be
     """(B,) bool: which samples of ego ``speed`` (B,) m/s lose it, each slower than ``below``
     with ``chance`` (one draw per sample, whatever its speed, so the stream does not depend on it)."""
     return (rng.random(len(speed)) < chance) & (speed < below)
+
+
+def noise_speed(batch: dict[str, np.ndarray], noise: np.ndarray) -> dict[str, np.ndarray]:
+    """The batch with ``noise`` (B,) m/s added to each sample's ego speed, its targets kept: a
+    head that reads its speed only roughly cannot plan "stay stopped" from an exact 0 (the
+    inertia shortcut that stalls it), and still has the speed a turn's geometry needs."""
+    out = dict(batch)
+    out["ego_status"] = batch["ego_status"].copy()
+    out["ego_status"][:, 0] += noise
+    return out
 
 
 START_GO_M = 5.0  # a plan that ends at least this far away (m, at 5 s) goes; a shorter one stays
@@ -279,6 +290,7 @@ def train(
         order = np.random.default_rng([cfg.seed, epoch]).permutation(pool)
         shift_rng = np.random.default_rng([cfg.seed, epoch, 1])
         speed_rng = np.random.default_rng([cfg.seed, epoch, 2])
+        noise_rng = np.random.default_rng([cfg.seed, epoch, 3])
         running = 0.0
         for step in range(steps_per_epoch):
             batch = train_set.batch(np.sort(order[step * cfg.batch_size : (step + 1) * cfg.batch_size]))
@@ -286,6 +298,8 @@ def train(
                 n = len(batch["command"])
                 k = shift_rng.integers(-cfg.shift_px, cfg.shift_px + 1, n) * (shift_rng.random(n) < cfg.shift_probability)
                 batch = shift_laterally(batch, k, resolution)
+            if cfg.speed_noise:
+                batch = noise_speed(batch, noise_rng.normal(0.0, cfg.speed_noise, len(batch["command"])))
             if cfg.speed_dropout:
                 batch = drop_speed(batch, speed_dropped(batch["ego_status"][:, 0], speed_rng, cfg.speed_dropout,
                                                         cfg.speed_dropout_below))

@@ -224,12 +224,14 @@ def test_a_run_without_the_road_channels_and_with_line_targets_is_recorded_in_it
         train(dataset, "small", tmp_path / "x.safetensors", cfg=TrainConfig(epochs=1, threads=1, mask_targets="thick"))
 
 
-def test_a_mean_head_is_trained_with_speed_dropout_recorded_and_refuses_an_nll_weight(dataset, tmp_path):
+def test_a_mean_head_is_trained_with_speed_dropout_and_noise_recorded_and_refuses_an_nll_weight(dataset, tmp_path):
     out = tmp_path / "mean.safetensors"
-    final = train(dataset, "small", out, cfg=TrainConfig(epochs=1, batch_size=16, threads=1, plan_head="mean", speed_dropout=0.5))
+    cfg = TrainConfig(epochs=1, batch_size=16, threads=1, plan_head="mean", speed_dropout=0.5, speed_noise=1.0)
+    final = train(dataset, "small", out, cfg=cfg)
     model, info = load_checkpoint(out)
     assert model.cfg.plan_head == "mean" and info["train_config"]["plan_head"] == "mean" and final["l2_avg_m"] > 0
     assert info["train_config"]["speed_dropout"] == 0.5  # a training option, not the model's: kept with its run
+    assert info["train_config"]["speed_noise"] == 1.0
     from map_sim.dataset import SampleSet
     from policies.map.train import epoch_pool, start_samples
 

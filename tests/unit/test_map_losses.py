@@ -338,6 +338,18 @@ def test_speed_dropout_zeroes_the_chosen_samples_speed_and_acceleration_only():
     assert batch["ego_status"][0, 0] == 1  # the input batch is left as it was
 
 
+def test_speed_noise_moves_the_speed_reading_alone():
+    import numpy as np
+
+    from policies.map.train import noise_speed
+
+    status = np.arange(10, dtype=np.float32).reshape(2, 5) + 1
+    batch = {"ego_status": status, "future_xy": np.ones((2, 10, 2), np.float32)}
+    out = noise_speed(batch, np.array([0.5, -2.0]))
+    assert out["ego_status"].tolist() == [[1.5, 2, 3, 4, 5], [4, 7, 8, 9, 10]]
+    assert out["future_xy"] is batch["future_xy"] and batch["ego_status"][0, 0] == 1
+
+
 def test_speed_dropout_can_be_kept_to_slow_samples():
     import numpy as np
 
