@@ -774,7 +774,8 @@ def study(
                 path = write_report(
                     chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),
                     [f"map-sim study --suite {name} --out {root}"], package_versions(),
-                    runner.sensitivity_results(chosen, root) if chosen.sweeps else None, runner.training_cost(chosen, root),
+                    runner.sensitivity_results(chosen, root) if chosen.sweeps else None,
+                    None if chosen.shipped_weights else runner.training_cost(chosen, root),
                 )
                 console.print(f"report: {path}", highlight=False)
     except KeyboardInterrupt:

@@ -395,7 +395,10 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
              "Written by the run: " + "; ".join(f"`{c}`" for c in commands) + ".",
              "" if not suite.note else f"\n**{suite.note}.**\n",
              "## What was run", "",
-             f"- Heads: {', '.join(suite.heads)}, each trained by recipe `{recipe.name}` (`map_sim/study/recipe.py`; config "
+             f"- Heads: {', '.join(suite.heads)}, each "
+             + ("driving the weights it ships (`policies/map/checkpoints/`, model card; rows `<head>/seed0`), made by "
+                if suite.shipped_weights else "trained by ")
+             + f"recipe `{recipe.name}` (`map_sim/study/recipe.py`; config "
              f"`{recipe.config}`, plan head `{recipe.plan_head}`) on "
              f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}"
              + "".join(f"; {h} by its own recipe `{suite.recipe_of(h).name}` (config `{suite.recipe_of(h).config}`, "

@@ -27,6 +27,16 @@ def head_dir(root: Path, head: str, seed: int) -> Path:
 
 
 def head_checkpoint(suite: Suite, root: Path, head: str, seed: int) -> Path:
+    """The final checkpoint of ``head``'s training ``seed``; a shipped-weights suite's: the file
+    the head ships (FileNotFoundError where it ships none)."""
+    if suite.shipped_weights:
+        from policies.map.policy import shipped_checkpoint  # imports torch: only where asked for
+
+        try:
+            return shipped_checkpoint(head)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"suite {suite.name} drives the shipped weights, and {head} ships none yet "
+                                    f"(policies/map/checkpoints/MODEL_CARD.md)") from None
     return head_dir(root, head, seed) / f"round{len(suite.recipe_of(head).rounds) - 1}.safetensors"
 
 
@@ -36,6 +46,9 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
     """Train (or resume, or keep) every head × training seed; their final checkpoints.
     ``on_event`` gets a line per head and seed and per recipe step."""
     say = on_event or (lambda line: None)
+    if suite.shipped_weights:
+        say(f"suite {suite.name} drives the shipped weights: nothing to train")
+        return trained(suite, root)
     done = {}
     for head in suite.heads:
         for seed in suite.training_seeds:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from map_sim.study.recipe import DAGGER_8_MEAN, PAPER_ROUND0, TINY, Recipe
+from map_sim.study.recipe import DAGGER_8, DAGGER_8_MEAN, PAPER_ROUND0, TINY, Recipe
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,11 @@ class Suite:
     ``sweep_heads`` the heads the sweeps of ego status and map perception run (None: all; the
     V2X sweeps run every cooperative head). A
     cooperative head drives only the families whose scenario declares roadside units (on any
-    other it would be its no-fusion twin with nothing to hear)."""
+    other it would be its no-fusion twin with nothing to hear).
+
+    With ``shipped_weights`` nothing is trained: each head drives the weights it ships
+    (``policies/map/checkpoints``, made by ``recipe``; the model card says how), as its one
+    training seed 0, so its rows have no spread across seeds."""
 
     name: str
     train_scenario: str
@@ -156,6 +160,7 @@ class Suite:
     share_episodes: bool = False
     sweep_seeds: tuple[int, ...] | None = None
     sweep_heads: tuple[str, ...] | None = None
+    shipped_weights: bool = False
     note: str = ""
 
     @property
@@ -182,6 +187,8 @@ class Suite:
             raise ValueError(f"suite {self.name}: {self.episodes} episodes cannot be shared by {len(self.training_seeds)} training seeds")
         if self.sweep_seeds is not None and not set(self.sweep_seeds) <= set(self.training_seeds):
             raise ValueError(f"suite {self.name}: sweep_seeds {self.sweep_seeds} must be among the training seeds {self.training_seeds}")
+        if self.shipped_weights and self.training_seeds != (0,):
+            raise ValueError(f"suite {self.name}: shipped weights are one training seed each: training_seeds must be (0,)")
         if self.sweep_heads is not None and not set(self.sweep_heads) <= set(self.heads):
             raise ValueError(f"suite {self.name}: sweep_heads {self.sweep_heads} must be among the heads {self.heads}")
 
@@ -266,4 +273,26 @@ FULL = Suite(
     sweep_heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ"),
 )
 
-SUITES = {s.name: s for s in (QUICK, FULL)}
+# The V2X link's sweep on the weights that ship today (issue 18): the cooperative MAPs that ship
+# and their no-fusion twin, the shipped `map`, all made by map's recipe (dagger-8, one training
+# seed each), closed loop on the generated intersections and the SUMO junction, and every V2X
+# knob on 30 test episodes of the intersections. What the full study measures across three
+# seeds of its own training, this measures now, on the files a researcher gets.
+V2X_SHIPPED = Suite(
+    "v2x-shipped",
+    train_scenario="intersection-v2",
+    families=("intersection-v2", "sumo-intersection-v1"),
+    heads=("map", "map-v2x-bev", "map-v2x-boxes"),
+    baselines=("expert", "constant-velocity"),
+    training_seeds=(0,),
+    recipe=DAGGER_8,
+    episodes=100,
+    openloop_episodes=20,
+    sweeps=V2X_SWEEPS,
+    sweep_family="intersection-v2",
+    sweep_episodes=30,
+    shipped_weights=True,
+    note="the shipped weights, one training seed per head: no spread across seeds",
+)
+
+SUITES = {s.name: s for s in (QUICK, FULL, V2X_SHIPPED)}

@@ -228,3 +228,24 @@ def test_open_loop_rows_are_scored_on_the_executors_workers_as_in_process(tmp_pa
     with pytest.raises(RuntimeError, match=r"nope\.json: scoring map open loop failed: .*"):
         scored_open_loop([("map", tmp_path / "nope.json", "map", None, None)], spd, ["no-such-sequence"])
     assert not (tmp_path / "nope.json").exists()
+
+
+def test_a_shipped_weights_suite_trains_nothing_and_drives_the_files_that_ship(tmp_path):
+    import dataclasses
+
+    from policies.map.policy import shipped_checkpoint
+
+    from map_sim.policy import file_sha256
+    from map_sim.runs.executors import LocalExecutor
+    from map_sim.study.runner import closed_phase, train_phase
+
+    shipped = dataclasses.replace(MICRO, name="micro-shipped", families=("intersection-v2",), sweeps=(), sweep_family="",
+                                  sweep_episodes=0, shipped_weights=True)
+    root = tmp_path / "study"
+    assert train_phase(shipped, root) == {("map", 0): shipped_checkpoint("map")}
+    assert not (root / "train").exists()
+    rows = closed_phase(shipped, root, LocalExecutor())["intersection-v2"]
+    assert rows["map/seed0"]["checkpoint_sha256"] == file_sha256(shipped_checkpoint("map"))
+    unshipped = dataclasses.replace(shipped, heads=("map", "map-v2x-map"))
+    with pytest.raises(FileNotFoundError, match="map-v2x-map ships none yet"):
+        train_phase(unshipped, root)

@@ -28,3 +28,12 @@ def test_every_suite_family_is_a_registered_scenario():
     for suite in SUITES.values():
         for family in suite.families:
             get_scenario(family.partition("@")[0])  # raises on an unknown scenario
+
+
+def test_a_shipped_weights_suite_is_one_training_seed_per_head():
+    from map_sim.study.suites import V2X_SHIPPED
+
+    with pytest.raises(ValueError, match="training_seeds must be"):
+        dataclasses.replace(V2X_SHIPPED, training_seeds=(0, 1))
+    assert V2X_SHIPPED.shipped_weights and V2X_SHIPPED.cooperative_heads == ("map-v2x-bev", "map-v2x-boxes")
+    assert all(sweep.v2x for sweep in V2X_SHIPPED.sweeps)  # the link's sweep, on the files that ship
