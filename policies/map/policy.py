@@ -196,8 +196,11 @@ class MapV2xBoxesPolicy(MapPolicy):
     agents layer (run it with ``--v2x boxes``)."""
 
     name, cooperative = "map-v2x-boxes", "boxes"
-    shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-boxes (map's recipe, ideal link)"
+    shipped_file = "map-v2x-boxes-small-intersection.safetensors"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
+        "the roadside unit's boxes fused over an ideal link, tracker law v3"
+    )
 
 
 class MapV2xMapPolicy(MapPolicy):
