@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from map_sim.policy import file_sha256
-from map_sim.study.recipe import COMPLETE, PIN, collection_dir, round_checkpoint, round_finished
+from map_sim.study.recipe import COMPLETE, PIN, collection_dir, recorded_seconds, round_checkpoint, round_finished
 
 
 @dataclass(frozen=True)
@@ -74,14 +74,6 @@ def collection_status(out: Path, name: str, episodes: int) -> CollectionStatus:
     return CollectionStatus(name, episodes, "partial", written)
 
 
-def _marked_seconds(marker: Path) -> float | None:
-    try:
-        value = json.loads(marker.read_text()).get("train_s")
-    except (OSError, json.JSONDecodeError, AttributeError):
-        return None
-    return float(value) if isinstance(value, (int, float)) else None
-
-
 def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, list[RoundStatus]]:
     """The pinned run (``recipe.json``) and every round's status; ``shared_data`` where round
     0's expert collections live when not in ``workdir/data`` (a study's ``train/expert-data``)."""
@@ -105,7 +97,7 @@ def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, 
         history = info.get("history") or [{}]
         last = history[-1]
         finished = path.exists() and marker.exists()
-        seconds = _marked_seconds(marker) if finished else None
+        seconds = recorded_seconds(marker, "train_s") if finished else None
         seconds = seconds if seconds is not None else last.get("elapsed_s")
         out.append(RoundStatus(
             round=k,

@@ -145,6 +145,17 @@ def round_finished(workdir: Path, k: int) -> Path:
     return out.with_name(out.name + "." + COMPLETE)
 
 
+def recorded_seconds(path: Path, key: str) -> float | None:
+    """``key`` of the JSON file at ``path`` (a round's marker's ``train_s``, a collection's
+    ``meta.json`` ``elapsed_s``); None where it is missing, empty (a marker written before
+    times were kept) or not a number."""
+    try:
+        value = json.loads(Path(path).read_text()).get(key)
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+    return float(value) if isinstance(value, (int, float)) else None
+
+
 def collection_dir(workdir: Path, k: int, name: str, shared_data: Path | None = None) -> Path:
     """Where round ``k``'s collection ``name`` lives: ``shared_data`` for round 0's when given
     (a study collects the expert's episodes once for every head), else ``workdir/data``."""

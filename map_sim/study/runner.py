@@ -19,7 +19,7 @@ from typing import Callable
 
 from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
-from map_sim.study.recipe import COMPLETE, run_recipe
+from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family
 
 def head_dir(root: Path, head: str, seed: int) -> Path:
@@ -63,16 +63,6 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
     return done
 
 
-def _seconds(path: Path, key: str) -> float | None:
-    """``key`` of the JSON file at ``path``; None where it is missing, empty (a marker written
-    before times were kept) or not a number."""
-    try:
-        value = json.loads(path.read_text()).get(key)
-    except (OSError, json.JSONDecodeError, AttributeError):
-        return None
-    return float(value) if isinstance(value, (int, float)) else None
-
-
 def training_cost(suite: Suite, root: Path) -> dict[str, dict]:
     """What the train phase cost on disk: ``{head: {seed: {"train_s", "collect_s", "rounds",
     "unknown"}}}`` with the seconds of every finished round's training (its ``COMPLETE``
@@ -81,13 +71,13 @@ def training_cost(suite: Suite, root: Path) -> dict[str, dict]:
     once for all heads. ``unknown`` counts the rounds and collections whose time was not kept."""
     out: dict[str, dict] = {}
     shared = sorted((Path(root) / "train" / "expert-data").glob(f"*/{COMPLETE}"))
-    times = [_seconds(done.parent / "meta.json", "elapsed_s") for done in shared]
+    times = [recorded_seconds(done.parent / "meta.json", "elapsed_s") for done in shared]
     out["expert-data"] = {"collect_s": sum(t for t in times if t is not None), "unknown": times.count(None)}
     for head in suite.heads:
         for seed in suite.training_seeds:
             workdir = head_dir(root, head, seed)
-            rounds = [_seconds(done, "train_s") for done in sorted(workdir.glob(f"round*.safetensors.{COMPLETE}"))]
-            collected = [_seconds(done.parent / "meta.json", "elapsed_s") for done in sorted((workdir / "data").glob(f"*/{COMPLETE}"))]
+            rounds = [recorded_seconds(done, "train_s") for done in sorted(workdir.glob(f"round*.safetensors.{COMPLETE}"))]
+            collected = [recorded_seconds(done.parent / "meta.json", "elapsed_s") for done in sorted((workdir / "data").glob(f"*/{COMPLETE}"))]
             out.setdefault(head, {})[seed] = {
                 "train_s": sum(t for t in rounds if t is not None), "collect_s": sum(t for t in collected if t is not None),
                 "rounds": len(rounds), "unknown": (rounds + collected).count(None)}
