@@ -773,7 +773,7 @@ def study(
             if "report" in phases:
                 path = write_report(
                     chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),
-                    [f"map-sim study --suite {name} --out {root}"], package_versions(),
+                    [f"map-sim study --suite {name} --out {root}" + (f" --report {report}" if report else "")], package_versions(),
                     runner.sensitivity_results(chosen, root) if chosen.sweeps else None,
                     None if chosen.shipped_weights else runner.training_cost(chosen, root),
                 )

@@ -324,7 +324,8 @@ def v2x_figure(path: Path, suite: Suite, sensitivity: dict[str, dict], closed: d
     fig, axes = plt.subplots(1, len(V2X_METRICS), figsize=(4.5 * len(V2X_METRICS), 3.8), squeeze=False)
     sweeps = [sweep for sweep in suite.sweeps if sweep.v2x and sweep.name in sensitivity]
     heads = suite.cooperative_heads
-    twin_rows = {h: [r for label, r in closed.items() if _head_of(label) == twin_of(h)] for h in heads}
+    twins = list(dict.fromkeys(twin_of(h) for h in heads))  # one dashed line per twin, however many heads share it
+    twin_rows = {t: [r for label, r in closed.items() if _head_of(label) == t] for t in twins}
     value = {name: fn for name, _, fn in SWEEP_METRICS}
     for ax, metric in zip(axes[0], V2X_METRICS):
         for k, head in enumerate(heads):
@@ -339,15 +340,19 @@ def v2x_figure(path: Path, suite: Suite, sensitivity: dict[str, dict], closed: d
                 if points:
                     ax.plot(*zip(*points), marker="os^v"[m % 4], linestyle="", color=f"C{k}",
                             label=f"{head}: {sweep.name}" if metric == V2X_METRICS[0] else None)
-            twin = [v for v in (value[metric](r) for r in twin_rows[head]) if v is not None]
-            if twin:
-                ax.axhline(statistics.mean(twin), color=f"C{k}", linestyle="--",
-                           label=f"{twin_of(head)} (no link)" if metric == V2X_METRICS[0] else None)
+        for k, twin in enumerate(twins, start=len(heads)):
+            values = [v for v in (value[metric](r) for r in twin_rows[twin]) if v is not None]
+            if values:
+                ax.axhline(statistics.mean(values), color=f"C{k}", linestyle="--",
+                           label=f"{twin} (no link)" if metric == V2X_METRICS[0] else None)
         for name, bps in PAPER_BPS:
             ax.axvline(bps, color="grey", linewidth=0.8)
             ax.annotate(name, (bps, 1.0), xycoords=("data", "axes fraction"), rotation=90, fontsize="x-small",
                         va="top", ha="right", color="grey")
-        ax.set_xscale("log")
+        # symlog, not log: a level that lets nothing through (a cap below one message) receives
+        # 0 B/s, and that point is the cap's answer
+        ax.set_xscale("symlog", linthresh=100.0)
+        ax.set_xlim(-10.0, 3e8)
         ax.set_xlabel("received bytes / s")
         ax.set_title(metric)
     fig.legend(fontsize="x-small", loc="lower center", ncol=3, bbox_to_anchor=(0.5, -0.02))
@@ -438,10 +443,15 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
     if rankings:
         lines += ["## Open-loop against closed-loop ranking", "", *rankings, ""]
     if sensitivity:
-        lines += ["## Sensitivity: corrupted ego status and degraded map perception", "",
+        kinds = [kind for kind, present in (
+            ("corrupted ego status", any(s.open_loop for s in suite.sweeps)),
+            ("degraded map perception", any(not s.open_loop and not s.v2x for s in suite.sweeps)),
+            ("the V2X link", any(s.v2x for s in suite.sweeps))) if present]
+        seeds = suite.sweep_seeds if suite.sweep_seeds is not None else suite.training_seeds
+        lines += ["## Sensitivity: " + ", ".join(kinds[:-1]) + (" and " if len(kinds) > 1 else "") + kinds[-1], "",
                   "The expert is left out (its plans read the ground truth). Heads: "
-                  + ("mean ± sd across training seeds" if suite.sweep_seeds is None else
-                     f"training seed {', '.join(map(str, suite.sweep_seeds))} only (± 0 for one seed)")
+                  + ("mean ± sd across training seeds" if len(seeds) > 1 else
+                     f"training seed {', '.join(map(str, seeds))} only (± 0 for one seed)")
                   + ("" if suite.sweep_heads is None else
                      f"; the ego-status and map sweeps run {', '.join(suite.sweep_heads)}, the V2X sweeps the cooperative heads")
                   + ". The unperturbed level is one run, shared by every sweep that starts from it.", ""]
@@ -455,7 +465,9 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
                                 closed.get(suite.sweep_family, {}))
             lines += ["### The V2X link: what the cooperative heads get for the bytes they receive", "",
                       "Each point is one level of a V2X sweep (latency, loss, bursty loss, bandwidth cap), its x the bytes "
-                      "per second the head received there; dashed lines are the no-fusion twins (0 B/s), grey lines the "
+                      "per second the head received there; dashed lines are the no-fusion twins (0 B/s: each twin's "
+                      f"closed-loop row on {suite.sweep_family}, {suite.episodes} test episodes, of which the sweep's "
+                      f"{suite.sweep_episodes} are the first), grey lines the "
                       "paper's transmission costs (its Table 1). The heads were trained over an ideal link.", "",
                       f"![V2X: metrics against received bytes per second]({figure.relative_to(path.parent)})", ""]
     lines += ["## Suite definition", "", "```json", json.dumps(asdict(suite), indent=2), "```", ""]
