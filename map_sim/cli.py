@@ -436,6 +436,9 @@ def planner_info_table(summaries: dict[str, dict]) -> Table:
     return table
 
 
+LABELLERS = ("expert", "expert-commit")  # the privileged planners whose plans label a driver's states
+
+
 @app.command()
 def collect(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name."),
@@ -444,6 +447,7 @@ def collect(
     out: Path = typer.Option(..., help="New directory for the dataset."),
     driver: str = typer.Option("expert", help="Who drives: expert, or a policy the expert then labels (DAgger)."),
     driver_checkpoint: Optional[Path] = typer.Option(None, help="Weights for a learned --driver instead of the shipped ones."),
+    labeller: str = typer.Option("expert", help="Who labels a --driver's states: expert | expert-commit (keeps going once it has started from standing)."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
     workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
@@ -474,6 +478,8 @@ def collect(
     if driver not in policy_names():
         fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
     check_checkpoint(driver, driver_checkpoint, "--driver-checkpoint")
+    if labeller not in LABELLERS:
+        fail(f"--labeller: unknown labeller {labeller!r}; valid: {', '.join(LABELLERS)}")
     if (out / "meta.json").exists():
         fail(f"--out: {out / 'meta.json'} exists: collect into a new --out directory")
     check_out_dir(out, "--out")
@@ -493,7 +499,7 @@ def collect(
             meta = run_collect(
                 scenario, episodes, seed, out, pool, on_episode=advance, driver=driver,
                 driver_checkpoint=driver_checkpoint, retries=retries, allow_test_split=allow_test_split,
-                config=RunConfig(observation=ObservationConfig(signals=bev_signals)),
+                config=RunConfig(observation=ObservationConfig(signals=bev_signals)), labeller=labeller,
             )
         except KeyboardInterrupt:
             progress.stop()

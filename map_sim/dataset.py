@@ -206,6 +206,7 @@ def collect(
     driver_checkpoint: Path | None = None,
     retries: int = 0,
     allow_test_split: bool = False,
+    labeller: str = "expert",
 ) -> dict:
     """Record ``episodes`` episodes (seeds seed … seed+N-1) into ``out_dir`` on ``executor``
     (default: in this process), in seed order whatever order they finish in.
@@ -215,7 +216,8 @@ def collect(
 
     ``driver`` "expert": the expert drives and its executed future is the target. Any other
     registered policy (with ``driver_checkpoint``'s weights if given): that policy drives and
-    the expert's plan at each visited state is the target (DAgger-style). An episode that
+    the ``labeller``'s plan at each visited state is the target (DAgger-style; "expert", or
+    "expert-commit", the expert that keeps going once it has started). An episode that
     still fails after ``retries`` is left out and listed in ``meta.json``'s ``failed``. The
     collection's wall time (s) and executor are recorded as ``elapsed_s`` and ``executor``:
     what a study reports its training phase cost.
@@ -240,7 +242,7 @@ def collect(
             "driver": driver,
             "driver_checkpoint": str(driver_checkpoint) if driver_checkpoint is not None else None,
             "driver_checkpoint_sha256": recipe.checkpoint_sha256,
-            "labels": "executed expert future" if driver == "expert" else "expert plan at the driver's states",
+            "labels": "executed expert future" if driver == "expert" else f"{labeller} plan at the driver's states",
             "first_seed": seed,
             "episodes": episodes,
             "grid": {"size": grid.size, "resolution": grid.resolution},
@@ -255,7 +257,7 @@ def collect(
             "failed": [],
         },
     )
-    sink = CollectSamples(None if driver == "expert" else PolicyRecipe("expert"))
+    sink = CollectSamples(None if driver == "expert" else PolicyRecipe(labeller))
     jobs = [EpisodeJob(spec.id, s, recipe, config, (sink,)) for s in range(seed, seed + episodes)]
     owned = executor is None
     executor = executor or make_executor("local")

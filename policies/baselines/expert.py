@@ -32,6 +32,9 @@ STANDING_M_S = 0.2  # a pedestrian slower than this stands
 # the SUMO maps (3 s) less 0.5 s of the tracker's lag behind the plan.
 GO_ON_AMBER_S = 2.5
 HOLD_M = 0.5  # a plan advancing less than this along the route is a stop where the ego stands
+START_M_S = 1.0  # ExpertConfig.commit_horizon_s: a start is chosen slower than this
+COMMIT_GO_M = 5.0  # ... by a plan going at least this far in its horizon
+COMMITTED_TO_M_S = 3.0  # ... and held until the ego is this fast
 
 
 @dataclass(frozen=True)
@@ -41,7 +44,11 @@ class ExpertConfig:
     stop_gap_m: where to stop before a conflict zone; zone_tolerance_m: how far the front may
     reach into a zone (which starts CONFLICT_DISTANCE_M before the crossing lane) and still stop;
     signal_gap_m: where the front stops before a stop line for a signal (the line itself must
-    not be crossed; 2 m was chosen when the tracker overshot stops by ~1.4 m, and kept)."""
+    not be crossed; 2 m was chosen when the tracker overshot stops by ~1.4 m, and kept);
+    commit_horizon_s: once the expert has chosen to start from standing (slower than
+    START_M_S, its plan going at least COMMIT_GO_M), it keeps going while a plan is clear for
+    this long rather than for check_horizon_s, until the ego is moving (COMMITTED_TO_M_S);
+    None: no commitment (every call decides afresh)."""
 
     accels: tuple[float, ...] = (2.0, 1.0, 0.0, -1.0, -2.0, -3.5, -5.0, -8.0)
     lateral_accel_max: float = 2.5
@@ -56,6 +63,7 @@ class ExpertConfig:
     front_margin_s: float = 0.8
     side_margin_m: float = 0.4
     agent_margin_m: float = 0.5
+    commit_horizon_s: float | None = None
 
 
 def lane_starts(road_map, route: Route) -> dict[str, float]:
@@ -107,6 +115,7 @@ class ExpertPolicy:
         self._signal_decisions: dict[str, str] = {}  # route lane -> "stop" | "go" this phase
         self._graph_for = ""
         self._graph: LaneGraph | None = None
+        self._committed = False
 
     def _route_info(self, ctx: ScenarioContext) -> tuple[np.ndarray, list[tuple[float, float]]]:
         """Speed cap along the route and its conflict zones, computed once per episode."""
@@ -172,13 +181,17 @@ class ExpertPolicy:
         entering = np.zeros(len(s), dtype=bool)
         if ahead:
             entering = (s[:, -1] + half > ahead[0][0] + cfg.zone_tolerance_m) & (accels_arr < cfg.accels[1])
-        acceptable = (first_conflict > cfg.check_horizon_s) & ~blocking & ~entering
+        committed = self._committed and cfg.commit_horizon_s is not None and ego.speed < COMMITTED_TO_M_S
+        horizon = cfg.commit_horizon_s if committed else cfg.check_horizon_s
+        acceptable = (first_conflict > horizon) & ~blocking & ~entering
         if acceptable.any():
             best = int(np.flatnonzero(acceptable)[np.argmax(s[acceptable, -1])])
         else:  # everything conflicts: delay contact as long as possible, then brake hardest
             best = int(np.lexsort((accels_arr, -first_conflict))[0])
 
         t_idx = np.arange(1, PLAN_STEPS + 1) * int(round(PLAN_DT / cfg.step_s))
+        going = s[best, t_idx[-1]] - s0 >= COMMIT_GO_M
+        self._committed = going and (committed or ego.speed < START_M_S)
         if s[best, t_idx[-1]] - s0 < HOLD_M:
             # Stopping where it stands. Centreline points would sit off the ego by its lateral
             # offset, and the tracker would creep towards them at every replan (0.3 m/s seen:
@@ -292,3 +305,17 @@ class ExpertPolicy:
         hit &= ~touching[owner]
         any_hit = hit.any(-1)  # (C, K)
         return np.where(any_hit.any(1), t[np.argmax(any_hit, axis=1)], np.inf)
+
+
+COMMIT_HORIZON_S = 3.0  # chosen on dev: the committed expert drives dev 150 as the expert does (README)
+
+
+class CommittedExpertPolicy(ExpertPolicy):
+    """The expert with ``commit_horizon_s`` = COMMIT_HORIZON_S: once it starts from standing it
+    keeps going while a plan is clear for 3 s. As a DAgger labeller its labels at a learner's
+    stalls flip between go and stay half as often (README, "Where the shipped map loses its routes")."""
+
+    name = "expert-commit"
+
+    def __init__(self, config: ExpertConfig | None = None) -> None:
+        super().__init__(config or ExpertConfig(commit_horizon_s=COMMIT_HORIZON_S))

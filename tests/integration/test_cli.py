@@ -98,6 +98,7 @@ def test_bench_with_a_checkpoint_names_the_run_after_it(tmp_path):
         ("bench", ("--policy", "map", "--bev-signals"), "--policy: map reads 5 BEV channels, the observation has 6 "
          "(agents@-0.0s, agents@-0.5s, agents@-1.0s, road_surface, lane_markings, signals); drop --bev-signals"),
         ("collect", ("--driver", "mapp"), "--driver: unknown policy 'mapp'"),
+        ("collect", ("--driver", "map", "--labeller", "oracle"), "--labeller: unknown labeller 'oracle'; valid: expert, expert-commit"),
         ("collect", ("--driver", "map", "--driver-checkpoint", "missing.safetensors"),
          "--driver-checkpoint: missing.safetensors: no such checkpoint"),
     ],

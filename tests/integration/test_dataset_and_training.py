@@ -120,6 +120,12 @@ def test_dagger_collection_labels_the_drivers_states_with_expert_plans(tmp_path)
     # Constant velocity drives straight on, yet the expert's labels turn right at the junction.
     assert (b["future_xy"][:, -1, 1] < -2.0).any()
 
+    # Another labeller labels the very same states: the driver never sees the labels.
+    meta = collect("intersection-v1", 1, 2, tmp_path / "committed", driver="constant-velocity", labeller="expert-commit")
+    assert meta["labels"] == "expert-commit plan at the driver's states"
+    c = SampleSet.open(tmp_path / "committed").batch(np.arange(len(b["ego_status"])))
+    assert np.array_equal(c["ego_status"], b["ego_status"]) and np.array_equal(c["bev"], b["bev"])
+
 
 def test_fine_tuning_starts_from_the_given_weights(dataset, tmp_path):
     base = tmp_path / "base.safetensors"

@@ -146,3 +146,31 @@ def test_a_junction_is_entered_accelerating_or_not_at_all(intersection_observati
     s_end = float(project_to_polyline(end[None], route.centreline, route.s)[0][0])
     assert plan.info["accel"] < 0.0 or plan.info["stop_line"]
     assert s_end < s_ego + 3.0  # the front, 3 m before the zone, stays out of it
+
+
+def _standing(observation, speed: float = 0.0):
+    priv = observation.privileged
+    world = replace(priv.world, ego=replace(priv.world.ego, speed=speed))
+    return replace(observation, privileged=replace(priv, world=world))
+
+
+def test_a_committed_expert_keeps_going_on_a_shorter_clear_horizon_until_it_is_moving(intersection_observation, monkeypatch):
+    # Every candidate's first predicted conflict is set by hand: none at the first call (the
+    # standing ego starts), 4 s at the later ones, between the committed 3 s and the usual 5 s.
+    from policies.baselines.expert import CommittedExpertPolicy
+
+    conflict = [np.inf]
+    monkeypatch.setattr(ExpertPolicy, "_first_conflict", lambda self, s, *args: np.full(len(s), conflict[0]))
+
+    def advance(policy, observation):
+        return float(np.linalg.norm(policy.act(observation).waypoints[-1]))
+
+    fresh, committed = ExpertPolicy(), CommittedExpertPolicy()
+    standing = _standing(intersection_observation)
+    assert advance(fresh, standing) >= 5.0 and advance(committed, standing) >= 5.0  # both start
+    conflict[0] = 4.0
+    assert advance(fresh, standing) < 0.5  # decided afresh: 4 s is not clear enough, it stays
+    assert advance(committed, standing) >= 5.0  # committed: 4 s > 3 s, it keeps going
+    assert advance(committed, _standing(intersection_observation, 3.5)) < 5.0  # moving: the usual 5 s again
+    committed.reset(0)
+    assert advance(committed, standing) < 0.5  # a new episode starts uncommitted
