@@ -57,12 +57,14 @@ class Round:
 class Recipe:
     """Rounds trained with the model ``config`` (policies/map/config.py) and ``plan_head``, what
     its decoder predicts per step (``PLAN_HEADS``: "gaussian", UniV2X's μ, σ, ρ with σ and ρ
-    unsupervised; "mean", μ alone)."""
+    unsupervised; "mean", μ alone); ``labeller``, the privileged planner whose plans label the
+    DAgger rounds' states ("expert", or "expert-commit", which keeps going once started)."""
 
     name: str
     rounds: tuple[Round, ...]
     config: str = "small"
     plan_head: str = "gaussian"
+    labeller: str = "expert"
 
     def __post_init__(self) -> None:
         if not self.rounds or self.rounds[0].fine_tune:
@@ -119,7 +121,12 @@ TINY = Recipe(
 # would add hours of CPU.
 PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper", plan_head="mean")  # as the study's heads
 
-RECIPES = {r.name: r for r in (DAGGER_8, DAGGER_8_MEAN, TINY, PAPER_ROUND0)}
+# map's recipe with DAgger labels that commit (README, "Where the shipped map loses its routes"):
+# at a learner's stalls the expert's fresh labels flip between go and stay, the committed ones
+# half as often; round 0's expert data is the same.
+DAGGER_8_COMMIT = Recipe("dagger-8-commit", DAGGER_8.rounds, labeller="expert-commit")
+
+RECIPES = {r.name: r for r in (DAGGER_8, DAGGER_8_MEAN, DAGGER_8_COMMIT, TINY, PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)
@@ -219,8 +226,9 @@ def run_recipe(
     workdir = Path(workdir)
     cooperative = {"v2x": v2x} if v2x != "none" else {}  # absent otherwise: older pins stay valid
     pinned = asdict(recipe)
-    if recipe.plan_head == "gaussian":
-        del pinned["plan_head"]  # absent: pins written before the field stay valid
+    for field, default in (("plan_head", "gaussian"), ("labeller", "expert")):
+        if pinned[field] == default:
+            del pinned[field]  # absent: pins written before the field stay valid
     pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
                           "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
     emit = on_event or (lambda event: None)
@@ -248,6 +256,7 @@ def run_recipe(
             meta = collect(
                 scenario, c.episodes, c.seed, out, executor, config, on_episode,
                 driver="expert" if k == 0 else driver, driver_checkpoint=previous, retries=retries,
+                labeller=recipe.labeller if k else "expert",  # round 0's expert drives: nothing to label
             )
             if meta["failed"]:
                 raise RuntimeError(f"{out}: {len(meta['failed'])} episode(s) failed, e.g. seed {meta['failed'][0]['seed']}: "

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from map_sim.study.recipe import COMPLETE, DAGGER_8, PIN, Collection, Recipe, Round, run_recipe
+from map_sim.study.recipe import COMPLETE, DAGGER_8, DAGGER_8_COMMIT, PIN, Collection, Recipe, Round, run_recipe
 from tests.cli_runner import assert_one_line_error, invoke
 
 TWO_ROUNDS = Recipe(
@@ -27,8 +27,9 @@ def recorded(monkeypatch):
     calls = []
     failing = set()
 
-    def collect(scenario, episodes, seed, out, executor, config, on_episode, driver, driver_checkpoint, retries):
-        calls.append(("collect", out.name, driver, driver_checkpoint and driver_checkpoint.name))
+    def collect(scenario, episodes, seed, out, executor, config, on_episode, driver, driver_checkpoint, retries, labeller):
+        calls.append(("collect", out.name, driver, driver_checkpoint and driver_checkpoint.name)
+                     + (() if labeller == "expert" else (labeller,)))
         out.mkdir(parents=True)
         (out / "meta.json").write_text("{}")
         return {"failed": [{"seed": seed, "reason": "boom"}] if out.name in failing else []}
@@ -144,6 +145,20 @@ def test_a_mean_head_recipe_trains_every_round_so_and_is_pinned_as_such(tmp_path
         run_recipe(mean, tmp_path / "gaussian", "intersection-v2", "adaptive", "map")
 
 
+def test_a_committing_labeller_labels_the_dagger_rounds_and_is_pinned(tmp_path, recorded):
+    import dataclasses
+
+    calls, _ = recorded
+    committed = dataclasses.replace(TWO_ROUNDS, labeller="expert-commit")
+    run_recipe(committed, tmp_path, "intersection-v2", "adaptive", "map")
+    collects = [c for c in calls if c[0] == "collect"]
+    assert collects[0] == ("collect", "expert", "expert", None)  # round 0: the expert drives, nothing to label
+    assert collects[1:] == [("collect", "dagger-1a", "map", "round0.safetensors", "expert-commit"),
+                            ("collect", "dagger-1b", "map", "round0.safetensors", "expert-commit")]
+    assert json.loads((tmp_path / PIN).read_text())["recipe"]["labeller"] == "expert-commit"
+    assert DAGGER_8_COMMIT.rounds == DAGGER_8.rounds and DAGGER_8_COMMIT.labeller == "expert-commit"
+
+
 def test_a_recipe_must_start_from_scratch():
     with pytest.raises(ValueError, match="round 0 must train from scratch"):
         Recipe("bad", (Round((Collection("expert", 1, 0),), 1, 1e-3, fine_tune=True),))
@@ -208,7 +223,7 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, dagger-8-mean, tiny, paper-round0"),
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, dagger-8-mean, dagger-8-commit, tiny, paper-round0"),
     (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
