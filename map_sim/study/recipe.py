@@ -44,13 +44,16 @@ class Collection:
 class Round:
     """Collect (round 0: the expert drives; later: the previous round's model), then train on
     every collection so far for ``epochs`` at peak ``lr`` with lateral shifts of up to
-    ``shift_px`` cells, from scratch or (``fine_tune``) from the previous round's weights."""
+    ``shift_px`` cells, from scratch or (``fine_tune``) from the previous round's weights.
+    ``train_on``: the names of the collections so far to train on instead of all of them (a
+    round that collects nothing and fine-tunes on a window of them consolidates)."""
 
     collections: tuple[Collection, ...]
     epochs: int
     lr: float
     shift_px: int = 0
     fine_tune: bool = False
+    train_on: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -67,8 +70,13 @@ class Recipe:
     labeller: str = "expert"
 
     def __post_init__(self) -> None:
-        if not self.rounds or self.rounds[0].fine_tune:
-            raise ValueError(f"recipe {self.name}: round 0 must train from scratch")
+        if not self.rounds or self.rounds[0].fine_tune or not self.rounds[0].collections:
+            raise ValueError(f"recipe {self.name}: round 0 must collect and train from scratch")
+        for k, rnd in enumerate(self.rounds):
+            known = {c.name for r in self.rounds[: k + 1] for c in r.collections}
+            unknown = sorted(set(rnd.train_on) - known)
+            if unknown:
+                raise ValueError(f"recipe {self.name}: round {k} trains on {unknown}, not collected by then")
 
     @property
     def collections(self) -> tuple[Collection, ...]:
@@ -126,7 +134,16 @@ PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper", pla
 # half as often; round 0's expert data is the same.
 DAGGER_8_COMMIT = Recipe("dagger-8-commit", DAGGER_8.rounds, labeller="expert-commit")
 
-RECIPES = {r.name: r for r in (DAGGER_8, DAGGER_8_MEAN, DAGGER_8_COMMIT, TINY, PAPER_ROUND0)}
+# map's recipe and a ninth round that collects nothing: one more epoch of round 8's fine-tune
+# on the expert's episodes and the last four DAgger collections only. Chosen on dev (README,
+# "Where the shipped map loses its routes": 0.62-0.63 success on dev 150 for two fine-tune
+# seeds, against round 8's 0.55).
+DAGGER_8_CONSOLIDATED = Recipe(
+    "dagger-8-consolidated",
+    (*DAGGER_8.rounds, Round((), 1, 3e-4, 3, True, ("expert", "dagger-5", "dagger-6", "dagger-7", "dagger-8"))),
+)
+
+RECIPES = {r.name: r for r in (DAGGER_8, DAGGER_8_MEAN, DAGGER_8_COMMIT, DAGGER_8_CONSOLIDATED, TINY, PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)
@@ -229,6 +246,9 @@ def run_recipe(
     for field, default in (("plan_head", "gaussian"), ("labeller", "expert")):
         if pinned[field] == default:
             del pinned[field]  # absent: pins written before the field stay valid
+    for rnd in pinned["rounds"]:
+        if not rnd["train_on"]:
+            del rnd["train_on"]  # likewise
     pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
                           "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
     emit = on_event or (lambda event: None)
@@ -267,9 +287,10 @@ def run_recipe(
         if done.exists() and out.exists():
             emit(RecipeEvent("kept", k, str(out)))
             continue
-        emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(data)} collection(s) into {out}"))
+        chosen = [d for d in data if d.name in rnd.train_on] if rnd.train_on else list(data)
+        emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(chosen)} collection(s) into {out}"))
         last = train(
-            list(data), recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
+            chosen, recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
             init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
             threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head,
         )

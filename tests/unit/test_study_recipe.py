@@ -159,9 +159,25 @@ def test_a_committing_labeller_labels_the_dagger_rounds_and_is_pinned(tmp_path, 
     assert DAGGER_8_COMMIT.rounds == DAGGER_8.rounds and DAGGER_8_COMMIT.labeller == "expert-commit"
 
 
+def test_a_consolidating_round_collects_nothing_and_fine_tunes_on_its_window(tmp_path, recorded):
+    calls, _ = recorded
+    window = Recipe("window", (*TWO_ROUNDS.rounds, Round((), 1, 1e-4, 2, True, ("expert", "dagger-1b"))))
+    run_recipe(window, tmp_path, "intersection-v2", "adaptive", "map")
+    assert [c for c in calls if c[0] == "collect"] == [
+        ("collect", "expert", "expert", None), ("collect", "dagger-1a", "map", "round0.safetensors"),
+        ("collect", "dagger-1b", "map", "round0.safetensors")]  # round 2 collects nothing
+    assert calls[-1] == ("train", "round2.safetensors", ["expert", "dagger-1b"], "round1.safetensors", 1, 1e-4, 2)
+    pinned = json.loads((tmp_path / PIN).read_text())["recipe"]["rounds"]
+    assert "train_on" not in pinned[0] and pinned[2]["train_on"] == ["expert", "dagger-1b"]
+    with pytest.raises(ValueError, match=r"round 2 trains on \['dagger-9'\], not collected by then"):
+        Recipe("bad", (*TWO_ROUNDS.rounds, Round((), 1, 1e-4, 0, True, ("dagger-9",))))
+
+
 def test_a_recipe_must_start_from_scratch():
-    with pytest.raises(ValueError, match="round 0 must train from scratch"):
+    with pytest.raises(ValueError, match="round 0 must collect and train from scratch"):
         Recipe("bad", (Round((Collection("expert", 1, 0),), 1, 1e-3, fine_tune=True),))
+    with pytest.raises(ValueError, match="round 0 must collect and train from scratch"):
+        Recipe("bad", (Round((), 1, 1e-3),))
 
 
 def test_dagger_8_is_the_shipped_recipe():
@@ -223,7 +239,7 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, dagger-8-mean, dagger-8-commit, tiny, paper-round0"),
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, dagger-8-mean, dagger-8-commit, dagger-8-consolidated, tiny, paper-round0"),
     (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
