@@ -83,7 +83,7 @@ def test_the_report_holds_the_recipe_the_tables_and_the_figure(tmp_path):
     text = path.read_text()
     assert "| 1 | dagger-1: 3 from 1010 | 1 | 0.0003 | 3 | round 0 |" in text  # TINY's fine-tune round
     assert "- Closed loop: 4 test episodes of intersection-v2 per row; open loop: the expert's first 1 test episodes" in text
-    assert "each trained by recipe `tiny` (`map_sim/study/recipe.py`; config `small`, plan head `mean`)" in text
+    assert "each trained by recipe `tiny` (`map_sim/study/recipe.py`; config `small`, plan head `mean`, DAgger labels by `expert`)" in text
     assert "| map/seed1 | 10 | 0.40 [0.30, 0.50]" in text and "| univ2x-head/seed1 | 3.5 |" in text
     assert "![intersection-v2: open-loop L2 against closed-loop collision rate](figures/intersection-v2-l2-vs-collision.png)" in text
     assert (tmp_path / "figures" / "intersection-v2-l2-vs-collision.png").read_bytes()[:4] == b"\x89PNG"
@@ -92,6 +92,11 @@ def test_the_report_holds_the_recipe_the_tables_and_the_figure(tmp_path):
     shared = write_report(dataclasses.replace(QUICK, share_episodes=True), tmp_path / "shared" / "STUDY.md",
                           {"intersection-v2": CLOSED}, {"intersection-v2": OPENED}, ["map-sim study"], {}).read_text()
     assert "4 test episodes of intersection-v2 per cell, shared by each head's training seeds; open loop:" in shared
+    from map_sim.study.recipe import DAGGER_8_CONSOLIDATED
+
+    window = write_report(dataclasses.replace(QUICK, recipe=DAGGER_8_CONSOLIDATED), tmp_path / "window" / "STUDY.md",
+                          {"intersection-v2": CLOSED}, {"intersection-v2": OPENED}, ["map-sim study"], {}).read_text()
+    assert "| 9 | none (trains on expert, dagger-5, dagger-6, dagger-7, dagger-8 only) | 1 | 0.0003 | 3 | round 8 |" in window
 
 
 def test_alpha_is_tabulated_by_command_and_band_for_rows_that_report_it():
