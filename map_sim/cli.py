@@ -436,9 +436,6 @@ def planner_info_table(summaries: dict[str, dict]) -> Table:
     return table
 
 
-LABELLERS = ("expert", "expert-commit")  # the privileged planners whose plans label a driver's states
-
-
 @app.command()
 def collect(
     scenario: str = typer.Option("intersection", help="Scenario id or bare name."),
@@ -478,6 +475,8 @@ def collect(
     if driver not in policy_names():
         fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
     check_checkpoint(driver, driver_checkpoint, "--driver-checkpoint")
+    from map_sim.dataset import LABELLERS
+
     if labeller not in LABELLERS:
         fail(f"--labeller: unknown labeller {labeller!r}; valid: {', '.join(LABELLERS)}")
     if (out / "meta.json").exists():
@@ -672,11 +671,6 @@ def chain(
     console.print(f"checkpoint: {last}", highlight=False)
 
 
-def _collections_cell(collections) -> str:
-    return ", ".join(c.name if c.state == "complete" else f"{c.name} ({c.state}, {c.written}/{c.episodes})"
-                     if c.state == "partial" else f"{c.name} (missing)" for c in collections)
-
-
 @app.command("chain-status")
 def chain_status(
     out: Path = typer.Argument(..., help="A chain's working directory (map-sim chain --out)."),
@@ -696,12 +690,14 @@ def chain_status(
                         f"{pin.get('scenario')}, training seed {pin.get('seed')}{v2x}")
     for column in ("round", "collections", "training", "train samples", "val L2 avg (m)", "train min", "sha256"):
         table.add_column(column, justify="left" if column in ("collections", "training") else "right")
-    fmt = lambda v, spec: "" if v is None else format(v, spec)  # noqa: E731
+    def fmt(value, spec: str) -> str:
+        return "" if value is None else format(value, spec)
+
     for r in rounds:
         plan = f"{r.epochs} epoch{'s' if r.epochs != 1 else ''}, {'fine-tune' if r.fine_tune else 'from scratch'}"
         training = {"finished": f"finished ({plan})", "training": f"epoch {r.epochs_done} saved ({plan})",
                     "waiting": f"waiting ({plan})"}[r.state]
-        table.add_row(str(r.round), escape(_collections_cell(r.collections)), training, fmt(r.train_samples, "d"),
+        table.add_row(str(r.round), escape(", ".join(map(str, r.collections))), training, fmt(r.train_samples, "d"),
                       fmt(r.val_l2_m, ".3f"), fmt(r.train_min, ".1f"), (r.sha256 or "")[:8])
     console.print(table)
     finished = sum(r.state == "finished" for r in rounds)

@@ -194,6 +194,9 @@ class ShardWriter:
         (self.out_dir / "meta.json").write_text(json.dumps(self.meta, indent=2))
 
 
+LABELLERS = ("expert", "expert-commit")  # the privileged planners whose plans label a driver's states
+
+
 def collect(
     scenario: str,
     episodes: int,
@@ -229,6 +232,8 @@ def collect(
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if labeller not in LABELLERS:
+        raise ValueError(f"labeller: unknown labeller {labeller!r}; valid: {', '.join(LABELLERS)}")
     config = config or RunConfig()
     spec = get_scenario(scenario)
     splits = refuse_test_split(spec, list(range(seed, seed + episodes)), allow_test_split, "collect")

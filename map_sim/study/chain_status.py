@@ -28,6 +28,11 @@ class CollectionStatus:
     state: str
     written: int
 
+    def __str__(self) -> str:
+        if self.state == "complete":
+            return self.name
+        return f"{self.name} (partial, {self.written}/{self.episodes})" if self.state == "partial" else f"{self.name} (missing)"
+
 
 @dataclass(frozen=True)
 class RoundStatus:
@@ -94,8 +99,8 @@ def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, 
         )
         path, marker = round_checkpoint(workdir, k), round_finished(workdir, k)
         info = checkpoint_info(path) if path.exists() else {}
-        history = info.get("history") or [{}]
-        last = history[-1]
+        history = info.get("history") or []
+        last = history[-1] if history else {}
         finished = path.exists() and marker.exists()
         seconds = recorded_seconds(marker, "train_s") if finished else None
         seconds = seconds if seconds is not None else last.get("elapsed_s")
@@ -105,7 +110,7 @@ def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, 
             epochs=rnd["epochs"],
             fine_tune=bool(rnd.get("fine_tune")),
             state="finished" if finished else "training" if path.exists() else "waiting",
-            epochs_done=len(info.get("history") or []),
+            epochs_done=len(history),
             train_samples=info.get("train_samples"),
             val_l2_m=last.get("l2_avg_m"),
             train_min=None if seconds is None else seconds / 60,

@@ -190,9 +190,9 @@ class ExpertPolicy:
             best = int(np.lexsort((accels_arr, -first_conflict))[0])
 
         t_idx = np.arange(1, PLAN_STEPS + 1) * int(round(PLAN_DT / cfg.step_s))
-        going = s[best, t_idx[-1]] - s0 >= COMMIT_GO_M
-        self._committed = going and (committed or ego.speed < START_M_S)
-        if s[best, t_idx[-1]] - s0 < HOLD_M:
+        advance = s[best, t_idx[-1]] - s0
+        self._committed = advance >= COMMIT_GO_M and (committed or ego.speed < START_M_S)
+        if advance < HOLD_M:
             # Stopping where it stands. Centreline points would sit off the ego by its lateral
             # offset, and the tracker would creep towards them at every replan (0.3 m/s seen:
             # a car "waiting" at a roundabout entry rolled into the ring).
