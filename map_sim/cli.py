@@ -619,7 +619,7 @@ def recipe_progress():
 @app.command()
 def chain(
     out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
-    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8 (the shipped map's, the default) | dagger-8-mean (the full study's: no σ, ρ) | dagger-8-commit (map's, labelled by expert-commit) | dagger-8-consolidated (map's and a ninth round on the expert data and the last four collections) | tiny | paper-round0 (map-paper's own, its default)."),
+    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8-consolidated (the shipped map's, the default: dagger-8 and a ninth round on the expert data and the last four collections) | dagger-8 (eight DAgger rounds) | dagger-8-mean (the full study's: dagger-8 without σ, ρ) | dagger-8-commit (dagger-8 labelled by expert-commit) | tiny | paper-round0 (map-paper's own, its default)."),
     scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
     head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config) | map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes (cooperative)."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
@@ -644,7 +644,7 @@ def chain(
     if head not in HEADS:
         fail(f"--head: unknown head {head!r}; valid: {', '.join(HEADS)}")
     own = HEADS[head].recipe
-    recipe = recipe or (own.name if own else "dagger-8")
+    recipe = recipe or (own.name if own else "dagger-8-consolidated")
     if recipe not in RECIPES:
         fail(f"--recipe: unknown recipe {recipe!r}; valid: {', '.join(RECIPES)}")
     if own is not None and recipe != own.name:
@@ -697,7 +697,10 @@ def chain_status(
         plan = f"{r.epochs} epoch{'s' if r.epochs != 1 else ''}, {'fine-tune' if r.fine_tune else 'from scratch'}"
         training = {"finished": f"finished ({plan})", "training": f"epoch {r.epochs_done} saved ({plan})",
                     "waiting": f"waiting ({plan})"}[r.state]
-        table.add_row(str(r.round), escape(", ".join(map(str, r.collections))), training, fmt(r.train_samples, "d"),
+        collections = ", ".join(map(str, r.collections)) or "none"
+        if r.train_on:
+            collections += f" (trains on {', '.join(r.train_on)})"
+        table.add_row(str(r.round), escape(collections), training, fmt(r.train_samples, "d"),
                       fmt(r.val_l2_m, ".3f"), fmt(r.train_min, ".1f"), (r.sha256 or "")[:8])
     console.print(table)
     finished = sum(r.state == "finished" for r in rounds)

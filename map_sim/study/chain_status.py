@@ -39,7 +39,9 @@ class RoundStatus:
     """Round ``round``'s collections and training: ``state`` "finished" (marked), "training"
     (``epochs_done`` of ``epochs`` saved, resumable) or "waiting"; ``val_l2_m`` the validation
     L2 avg (m) of the last saved epoch, ``train_min`` its training minutes (the marker's, else
-    the last epoch's elapsed time), ``sha256`` the checkpoint file's; None where not there."""
+    the last epoch's elapsed time), ``sha256`` the checkpoint file's; None where not there.
+    ``train_on``: the collections a round that collects nothing trains on (``Round.train_on``),
+    empty for one that trains on everything so far."""
 
     round: int
     collections: tuple[CollectionStatus, ...]
@@ -51,6 +53,7 @@ class RoundStatus:
     val_l2_m: float | None
     train_min: float | None
     sha256: str | None
+    train_on: tuple[str, ...] = ()
 
 
 def checkpoint_info(path: Path) -> dict:
@@ -115,5 +118,6 @@ def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, 
             val_l2_m=last.get("l2_avg_m"),
             train_min=None if seconds is None else seconds / 60,
             sha256=file_sha256(path) if path.exists() else None,
+            train_on=tuple(rnd.get("train_on", ())),
         ))
     return pin, out

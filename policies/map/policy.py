@@ -44,7 +44,8 @@ class MapPolicy:
     needs_privileged = False
     # How the shipped weights were made (``map-sim policies``, the model card).
     shipped_recipe = (
-        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated), intersection-v2 train seeds "
+        "1000-1199 and 1400-2359 (train maps only), tracker law v3"
     )
 
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
@@ -130,7 +131,7 @@ class AdMlpPolicy(MapPolicy):
 
     name, fusion = "ad-mlp", "ego_mlp"
     shipped_file = "ad-mlp-small-intersection.safetensors"
-    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
+    shipped_recipe = "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
 
 
 class Univ2xHeadPolicy(MapPolicy):
@@ -151,7 +152,7 @@ class MapSumoPolicy(MapPolicy):
     name = "map-sumo"
     shipped_file = "map-small-sumo-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds (map's recipe), sumo-intersection-v1 train seeds 1000-2359 (train maps only), "
+        "DAgger chain, 8 rounds (dagger-8), sumo-intersection-v1 train seeds 1000-2359 (train maps only), "
         "with the BEV's signals channel (--bev-signals), tracker law v3"
     )
 
@@ -162,7 +163,7 @@ class MapOccPolicy(MapPolicy):
 
     name, fusion = "map-occ", "occ"
     shipped_file = "map-occ-small-intersection.safetensors"
-    shipped_recipe = "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
+    shipped_recipe = "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
 
 
 class MapPaperPolicy(MapPolicy):
@@ -186,7 +187,7 @@ class MapV2xBevPolicy(MapPolicy):
     name, cooperative = "map-v2x-bev", "bev"
     shipped_file = "map-v2x-bev-small-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
+        "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
         "the roadside unit's BEV fused over an ideal link, tracker law v3"
     )
 
@@ -198,7 +199,7 @@ class MapV2xBoxesPolicy(MapPolicy):
     name, cooperative = "map-v2x-boxes", "boxes"
     shipped_file = "map-v2x-boxes-small-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds (map's recipe), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
+        "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
         "the roadside unit's boxes fused over an ideal link, tracker law v3"
     )
 
@@ -210,7 +211,7 @@ class MapV2xMapPolicy(MapPolicy):
 
     name, cooperative = "map-v2x-map", "map"
     shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-map (map's recipe, ideal link)"
+    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-map (dagger-8, ideal link)"
 
 
 class Univ2xHeadV2xBevPolicy(Univ2xHeadPolicy):

@@ -85,3 +85,19 @@ def test_a_directory_that_is_not_a_chain_is_one_line(tmp_path):
     assert_one_line_error(invoke("chain-status", tmp_path), str(tmp_path / "recipe.json"), "not a chain's working directory")
     (tmp_path / "recipe.json").write_text("[]")
     assert_one_line_error(invoke("chain-status", tmp_path), "recipe.json", "not a recipe pin")
+
+
+def test_a_round_that_collects_nothing_names_the_window_it_trains_on(tmp_path, monkeypatch):
+    from dataclasses import asdict
+
+    import map_sim.cli
+
+    consolidated = Recipe("consolidated", (*THREE_ROUNDS.rounds, Round((), 1, 3e-4, 3, True, ("expert", "dagger-2"))))
+    pin_workdir(tmp_path, {"recipe": asdict(consolidated), "scenario": "intersection-v2", "fusion": "adaptive",
+                           "driver": "map", "seed": 0})
+    rounds = chain_status(tmp_path)[1]
+    assert [r.train_on for r in rounds] == [(), (), (), ("expert", "dagger-2")]
+    assert rounds[3].collections == ()
+    monkeypatch.setattr(map_sim.cli.console, "width", 250)
+    text = " ".join(invoke("chain-status", tmp_path).stdout.split())
+    assert "none (trains on expert, dagger-2)" in text and "0 of 4 rounds finished" in text

@@ -228,6 +228,20 @@ def test_the_chain_command_runs_a_recipe_and_names_its_checkpoint(tmp_path, reco
     assert json.loads((tmp_path / PIN).read_text())["fusion"] == "univ2x"
 
 
+def test_the_chain_command_trains_the_shipped_map_s_recipe_by_default(tmp_path, recorded):
+    """``map-sim chain --head map`` reproduces the shipped file's recipe: dagger-8's rounds and
+    the ninth, which collects nothing and trains on the expert data and the last four collections."""
+    from policies.map.policy import MapPolicy
+
+    calls, _ = recorded
+    r = invoke("chain", "--head", "map", "--workers", "1", "--out", tmp_path)
+    assert r.exit_code == 0, r.stderr
+    assert json.loads((tmp_path / PIN).read_text())["recipe"]["name"] == "dagger-8-consolidated"
+    assert "(dagger-8-consolidated)" in MapPolicy.shipped_recipe
+    assert calls[-1][:4] == ("train", "round9.safetensors", ["expert", "dagger-5", "dagger-6", "dagger-7", "dagger-8"], "round8.safetensors")
+    assert sum(c[0] == "collect" for c in calls) == len(DAGGER_8.collections)
+
+
 def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path, recorded):
     calls, _ = recorded
     r = invoke("chain", "--head", "map-paper", "--workers", "1", "--out", tmp_path)
