@@ -186,18 +186,34 @@ def collection_dir(workdir: Path, k: int, name: str, shared_data: Path | None = 
     return (Path(shared_data) if k == 0 and shared_data is not None else Path(workdir) / "data") / name
 
 
+def extends(run: dict, pinned: dict) -> bool:
+    """Whether ``run`` carries on the run ``pinned``: the same run but for a recipe (of any
+    name) whose rounds begin with all of the pinned recipe's and add more, so every round
+    trained there is one of its own (a chain of ``dagger-8`` taken on by ``dagger-8-consolidated``)."""
+    def rest(d: dict, *keys: str) -> dict:
+        return {k: v for k, v in d.items() if k not in keys}
+
+    new, old = run.get("recipe"), pinned.get("recipe")
+    if not (isinstance(new, dict) and isinstance(old, dict) and rest(run, "recipe") == rest(pinned, "recipe")):
+        return False
+    rounds, done = new.get("rounds", []), old.get("rounds", [])
+    return rest(new, "name", "rounds") == rest(old, "name", "rounds") and len(rounds) > len(done) and rounds[:len(done)] == done
+
+
 def pin_workdir(workdir: Path, run: dict) -> None:
     """Record in ``workdir`` what trains there (``run``: recipe, scenario, head, seed, ...), or
-    refuse a directory another run made: resuming it would mix two runs' rounds."""
+    refuse a directory another run made: resuming it would mix two runs' rounds. A run that
+    ``extends`` the pinned one takes the directory on (its pin replaces the old)."""
     path = Path(workdir) / PIN
     run = json.loads(json.dumps(run))  # tuples as the JSON lists they come back as
     if path.exists():
         found = json.loads(path.read_text())
-        if found != run:
+        if found == run:
+            return
+        if not extends(run, found):
             changed = sorted(k for k in run.keys() | found.keys() if run.get(k) != found.get(k))
             raise ValueError(f"{path}: this directory was trained with other {', '.join(changed)}; "
                              f"use another directory, or remove {workdir} to train it again")
-        return
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(run, indent=2))
 

@@ -130,6 +130,28 @@ def test_a_directory_made_by_another_run_is_refused_naming_what_differs(tmp_path
         run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map", seed=1, bev_signals=True)
 
 
+def test_a_recipe_that_adds_rounds_takes_a_chain_on_and_trains_only_its_new_rounds(tmp_path, recorded):
+    """A finished two-rounds chain carried on by a recipe that appends a round collecting
+    nothing: rounds 0 and 1 are kept, the new one trains on its window, the pin is the new
+    recipe's; the shorter recipe or one whose first rounds differ is then refused."""
+    import dataclasses
+
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    calls.clear()
+    longer = Recipe("two-rounds-and-one", (*TWO_ROUNDS.rounds, Round((), 1, 3e-4, 3, True, ("expert", "dagger-1b"))))
+    assert run_recipe(longer, tmp_path, "intersection-v2", "adaptive", "map").name == "round2.safetensors"
+    assert calls == [("train", "round2.safetensors", ["expert", "dagger-1b"], "round1.safetensors", 1, 3e-4, 3)]
+    assert json.loads((tmp_path / PIN).read_text())["recipe"]["name"] == "two-rounds-and-one"
+    with pytest.raises(ValueError, match="trained with other recipe"):
+        run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    changed = Recipe("changed", (dataclasses.replace(longer.rounds[0], epochs=2), *longer.rounds[1:], longer.rounds[-1]))
+    with pytest.raises(ValueError, match="trained with other recipe"):
+        run_recipe(changed, tmp_path, "intersection-v2", "adaptive", "map")
+    with pytest.raises(ValueError, match="trained with other recipe, seed;"):
+        run_recipe(Recipe("more", (*longer.rounds, longer.rounds[-1])), tmp_path, "intersection-v2", "adaptive", "map", seed=1)
+
+
 def test_a_mean_head_recipe_trains_every_round_so_and_is_pinned_as_such(tmp_path, recorded):
     import dataclasses
 
