@@ -143,7 +143,13 @@ DAGGER_8_CONSOLIDATED = Recipe(
     (*DAGGER_8.rounds, Round((), 1, 3e-4, 3, True, ("expert", "dagger-5", "dagger-6", "dagger-7", "dagger-8"))),
 )
 
-RECIPES = {r.name: r for r in (DAGGER_8, DAGGER_8_MEAN, DAGGER_8_COMMIT, DAGGER_8_CONSOLIDATED, TINY, PAPER_ROUND0)}
+# The study's recipe since the twenty-seventh session: the shipped heads' (dagger-8-consolidated)
+# with σ and ρ removed. It extends dagger-8-mean by round 9, so a study chain begun by that one
+# is carried on (``extends``), its rounds 0-8 kept.
+DAGGER_8_MEAN_CONSOLIDATED = Recipe("dagger-8-mean-consolidated", DAGGER_8_CONSOLIDATED.rounds, plan_head="mean")
+
+RECIPES = {r.name: r for r in (DAGGER_8_CONSOLIDATED, DAGGER_8, DAGGER_8_MEAN, DAGGER_8_MEAN_CONSOLIDATED, DAGGER_8_COMMIT, TINY,
+                               PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from map_sim.study.recipe import DAGGER_8, DAGGER_8_MEAN, PAPER_ROUND0, TINY, Recipe
+from map_sim.study.recipe import DAGGER_8_CONSOLIDATED, DAGGER_8_MEAN_CONSOLIDATED, PAPER_ROUND0, TINY, Recipe
 
 
 @dataclass(frozen=True)
@@ -247,13 +247,13 @@ QUICK = Suite(
 # The study of issue 17 as far as it is built: the paper's head, its two ablations, the
 # UniV2X-style head, the ego-status-only MLP, the collision-aware MAP and the cooperative heads
 # (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes, and MAP fed its map), three training seeds
-# each of the shipped recipe with σ and ρ removed (dagger-8-mean), on the generated intersections and roundabouts, the SUMO junction
+# each of the shipped recipe with σ and ρ removed (dagger-8-mean-consolidated), on the generated intersections and roundabouts, the SUMO junction
 # (a simulator the heads were not trained in, without the signals channel they never saw) and
 # the intersections' exported test episodes replayed. Sized so that its evaluation runs in
 # under two hours on this machine's two workers (``map-sim study --phase plan``): a head's three
 # seeds share each family's 100 test episodes, and the sweeps run training seed 0 of the
 # no-fusion heads (the cooperative heads: over their link) on 30 episodes. Its training phase
-# is ~85 min per BEV head and seed here.
+# is ~90 min per BEV head and seed here (2 threads, alone; round 9 adds ~5).
 FULL = Suite(
     "full",
     train_scenario="intersection-v2",
@@ -262,7 +262,7 @@ FULL = Suite(
            "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
-    recipe=DAGGER_8_MEAN,
+    recipe=DAGGER_8_MEAN_CONSOLIDATED,
     episodes=100,
     openloop_episodes=20,
     sweeps=EGO_SWEEPS + MAP_SWEEPS + V2X_SWEEPS,
@@ -274,8 +274,8 @@ FULL = Suite(
 )
 
 # The V2X link's sweep on the weights that ship today (issue 18): the cooperative MAPs that ship
-# and their no-fusion twin, the shipped `map`, all made by map's recipe (dagger-8, one training
-# seed each), closed loop on the generated intersections and the SUMO junction, and every V2X
+# and their no-fusion twin, the shipped `map`, all made by map's recipe (dagger-8-consolidated, one
+# training seed each), closed loop on the generated intersections and the SUMO junction, and every V2X
 # knob on 30 test episodes of the intersections. What the full study measures across three
 # seeds of its own training, this measures now, on the files a researcher gets.
 V2X_SHIPPED = Suite(
@@ -285,7 +285,7 @@ V2X_SHIPPED = Suite(
     heads=("map", "map-v2x-bev", "map-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0,),
-    recipe=DAGGER_8,
+    recipe=DAGGER_8_CONSOLIDATED,
     episodes=100,
     openloop_episodes=20,
     sweeps=V2X_SWEEPS,

@@ -163,7 +163,10 @@ class MapOccPolicy(MapPolicy):
 
     name, fusion = "map-occ", "occ"
     shipped_file = "map-occ-small-intersection.safetensors"
-    shipped_recipe = "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train seeds "
+        "1000-1199 and 1400-2359 (train maps only), tracker law v3"
+    )
 
 
 class MapPaperPolicy(MapPolicy):
@@ -187,8 +190,8 @@ class MapV2xBevPolicy(MapPolicy):
     name, cooperative = "map-v2x-bev", "bev"
     shipped_file = "map-v2x-bev-small-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
-        "the roadside unit's BEV fused over an ideal link, tracker law v3"
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train "
+        "seeds 1000-1199 and 1400-2359 (train maps only), the roadside unit's BEV fused over an ideal link, tracker law v3"
     )
 
 
@@ -199,8 +202,8 @@ class MapV2xBoxesPolicy(MapPolicy):
     name, cooperative = "map-v2x-boxes", "boxes"
     shipped_file = "map-v2x-boxes-small-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds (dagger-8), intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
-        "the roadside unit's boxes fused over an ideal link, tracker law v3"
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train "
+        "seeds 1000-1199 and 1400-2359 (train maps only), the roadside unit's boxes fused over an ideal link, tracker law v3"
     )
 
 

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from map_sim.study.recipe import COMPLETE, DAGGER_8, DAGGER_8_COMMIT, PIN, Collection, Recipe, Round, run_recipe
+from map_sim.study.recipe import COMPLETE, DAGGER_8, DAGGER_8_COMMIT, DAGGER_8_CONSOLIDATED, PIN, Collection, Recipe, Round, run_recipe
 from tests.cli_runner import assert_one_line_error, invoke
 
 TWO_ROUNDS = Recipe(
@@ -234,7 +234,8 @@ def test_the_study_trains_every_head_by_the_shipped_recipe_with_sigma_and_rho_re
 
     from map_sim.study.suites import FULL, QUICK
 
-    assert FULL.recipe == dataclasses.replace(DAGGER_8, name="dagger-8-mean", plan_head="mean") and DAGGER_8.plan_head == "gaussian"
+    assert FULL.recipe == dataclasses.replace(DAGGER_8_CONSOLIDATED, name="dagger-8-mean-consolidated", plan_head="mean")
+    assert DAGGER_8_CONSOLIDATED.plan_head == "gaussian"
     assert QUICK.recipe.plan_head == "mean" and FULL.recipe_of("map-paper").plan_head == "mean"
 
 
@@ -275,7 +276,7 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8, dagger-8-mean, dagger-8-commit, dagger-8-consolidated, tiny, paper-round0"),
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8-consolidated, dagger-8, dagger-8-mean, dagger-8-mean-consolidated, dagger-8-commit, tiny, paper-round0"),
     (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
