@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from map_sim.policy import file_sha256
+from map_sim.checkpoint_metadata import info_record
 from map_sim.study.recipe import COMPLETE, PIN, collection_dir, recorded_seconds, round_checkpoint, round_finished
 
 
@@ -56,22 +57,6 @@ class RoundStatus:
     train_on: tuple[str, ...] = ()
 
 
-def checkpoint_info(path: Path) -> dict:
-    """The ``info`` record a checkpoint's metadata holds (policies/map/checkpoint.py writes it);
-    one-line errors name the file."""
-    from safetensors import SafetensorError, safe_open
-
-    try:
-        with safe_open(str(path), framework="numpy") as f:
-            meta = f.metadata() or {}
-        info = json.loads(meta.get("info", "{}"))
-    except (SafetensorError, OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not a readable checkpoint ({exc})") from None
-    if not isinstance(info, dict):
-        raise ValueError(f"{path}: metadata field 'info': expected an object")
-    return info
-
-
 def collection_status(out: Path, name: str, episodes: int) -> CollectionStatus:
     if (out / COMPLETE).exists():
         return CollectionStatus(name, episodes, "complete", episodes)
@@ -101,7 +86,7 @@ def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, 
             for c in rnd["collections"]
         )
         path, marker = round_checkpoint(workdir, k), round_finished(workdir, k)
-        info = checkpoint_info(path) if path.exists() else {}
+        info = info_record(path) if path.exists() else {}
         history = info.get("history") or []
         last = history[-1] if history else {}
         finished = path.exists() and marker.exists()

@@ -295,4 +295,28 @@ V2X_SHIPPED = Suite(
     note="the shipped weights, one training seed per head: no spread across seeds",
 )
 
-SUITES = {s.name: s for s in (QUICK, FULL, V2X_SHIPPED)}
+# Issue 17's questions asked now of the weights that ship, for the two heads made by the shipped
+# recipe (dagger-8-consolidated, one training seed each): MAP and the collision-aware MAP, with
+# the expert and constant velocity, on the full study's families, and the ego-status and
+# map-perception sweeps on 30 test episodes of the intersections. Heads by other recipes
+# (ad-mlp, map-sumo at dagger-8; the ablations' round 0; univ2x-head's law-v1 data) stay out: a
+# report compares heads that went through one recipe.
+SHIPPED = Suite(
+    "shipped",
+    train_scenario="intersection-v2",
+    families=FULL.families,
+    heads=("map", "map-occ"),
+    baselines=("expert", "constant-velocity"),
+    training_seeds=(0,),
+    recipe=DAGGER_8_CONSOLIDATED,
+    episodes=100,
+    openloop_episodes=20,
+    sweeps=EGO_SWEEPS + MAP_SWEEPS,
+    sweep_family="intersection-v2",
+    sweep_episodes=30,
+    shipped_weights=True,
+    note="the shipped weights of the two heads made by the shipped recipe, one training seed each: no spread "
+         "across seeds (the three-seed study is --suite full)",
+)
+
+SUITES = {s.name: s for s in (QUICK, FULL, V2X_SHIPPED, SHIPPED)}

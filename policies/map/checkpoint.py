@@ -11,9 +11,9 @@ import json
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
+from map_sim.checkpoint_metadata import checkpoint_metadata, info_record, json_field
 from policies.map.config import MapConfig
 from policies.map.model import MapNet
 
@@ -39,28 +39,17 @@ def read_metadata(path: Path) -> tuple[MapConfig, dict]:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such checkpoint")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-    except (SafetensorError, OSError) as exc:
-        raise ValueError(f"{path}: not a safetensors checkpoint ({exc})") from None
+    meta = checkpoint_metadata(path)
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     if "config" not in meta:
         raise ValueError(f"{path}: metadata field 'config': missing")
-    fields = {}
-    for key in ("config", "info"):
-        try:
-            fields[key] = json.loads(meta.get(key, "{}"))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: metadata field {key!r}: not JSON ({exc.msg})") from None
-    if not isinstance(fields["info"], dict):
-        raise ValueError(f"{path}: metadata field 'info': expected an object")
+    config, info = json_field(path, meta, "config"), info_record(path, meta)
     try:
-        cfg = MapConfig.from_dict(fields["config"])
+        cfg = MapConfig.from_dict(config)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: metadata field {exc}" if str(exc).startswith("config") else f"{path}: config: {exc}") from None
-    return cfg, fields["info"]
+    return cfg, info
 
 
 def load_checkpoint(path: Path) -> tuple[MapNet, dict]:

@@ -37,3 +37,18 @@ def test_a_shipped_weights_suite_is_one_training_seed_per_head():
         dataclasses.replace(V2X_SHIPPED, training_seeds=(0, 1))
     assert V2X_SHIPPED.shipped_weights and V2X_SHIPPED.cooperative_heads == ("map-v2x-bev", "map-v2x-boxes")
     assert all(sweep.v2x for sweep in V2X_SHIPPED.sweeps)  # the link's sweep, on the files that ship
+
+
+def test_a_shipped_weights_suite_drives_files_made_by_its_own_recipe():
+    """A suite that drives the shipped files compares heads only where they went through one
+    recipe: each head's file names the suite's recipe (``map-sim policies``), so shipping a head
+    by another recipe without taking it out of the suite fails here."""
+    from map_sim.policy import GROUP
+    from map_sim.registry import load_entry_point
+
+    shipped = [suite for suite in SUITES.values() if suite.shipped_weights]
+    assert {suite.name for suite in shipped} == {"v2x-shipped", "shipped"}
+    for suite in shipped:
+        for head in suite.heads:
+            assert f"({suite.recipe.name}" in load_entry_point(GROUP, head).shipped_recipe, (suite.name, head)
+    assert SUITES["shipped"].heads == ("map", "map-occ") and not SUITES["shipped"].cooperative_heads
