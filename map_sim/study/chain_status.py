@@ -14,8 +14,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from map_sim.policy import file_sha256
 from map_sim.checkpoint_metadata import info_record
+from map_sim.policy import file_sha256
 from map_sim.study.recipe import COMPLETE, PIN, collection_dir, recorded_seconds, round_checkpoint, round_finished
 
 
