@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import signal
 import sys
 from contextlib import contextmanager
@@ -164,12 +165,24 @@ def open_executor(executor: Optional[str], workers: Optional[int], ray_address: 
         fail(f"--workers: the local executor runs one worker, got {workers}; use --executor process")
     if episode_timeout is not None and not (episode_timeout > 0 and math.isfinite(episode_timeout)):
         fail(f"--episode-timeout must be a finite number of seconds > 0, got {episode_timeout}")
+    if ray_address is not None:
+        from map_sim.runs.executors import check_ray_address
+
+        try:
+            check_ray_address(ray_address)  # before Ray, which waits minutes for a cluster that is not there
+        except ValueError as exc:
+            fail(f"--ray-address: {exc}")
+        except ConnectionError as exc:
+            fail(f"--ray-address: cannot connect to {ray_address} ({exc})")
     try:
         return make_executor(kind, workers, episode_timeout, None, ray_address)
     except ValueError as exc:
         fail(f"--executor: {exc}")
     except (ConnectionError, RuntimeError, TimeoutError) as exc:
-        fail(f"--ray-address: cannot connect to {ray_address} ({exc})")
+        # Ray's own message does not say that a refused token is the reason
+        hint = ("; a cluster started by `ray start` (token authentication, Ray's default since 2.59) also "
+                "needs RAY_AUTH_MODE=token here" if "RAY_AUTH_MODE" not in os.environ else "")
+        fail(f"--ray-address: cannot connect to {ray_address} ({exc}){hint}")
 
 
 @contextmanager

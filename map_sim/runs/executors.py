@@ -19,6 +19,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import socket
 import time
 from collections import deque
 from contextlib import contextmanager
@@ -248,6 +249,21 @@ class ProcessExecutor:
             slot.kill()
 
 
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """ConnectionError unless something accepts a TCP connection at ``address`` (``host:port``
+    or ``ray://host:port``; ``auto`` is left to Ray): ``ray.init`` would otherwise wait minutes
+    on a cluster that is not there before it gives up."""
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"expected HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(f"nothing answers at {host}:{port} within {timeout_s:g} s ({exc})") from None
+
+
 class RayExecutor:
     """One Ray actor per worker. Without ``address`` a local Ray is started for the run (and
     shut down at ``close``); with one, the run connects to that cluster, whose nodes must have
@@ -266,6 +282,8 @@ class RayExecutor:
         self.description = {"kind": "ray", "workers": workers, "threads": self.threads, "address": address}
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
+            if address:
+                check_ray_address(address)
             options = {"address": address} if address else {"num_cpus": max(workers, cpu_count())}
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **options)
         # Ray sizes OpenMP to the actor's CPUs but not OpenBLAS; the same limits as the pool's.

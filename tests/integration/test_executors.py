@@ -18,11 +18,11 @@ from map_sim.runs import EpisodeJob, PolicyRecipe, make_executor, run_jobs
 SHORT = RunConfig(time_limit_s=4.0)
 
 
-def _bench(tmp_path, kind, workers, policies=("map", "expert")):
-    executor = make_executor(kind, workers)
+def _bench(tmp_path, kind, workers, policies=("map", "expert"), episodes=4, ray_address=None):
+    executor = make_executor(kind, workers, ray_address=ray_address)
     try:
         runs = [BenchRun(PolicyRecipe(p), tmp_path / kind / p) for p in policies]
-        return run_bench("intersection-v1", runs, 4, 3, executor, SHORT, split="dev")
+        return run_bench("intersection-v1", runs, episodes, 3, executor, SHORT, split="dev")
     finally:
         executor.close()
 
@@ -221,3 +221,71 @@ def test_dagger_collection_is_the_same_on_a_process_pool(tmp_path):
     assert len(a) == len(b) > 0
     batch_a, batch_b = a.batch(np.arange(len(a))), b.batch(np.arange(len(b)))
     assert all(np.array_equal(batch_a[k], batch_b[k]) for k in batch_a)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("address, message", [
+    ("127.0.0.1:{port}", "--ray-address: cannot connect to 127.0.0.1:{port} (nothing answers at 127.0.0.1:{port} within 5 s"),
+    ("nohost", "--ray-address: expected HOST:PORT or ray://HOST:PORT, got 'nohost'"),
+])
+def test_a_ray_address_with_no_cluster_is_one_line_at_once(tmp_path, address, message):
+    from tests.cli_runner import assert_one_line_error, invoke
+
+    port = _free_port()  # nothing listens there
+    started = time.monotonic()
+    result = invoke("bench", "--scenario", "intersection", "--episodes", "1", "--no-calibrate",
+                    "--ray-address", address.format(port=port), "--out", tmp_path)
+    assert_one_line_error(result, message.format(port=port))
+    assert time.monotonic() - started < 30  # Ray alone waits minutes for a cluster that is not there
+    assert not (tmp_path / "summary.json").exists()
+
+
+@pytest.mark.parametrize("auth_mode, hint", [(None, True), ("token", False)])
+def test_a_cluster_that_refuses_the_run_says_that_token_auth_may_be_why(tmp_path, monkeypatch, auth_mode, hint):
+    """Something answers at the address but Ray cannot join it (a cluster in token mode joined
+    without RAY_AUTH_MODE=token fails so, with a message that does not say why)."""
+    import socket
+
+    import map_sim.runs
+    from tests.cli_runner import assert_one_line_error, invoke
+
+    def refused(*args):
+        raise ConnectionError("Failed to connect to Ray cluster")
+
+    monkeypatch.setattr(map_sim.runs, "make_executor", refused)
+    if auth_mode:
+        monkeypatch.setenv("RAY_AUTH_MODE", auth_mode)
+    else:
+        monkeypatch.delenv("RAY_AUTH_MODE", raising=False)
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        address = f"127.0.0.1:{server.getsockname()[1]}"
+        result = invoke("bench", "--scenario", "intersection", "--episodes", "1", "--no-calibrate",
+                        "--ray-address", address, "--out", tmp_path)
+    line = assert_one_line_error(result, f"--ray-address: cannot connect to {address} (Failed to connect to Ray cluster)")
+    assert ("needs RAY_AUTH_MODE=token here" in line) == hint
+
+
+@pytest.mark.slow
+def test_a_ray_cluster_started_apart_gives_the_local_executor_s_episodes(tmp_path, monkeypatch):
+    """``ray start --head`` in another process, joined by address as ``--ray-address`` does
+    (Ray 2.60 starts it with token authentication: the client needs RAY_AUTH_MODE=token)."""
+    ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
+    port = _free_port()
+    subprocess.run([ray_cli, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+                    "--disable-usage-stats"], check=True, capture_output=True)
+    try:
+        monkeypatch.setenv("RAY_AUTH_MODE", "token")
+        cluster = _bench(tmp_path, "ray", 2, ("constant-velocity",), 2, f"127.0.0.1:{port}")["constant-velocity"]
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], capture_output=True)
+    local = _bench(tmp_path, "local", 1, ("constant-velocity",), 2)["constant-velocity"]
+    assert cluster["executor"]["address"] == f"127.0.0.1:{port}" and cluster["completed"] == 2
+    a, b = comparable_summary(cluster), comparable_summary(local)
+    assert a == b, {k: (a.get(k), b.get(k)) for k in a.keys() | b.keys() if a.get(k) != b.get(k)}
