@@ -333,6 +333,9 @@ def pooled_label(head: str) -> str:
 
 def _shared_records(row: Path, summary: dict) -> list[dict]:
     """The episode records of the seeds ``row``'s summary drove (a share of the family's)."""
+    if "seeds" not in summary:
+        raise ValueError(f"{row / 'summary.json'}: no field 'seeds' (written before summaries recorded the seeds "
+                         f"they drove); rerun the closed phase, which rewrites it from the episodes kept")
     seeds = set(summary["seeds"])
     return [r for r in read_episodes(row / "episodes.jsonl").records if r["seed"] in seeds]
 

@@ -190,6 +190,14 @@ def test_training_seeds_that_share_the_episodes_drive_a_part_each_and_pool_to_on
         assert pooled[key] == expected[key], key
     assert pooled["by_command"].keys() == expected["by_command"].keys()
     assert "| map (seeds pooled) | 4 |" in "\n".join(closed_tables("intersection-v2", rows))
+    # A summary from before summaries recorded their seeds: one line naming it, and the closed
+    # phase rewrites it from the episodes kept (nothing driven again).
+    old = base / "map" / "seed1" / "summary.json"
+    old.write_text(json.dumps({k: v for k, v in json.loads(old.read_text()).items() if k != "seeds"}))
+    with pytest.raises(ValueError, match=r"map/seed1/summary\.json: no field 'seeds' .*rerun the closed phase"):
+        closed_results(shared, root)
+    closed_phase(shared, root, LocalExecutor())
+    assert closed_results(shared, root)["intersection-v2"]["map (seeds pooled)"]["seeds"] == pooled["seeds"]
 
 
 def test_a_cooperative_head_drives_only_families_with_roadside_units(tmp_path):
