@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
+from map_sim.policy import file_sha256
+
 COMPLETE = "COMPLETE"  # marker file of a finished collection
 PIN = "recipe.json"  # what a working directory is being trained by
 
@@ -175,15 +177,37 @@ def round_finished(workdir: Path, k: int) -> Path:
     return out.with_name(out.name + "." + COMPLETE)
 
 
-def recorded_seconds(path: Path, key: str) -> float | None:
-    """``key`` of the JSON file at ``path`` (a round's marker's ``train_s``, a collection's
-    ``meta.json`` ``elapsed_s``); None where it is missing, empty (a marker written before
-    times were kept) or not a number."""
+def recorded(path: Path, key: str) -> object:
+    """``key`` of the JSON object in the file at ``path`` (a round's marker, a collection's
+    ``meta.json``); None where the file, the object or the key is missing (a marker written
+    before it kept that field)."""
     try:
-        value = json.loads(Path(path).read_text()).get(key)
+        return json.loads(Path(path).read_text()).get(key)
     except (OSError, json.JSONDecodeError, AttributeError):
         return None
+
+
+def recorded_seconds(path: Path, key: str) -> float | None:
+    """``recorded(path, key)`` where it is a number of seconds (a marker's ``train_s``, a
+    collection's ``elapsed_s``), else None."""
+    value = recorded(path, key)
     return float(value) if isinstance(value, (int, float)) else None
+
+
+def round_kept(workdir: Path, k: int) -> bool:
+    """Whether round ``k`` is finished: its checkpoint and its marker are there, and the
+    checkpoint is the file the marker recorded (a marker from before the hash was kept is
+    trusted). ValueError where the checkpoint was replaced after its round finished: a chain
+    resumed on it would carry another chain's round."""
+    out, done = round_checkpoint(workdir, k), round_finished(workdir, k)
+    if not (out.exists() and done.exists()):
+        return False
+    sha = recorded(done, "sha256")
+    if sha is not None and sha != file_sha256(out):
+        raise ValueError(f"{out}: not the checkpoint its round finished with (its marker {done.name} records sha256 "
+                         f"{str(sha)[:8]}…, the file is {file_sha256(out)[:8]}…); put that round's file back, or remove "
+                         f"both to train the round again")
+    return True
 
 
 def collection_dir(workdir: Path, k: int, name: str, shared_data: Path | None = None) -> Path:
@@ -276,7 +300,7 @@ def run_recipe(
     emit = on_event or (lambda event: None)
     last_round = len(recipe.rounds) - 1
     final = round_checkpoint(workdir, last_round)
-    if final.exists() and round_finished(workdir, last_round).exists():
+    if round_kept(workdir, last_round):
         # A finished chain is kept whole even where its data is gone (only checkpoints and
         # markers survive a lost machine): nothing is left to train, so nothing is collected.
         emit(RecipeEvent("kept", last_round, str(final)))
@@ -305,8 +329,7 @@ def run_recipe(
                                    f"{meta['failed'][0]['reason']}; rerun to collect it again")
             (out / COMPLETE).touch()
         out = round_checkpoint(workdir, k)
-        done = round_finished(workdir, k)
-        if done.exists() and out.exists():
+        if round_kept(workdir, k):
             emit(RecipeEvent("kept", k, str(out)))
             continue
         chosen = [d for d in data if d.name in rnd.train_on] if rnd.train_on else list(data)
@@ -316,5 +339,6 @@ def run_recipe(
             init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
             threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head,
         )
-        done.write_text(json.dumps({"train_s": last.get("elapsed_s")}))  # the round's training time, resumes included
+        # the round's training time (resumes included) and the file it finished with
+        round_finished(workdir, k).write_text(json.dumps({"train_s": last.get("elapsed_s"), "sha256": file_sha256(out)}))
     return final

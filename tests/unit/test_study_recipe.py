@@ -60,8 +60,7 @@ def test_a_run_collects_with_the_previous_round_driving_and_trains_on_everything
     ]
     assert all((tmp_path / "data" / n / COMPLETE).exists() for n in ("expert", "dagger-1a", "dagger-1b"))
     # each round's marker keeps its training time, which the study's report sums
-    assert [json.loads((tmp_path / f"round{k}.safetensors.{COMPLETE}").read_text()) for k in (0, 1)] == [
-        {"train_s": 2.5}, {"train_s": 5.0}]
+    assert [json.loads((tmp_path / f"round{k}.safetensors.{COMPLETE}").read_text())["train_s"] for k in (0, 1)] == [2.5, 5.0]
 
 
 def test_a_rerun_keeps_finished_collections_and_collects_an_unfinished_one_again(tmp_path, recorded):
@@ -128,6 +127,25 @@ def test_a_directory_made_by_another_run_is_refused_naming_what_differs(tmp_path
     assert json.loads((tmp_path / PIN).read_text())["recipe"]["name"] == "two-rounds"
     with pytest.raises(ValueError, match=r"recipe\.json: this directory was trained with other bev_signals, seed;"):
         run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map", seed=1, bev_signals=True)
+
+
+def test_a_finished_round_whose_checkpoint_was_replaced_is_refused_naming_it(tmp_path, recorded):
+    """A round's marker records the hash of the file it finished with; a chain resumed on
+    another file in its place would carry a round it never trained. A marker from before the
+    hash was kept (empty) is trusted as before."""
+    import hashlib
+
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    marker = json.loads((tmp_path / f"round1.safetensors.{COMPLETE}").read_text())
+    assert marker["sha256"] == hashlib.sha256(b"weights").hexdigest() and marker["train_s"] == 5.0
+    (tmp_path / "round1.safetensors").write_bytes(b"another chain's weights")
+    with pytest.raises(ValueError, match=r"round1\.safetensors: not the checkpoint its round finished with .*put that round's file back"):
+        run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    (tmp_path / f"round1.safetensors.{COMPLETE}").write_text("")  # as markers were written before
+    calls.clear()
+    run_recipe(TWO_ROUNDS, tmp_path, "intersection-v2", "adaptive", "map")
+    assert calls == []
 
 
 def test_a_recipe_that_adds_rounds_takes_a_chain_on_and_trains_only_its_new_rounds(tmp_path, recorded):
