@@ -30,10 +30,11 @@ def head_checkpoint(suite: Suite, root: Path, head: str, seed: int) -> Path:
     """The final checkpoint of ``head``'s training ``seed``; a shipped-weights suite's: the file
     the head ships (FileNotFoundError where it ships none)."""
     if suite.shipped_weights:
-        from policies.map.policy import shipped_checkpoint  # imports torch: only where asked for
+        from map_sim.policy import GROUP
+        from map_sim.registry import load_entry_point
 
         try:
-            return shipped_checkpoint(head)
+            return load_entry_point(GROUP, head).shipped_weights()  # the head's package, reached as a policy
         except FileNotFoundError:
             raise FileNotFoundError(f"suite {suite.name} drives the shipped weights, and {head} ships none yet "
                                     f"(policies/map/checkpoints/MODEL_CARD.md)") from None

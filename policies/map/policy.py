@@ -19,15 +19,11 @@ def packaged_checkpoint(name: str) -> Path:
 
 
 def shipped_checkpoint(policy: str = "map") -> Path:
-    """The weights the registered policy ``policy`` ships (its class's ``shipped_file``);
-    FileNotFoundError for a head that ships none yet."""
+    """The weights the registered policy ``policy`` ships (``MapPolicy.shipped_weights``)."""
     from map_sim.policy import GROUP
     from map_sim.registry import load_entry_point
 
-    file = getattr(load_entry_point(GROUP, policy), "shipped_file", None)
-    if file is None:
-        raise FileNotFoundError(f"no shipped checkpoint for {policy}: pass --checkpoint (train one with map-sim chain --head {policy})")
-    return packaged_checkpoint(file)
+    return load_entry_point(GROUP, policy).shipped_weights()
 
 
 class MapPolicy:
@@ -51,10 +47,7 @@ class MapPolicy:
     def __init__(self, checkpoint: str | Path | None = None, threads: int | None = None) -> None:
         """``threads``: torch intra-op threads; None leaves the process's setting (an executor's
         worker sets it so that workers × threads fit the cores)."""
-        if checkpoint is None and self.shipped_file is None:
-            raise FileNotFoundError(f"no shipped checkpoint for {self.name}: pass --checkpoint "
-                                    f"(train one with map-sim chain --head {self.name})")
-        self.checkpoint = Path(checkpoint) if checkpoint else packaged_checkpoint(self.shipped_file)
+        self.checkpoint = Path(checkpoint) if checkpoint else self.shipped_weights()
         if threads is not None:
             torch.set_num_threads(threads)
         self.model, self.info = load_checkpoint(self.checkpoint)
@@ -63,6 +56,15 @@ class MapPolicy:
         if self.model.cfg.cooperative != self.cooperative:
             raise ValueError(f"{self.checkpoint}: trained with cooperative input {self.model.cfg.cooperative!r}, "
                              f"not {self.cooperative!r}")
+
+    @classmethod
+    def shipped_weights(cls) -> Path:
+        """The file this head ships (``shipped_file``), which the harness reaches through the
+        policy's entry point; FileNotFoundError for a head that ships none yet."""
+        if cls.shipped_file is None:
+            raise FileNotFoundError(f"no shipped checkpoint for {cls.name}: pass --checkpoint "
+                                    f"(train one with map-sim chain --head {cls.name})")
+        return packaged_checkpoint(cls.shipped_file)
 
     @property
     def bev_channels(self) -> int:
