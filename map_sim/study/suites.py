@@ -282,7 +282,7 @@ V2X_SHIPPED = Suite(
     "v2x-shipped",
     train_scenario="intersection-v2",
     families=("intersection-v2", "sumo-intersection-v1"),
-    heads=("map", "map-v2x-bev", "map-v2x-boxes"),
+    heads=("map", "map-v2x-bev", "map-v2x-boxes", "map-v2x-map"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0,),
     recipe=DAGGER_8_CONSOLIDATED,

@@ -215,8 +215,11 @@ class MapV2xMapPolicy(MapPolicy):
     run it with ``--v2x map``)."""
 
     name, cooperative = "map-v2x-map", "map"
-    shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head map-v2x-map (dagger-8, ideal link)"
+    shipped_file = "map-v2x-map-small-intersection.safetensors"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train "
+        "seeds 1000-1199 and 1400-2359 (train maps only), the roadside unit's map fused over an ideal link, tracker law v3"
+    )
 
 
 class Univ2xHeadV2xBevPolicy(Univ2xHeadPolicy):
