@@ -16,7 +16,8 @@ from pathlib import Path
 
 from map_sim.checkpoint_metadata import info_record
 from map_sim.policy import file_sha256
-from map_sim.study.recipe import COMPLETE, PIN, collection_dir, recorded_seconds, round_checkpoint, round_finished
+from map_sim.study.recipe import (COMPLETE, PIN, collection_dir, recorded_seconds, round_checkpoint, round_finished,
+                                  round_kept)
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def chain_status(workdir: Path, shared_data: Path | None = None) -> tuple[dict, 
         info = info_record(path) if path.exists() else {}
         history = info.get("history") or []
         last = history[-1] if history else {}
-        finished = path.exists() and marker.exists()
+        finished = round_kept(workdir, k)  # the recipe's own rule: a replaced checkpoint is refused, naming it
         seconds = recorded_seconds(marker, "train_s") if finished else None
         seconds = seconds if seconds is not None else last.get("elapsed_s")
         out.append(RoundStatus(
