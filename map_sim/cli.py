@@ -632,7 +632,7 @@ def recipe_progress():
 @app.command()
 def chain(
     out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
-    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8-consolidated (the shipped map's, the default: dagger-8 and a ninth round on the expert data and the last four collections) | dagger-8 (eight DAgger rounds) | dagger-8-mean (dagger-8 without σ, ρ) | dagger-8-mean-consolidated (the full study's: the default without σ, ρ) | dagger-8-commit (dagger-8 labelled by expert-commit) | tiny | paper-round0 (map-paper's own, its default)."),
+    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8-consolidated (the shipped map's, the default: dagger-8 and a ninth round on the expert data and the last four collections) | dagger-8 (eight DAgger rounds) | dagger-8-mean (dagger-8 without σ, ρ) | dagger-8-mean-consolidated (the full study's: the default without σ, ρ) | dagger-8-nll-consolidated (the default with σ, ρ supervised by a Gaussian NLL) | dagger-8-commit (dagger-8 labelled by expert-commit) | tiny | paper-round0 (map-paper's own, its default)."),
     scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
     head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config) | map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes (cooperative)."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),

@@ -62,18 +62,22 @@ class Round:
 class Recipe:
     """Rounds trained with the model ``config`` (policies/map/config.py) and ``plan_head``, what
     its decoder predicts per step (``PLAN_HEADS``: "gaussian", UniV2X's μ, σ, ρ with σ and ρ
-    unsupervised; "mean", μ alone); ``labeller``, the privileged planner whose plans label the
-    DAgger rounds' states ("expert", or "expert-commit", which keeps going once started)."""
+    unsupervised unless ``gaussian_nll`` > 0, the weight of their negative log-likelihood term;
+    "mean", μ alone); ``labeller``, the privileged planner whose plans label the DAgger rounds'
+    states ("expert", or "expert-commit", which keeps going once started)."""
 
     name: str
     rounds: tuple[Round, ...]
     config: str = "small"
     plan_head: str = "gaussian"
     labeller: str = "expert"
+    gaussian_nll: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.rounds or self.rounds[0].fine_tune or not self.rounds[0].collections:
             raise ValueError(f"recipe {self.name}: round 0 must collect and train from scratch")
+        if self.plan_head == "mean" and self.gaussian_nll:
+            raise ValueError(f"recipe {self.name}: plan head 'mean' has no σ and ρ for a Gaussian NLL term")
         for k, rnd in enumerate(self.rounds):
             known = {c.name for r in self.rounds[: k + 1] for c in r.collections}
             unknown = sorted(set(rnd.train_on) - known)
@@ -150,8 +154,13 @@ DAGGER_8_CONSOLIDATED = Recipe(
 # is carried on (``extends``), its rounds 0-8 kept.
 DAGGER_8_MEAN_CONSOLIDATED = Recipe("dagger-8-mean-consolidated", DAGGER_8_CONSOLIDATED.rounds, plan_head="mean")
 
-RECIPES = {r.name: r for r in (DAGGER_8_CONSOLIDATED, DAGGER_8, DAGGER_8_MEAN, DAGGER_8_MEAN_CONSOLIDATED, DAGGER_8_COMMIT, TINY,
-                               PAPER_ROUND0)}
+# The other way issue 17 allows: the shipped heads' recipe with σ and ρ supervised by the
+# Gaussian NLL at the weight measured at round 0 (README, "Measured at round 0"; not tuned),
+# to decide on dev between σ and ρ removed and supervised for the study.
+DAGGER_8_NLL_CONSOLIDATED = Recipe("dagger-8-nll-consolidated", DAGGER_8_CONSOLIDATED.rounds, gaussian_nll=0.1)
+
+RECIPES = {r.name: r for r in (DAGGER_8_CONSOLIDATED, DAGGER_8, DAGGER_8_MEAN, DAGGER_8_MEAN_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED,
+                               DAGGER_8_COMMIT, TINY, PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)
@@ -289,7 +298,7 @@ def run_recipe(
     workdir = Path(workdir)
     cooperative = {"v2x": v2x} if v2x != "none" else {}  # absent otherwise: older pins stay valid
     pinned = asdict(recipe)
-    for field, default in (("plan_head", "gaussian"), ("labeller", "expert")):
+    for field, default in (("plan_head", "gaussian"), ("labeller", "expert"), ("gaussian_nll", 0.0)):
         if pinned[field] == default:
             del pinned[field]  # absent: pins written before the field stay valid
     for rnd in pinned["rounds"]:
@@ -337,7 +346,7 @@ def run_recipe(
         last = train(
             chosen, recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
             init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
-            threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head,
+            threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head, gaussian_nll=recipe.gaussian_nll,
         )
         # the round's training time (resumes included) and the file it finished with
         round_finished(workdir, k).write_text(json.dumps({"train_s": last.get("elapsed_s"), "sha256": file_sha256(out)}))

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from map_sim.study.recipe import COMPLETE, DAGGER_8, DAGGER_8_COMMIT, DAGGER_8_CONSOLIDATED, PIN, Collection, Recipe, Round, run_recipe
+from map_sim.study.recipe import COMPLETE, DAGGER_8, DAGGER_8_COMMIT, DAGGER_8_CONSOLIDATED, PIN, RECIPES, Collection, Recipe, Round, run_recipe
 from tests.cli_runner import assert_one_line_error, invoke
 
 TWO_ROUNDS = Recipe(
@@ -34,9 +34,9 @@ def recorded(monkeypatch):
         (out / "meta.json").write_text("{}")
         return {"failed": [{"seed": seed, "reason": "boom"}] if out.name in failing else []}
 
-    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px, plan_head):
+    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px, plan_head, gaussian_nll):
         calls.append(("train", out.name, [d.name for d in data], init_from and init_from.name, epochs, lr, shift_px)
-                     + (() if plan_head == "gaussian" else (plan_head,)))
+                     + (() if plan_head == "gaussian" else (plan_head,)) + (() if not gaussian_nll else (f"nll={gaussian_nll}",)))
         out.write_bytes(b"weights")
         return {"epoch": epochs, "elapsed_s": 2.5 * epochs}  # the last epoch's record, as the trainer returns it
 
@@ -185,6 +185,25 @@ def test_a_mean_head_recipe_trains_every_round_so_and_is_pinned_as_such(tmp_path
         run_recipe(mean, tmp_path / "gaussian", "intersection-v2", "adaptive", "map")
 
 
+def test_a_gaussian_nll_recipe_supervises_sigma_and_rho_in_every_round_and_is_pinned_as_such(tmp_path, recorded):
+    import dataclasses
+
+    calls, _ = recorded
+    run_recipe(TWO_ROUNDS, tmp_path / "unsupervised", "intersection-v2", "adaptive", "map")
+    assert "gaussian_nll" not in json.loads((tmp_path / "unsupervised" / PIN).read_text())["recipe"]  # as pins before the field
+    calls.clear()
+    nll = dataclasses.replace(TWO_ROUNDS, gaussian_nll=0.1)
+    run_recipe(nll, tmp_path / "nll", "intersection-v2", "adaptive", "map")
+    assert [c[-1] for c in calls if c[0] == "train"] == ["nll=0.1", "nll=0.1"]
+    assert json.loads((tmp_path / "nll" / PIN).read_text())["recipe"]["gaussian_nll"] == 0.1
+    with pytest.raises(ValueError, match="trained with other recipe"):
+        run_recipe(nll, tmp_path / "unsupervised", "intersection-v2", "adaptive", "map")
+    with pytest.raises(ValueError, match="recipe both: plan head 'mean' has no σ and ρ for a Gaussian NLL term"):
+        Recipe("both", TWO_ROUNDS.rounds, plan_head="mean", gaussian_nll=0.1)
+    assert RECIPES["dagger-8-nll-consolidated"] == dataclasses.replace(DAGGER_8_CONSOLIDATED, name="dagger-8-nll-consolidated",
+                                                                       gaussian_nll=0.1)
+
+
 def test_a_committing_labeller_labels_the_dagger_rounds_and_is_pinned(tmp_path, recorded):
     import dataclasses
 
@@ -294,7 +313,7 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8-consolidated, dagger-8, dagger-8-mean, dagger-8-mean-consolidated, dagger-8-commit, tiny, paper-round0"),
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8-consolidated, dagger-8, dagger-8-mean, dagger-8-mean-consolidated, dagger-8-nll-consolidated, dagger-8-commit, tiny, paper-round0"),
     (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
