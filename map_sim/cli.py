@@ -693,6 +693,7 @@ def chain_status(
     training (finished, epochs saved so far, or waiting), train samples, the validation L2 of
     its last saved epoch, training minutes and the checkpoint's sha256."""
     from map_sim.study.chain_status import chain_status as read_status
+    from map_sim.study.recipe import window_note
 
     try:
         pin, rounds = read_status(out, shared_data)
@@ -710,9 +711,7 @@ def chain_status(
         plan = f"{r.epochs} epoch{'s' if r.epochs != 1 else ''}, {'fine-tune' if r.fine_tune else 'from scratch'}"
         training = {"finished": f"finished ({plan})", "training": f"epoch {r.epochs_done} saved ({plan})",
                     "waiting": f"waiting ({plan})"}[r.state]
-        collections = ", ".join(map(str, r.collections)) or "none"
-        if r.train_on:
-            collections += f" (trains on {', '.join(r.train_on)})"
+        collections = (", ".join(map(str, r.collections)) or "none") + window_note(r.train_on)
         table.add_row(str(r.round), escape(collections), training, fmt(r.train_samples, "d"),
                       fmt(r.val_l2_m, ".3f"), fmt(r.train_min, ".1f"), (r.sha256 or "")[:8])
     console.print(table)

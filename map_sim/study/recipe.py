@@ -89,6 +89,12 @@ class Recipe:
         return tuple(c for r in self.rounds for c in r.collections)
 
 
+def window_note(train_on: tuple[str, ...]) -> str:
+    """What a table cell adds after a round's collections for its ``Round.train_on`` window:
+    " (trains on A, B only)", or nothing for a round that trains on everything so far."""
+    return f" (trains on {', '.join(train_on)} only)" if train_on else ""
+
+
 def _dagger_rounds(first_seed: int, episodes: int, rounds: range) -> tuple[Round, ...]:
     """Fine-tuning rounds: each drives ``episodes`` from the seed after the last, 2 epochs in
     its first round, 1 after, at lr 3e-4 with 3-cell shifts."""

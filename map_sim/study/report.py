@@ -17,6 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from map_sim.planner_trace import SPEED_BANDS
+from map_sim.study.recipe import window_note
 from map_sim.study.suites import Suite, replayed_family, twin_of
 
 CLOSED = (("success_rate", "success"), ("collision_rate", "collision"), ("at_fault_collision_rate", "at fault"),
@@ -404,7 +405,9 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
              + ("driving the weights it ships (`policies/map/checkpoints/`, model card; rows `<head>/seed0`), made by "
                 if suite.shipped_weights else "trained by ")
              + f"recipe `{recipe.name}` (`map_sim/study/recipe.py`; config "
-             f"`{recipe.config}`, plan head `{recipe.plan_head}`, DAgger labels by `{recipe.labeller}`) on "
+             f"`{recipe.config}`, plan head `{recipe.plan_head}`"
+             + (f" with σ and ρ supervised by a Gaussian NLL at weight {recipe.gaussian_nll:g}" if recipe.gaussian_nll else "")
+             + f", DAgger labels by `{recipe.labeller}`) on "
              f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}"
              + "".join(f"; {h} by its own recipe `{suite.recipe_of(h).name}` (config `{suite.recipe_of(h).config}`, "
                        f"{len(suite.recipe_of(h).rounds)} round(s))" for h in suite.heads if suite.recipe_of(h) is not recipe) + ".",
@@ -417,9 +420,7 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
              "- Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".", "",
              "| round | collections (name: episodes from seed) | epochs | lr | shift px | from |", "|---|---|---|---|---|---|"]
     for k, r in enumerate(recipe.rounds):
-        data = ", ".join(f"{c.name}: {c.episodes} from {c.seed}" for c in r.collections) or "none"
-        if r.train_on:
-            data += f" (trains on {', '.join(r.train_on)} only)"
+        data = (", ".join(f"{c.name}: {c.episodes} from {c.seed}" for c in r.collections) or "none") + window_note(r.train_on)
         lines.append(f"| {k} | {data} | {r.epochs} | {r.lr:g} | {r.shift_px} | {'round ' + str(k - 1) if r.fine_tune else 'scratch'} |")
     lines += [""] + (training_table(training) if training is not None else []) + ["## Results", ""]
     rankings = []

@@ -100,7 +100,7 @@ def test_a_round_that_collects_nothing_names_the_window_it_trains_on(tmp_path, m
     assert rounds[3].collections == ()
     monkeypatch.setattr(map_sim.cli.console, "width", 250)
     text = " ".join(invoke("chain-status", tmp_path).stdout.split())
-    assert "none (trains on expert, dagger-2)" in text and "0 of 4 rounds finished" in text
+    assert "none (trains on expert, dagger-2 only)" in text and "0 of 4 rounds finished" in text
 
 
 def test_a_round_checkpoint_that_is_not_safetensors_is_one_line_naming_it(tmp_path):

@@ -92,11 +92,12 @@ def test_the_report_holds_the_recipe_the_tables_and_the_figure(tmp_path):
     shared = write_report(dataclasses.replace(QUICK, share_episodes=True), tmp_path / "shared" / "STUDY.md",
                           {"intersection-v2": CLOSED}, {"intersection-v2": OPENED}, ["map-sim study"], {}).read_text()
     assert "4 test episodes of intersection-v2 per cell, shared by each head's training seeds; open loop:" in shared
-    from map_sim.study.recipe import DAGGER_8_CONSOLIDATED
+    from map_sim.study.recipe import DAGGER_8_NLL_CONSOLIDATED
 
-    window = write_report(dataclasses.replace(QUICK, recipe=DAGGER_8_CONSOLIDATED), tmp_path / "window" / "STUDY.md",
+    window = write_report(dataclasses.replace(QUICK, recipe=DAGGER_8_NLL_CONSOLIDATED), tmp_path / "window" / "STUDY.md",
                           {"intersection-v2": CLOSED}, {"intersection-v2": OPENED}, ["map-sim study"], {}).read_text()
     assert "| 9 | none (trains on expert, dagger-5, dagger-6, dagger-7, dagger-8 only) | 1 | 0.0003 | 3 | round 8 |" in window
+    assert "plan head `gaussian` with σ and ρ supervised by a Gaussian NLL at weight 0.1, DAgger labels by `expert`)" in window
 
 
 def test_alpha_is_tabulated_by_command_and_band_for_rows_that_report_it():
