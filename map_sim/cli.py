@@ -488,10 +488,12 @@ def collect(
     if driver not in policy_names():
         fail(f"--driver: unknown policy {driver!r}; valid: {', '.join(policy_names())}")
     check_checkpoint(driver, driver_checkpoint, "--driver-checkpoint")
-    from map_sim.dataset import LABELLERS
+    from map_sim.dataset import check_labeller
 
-    if labeller not in LABELLERS:
-        fail(f"--labeller: unknown labeller {labeller!r}; valid: {', '.join(LABELLERS)}")
+    try:
+        check_labeller(labeller)  # before a pool opens
+    except ValueError as exc:
+        fail(f"--labeller: {exc}")
     if (out / "meta.json").exists():
         fail(f"--out: {out / 'meta.json'} exists: collect into a new --out directory")
     check_out_dir(out, "--out")

@@ -197,6 +197,12 @@ class ShardWriter:
 LABELLERS = ("expert", "expert-commit")  # the privileged planners whose plans label a driver's states
 
 
+def check_labeller(name: str) -> None:
+    """Refuse a labeller not in ``LABELLERS`` (ValueError naming the valid ones)."""
+    if name not in LABELLERS:
+        raise ValueError(f"unknown labeller {name!r}; valid: {', '.join(LABELLERS)}")
+
+
 def collect(
     scenario: str,
     episodes: int,
@@ -232,8 +238,7 @@ def collect(
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if labeller not in LABELLERS:
-        raise ValueError(f"labeller: unknown labeller {labeller!r}; valid: {', '.join(LABELLERS)}")
+    check_labeller(labeller)
     config = config or RunConfig()
     spec = get_scenario(scenario)
     splits = refuse_test_split(spec, list(range(seed, seed + episodes)), allow_test_split, "collect")
