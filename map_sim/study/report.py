@@ -12,6 +12,7 @@ collision rate per head.
 from __future__ import annotations
 
 import json
+import math
 import statistics
 from dataclasses import asdict
 from pathlib import Path
@@ -230,11 +231,17 @@ def alpha_figure(path: Path, family: str, rows: dict[str, dict]) -> Path | None:
     return path
 
 
-def _pooled_alpha(summary: dict) -> float | None:
-    """α's mean over every traced planner call of a run, all commands pooled; None if none."""
-    groups = [g["all"] for g in summary.get("planner_info", {}).get("alpha", {}).values()]
-    calls = sum(g["calls"] for g in groups)
-    return sum(g["mean"] * g["calls"] for g in groups) / calls if calls else None
+def _pooled_alpha(band: str):
+    """A summary's α mean over its traced planner calls in speed ``band`` ("all", or a
+    ``SPEED_BANDS`` name), all commands pooled; None if none. α rises with speed, so a sweep
+    level that changes how long the ego spends at each speed moves the "all" mean without
+    the planner's weighting changing: the bands show what moves within a speed."""
+    def pooled(summary: dict) -> float | None:
+        groups = [g[band] for g in summary.get("planner_info", {}).get("alpha", {}).values() if band in g]
+        calls = sum(g["calls"] for g in groups)
+        return sum(g["mean"] * g["calls"] for g in groups) / calls if calls else None
+
+    return pooled
 
 
 def _mean_of(metric: str):
@@ -248,7 +255,9 @@ SWEEP_METRICS = (
     ("route completion", "closed", _mean_of("route_completion")),
     ("score", "closed", _mean_of("score")),
     ("received B/s", "closed", lambda s: s["v2x"]["received_bytes_per_s"] if "v2x" in s else None),
-    ("α (all calls)", "closed", _pooled_alpha),
+    ("α (all calls)", "closed", _pooled_alpha("all")),
+    *((f"α ({band}, {lo:g}{f'–{hi:g}' if hi != math.inf else '+'} m/s)", "closed", _pooled_alpha(band))
+      for band, lo, hi in SPEED_BANDS if band != "stopped"),
     ("open-loop L2 m", "open", lambda r: r["l2"]["avg"]),
 )
 

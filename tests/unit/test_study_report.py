@@ -118,8 +118,9 @@ def test_a_sweep_is_tabulated_per_level_with_the_spread_across_seeds(tmp_path):
     from map_sim.study.suites import Sweep
 
     sweep = Sweep("speed-noise", "observation.ego_status.speed_noise", ("0", "2"))
-    alpha = {"planner_info": {"alpha": {"left": {"all": {"calls": 1, "mean": 0.2, "sd": 0}},
-                                        "right": {"all": {"calls": 3, "mean": 0.6, "sd": 0}}}}}
+    alpha = {"planner_info": {"alpha": {"left": {"all": {"calls": 1, "mean": 0.2, "sd": 0}, "slow": {"calls": 1, "mean": 0.2, "sd": 0}},
+                                        "right": {"all": {"calls": 3, "mean": 0.6, "sd": 0}, "slow": {"calls": 1, "mean": 0.4, "sd": 0},
+                                                  "cruising": {"calls": 2, "mean": 0.7, "sd": 0}}}}}
     cells = {
         "0": {"closed": {"map/seed0": {**_summary(0.4, 0.2), **alpha}, "map/seed1": _summary(0.6, 0.2),
                          "constant-velocity": _summary(0.1, 0.5)},
@@ -132,6 +133,8 @@ def test_a_sweep_is_tabulated_per_level_with_the_spread_across_seeds(tmp_path):
     assert "| map | success | 0.5 ± 0.14 | 0.2 ± 0.14 |" in lines
     assert "| map | collision | 0.2 ± 0 | 0.5 ± 0.14 |" in lines
     assert "| map | α (all calls) | 0.5 ± 0 | – |" in lines  # (0.2·1 + 0.6·3) / 4, one seed traced
+    assert "| map | α (slow, 0.5–5 m/s) | 0.3 ± 0 | – |" in lines  # (0.2·1 + 0.4·1) / 2: both commands, one band
+    assert "| map | α (cruising, 5+ m/s) | 0.7 ± 0 | – |" in lines  # right's calls alone
     assert "| constant-velocity | open-loop L2 m | 5 ± 0 | 9 ± 0 |" in lines
     assert sweep_figure(tmp_path / "sweep.png", sweep, cells).read_bytes()[:4] == b"\x89PNG"
 
