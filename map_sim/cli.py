@@ -722,6 +722,46 @@ def chain_status(
     console.print(f"{finished} of {len(rounds)} rounds finished; {minutes:.0f} min of training so far", highlight=False)
 
 
+@app.command()
+def compare(
+    run_a: Path = typer.Argument(..., help="A map-sim bench --out directory."),
+    run_b: Path = typer.Argument(..., help="Another, of the same scenario's episodes."),
+    out: Optional[Path] = typer.Option(None, help="Also write the comparison here as JSON."),
+) -> None:
+    """Compare two bench runs episode by episode on the seeds both ran: each 0/1 metric's
+    discordant episodes with the exact McNemar p, each other metric's paired mean difference
+    (B - A) with its 95 % t interval, terminations, and what differs in their configs."""
+    import dataclasses
+
+    from map_sim.compare import compare_runs
+    from map_sim.results import EpisodeFileError
+
+    try:
+        c = compare_runs(run_a, run_b)
+    except (FileNotFoundError, ValueError, EpisodeFileError) as exc:
+        fail(one_line(str(exc)))
+    console.print(f"A = {c.a} ({run_a}), B = {c.b} ({run_b}): {c.scenario}, {len(c.paired)} paired episodes"
+                  + (f"; left out: {len(c.only_in_a)} only in A, {len(c.only_in_b)} only in B" if c.only_in_a or c.only_in_b else ""),
+                  highlight=False)
+    for key, a, b in c.config_diff:
+        console.print(f"config.{key}: A {a!r}, B {b!r}", highlight=False)
+    rates = Table("metric", "A", "B", "only A", "only B", "McNemar p", title="episodes scoring 1 (exact McNemar test)")
+    for r in c.rates:
+        rates.add_row(r.name, str(r.a), str(r.b), str(r.only_a), str(r.only_b), f"{r.p:.3g}")
+    means = Table("metric", "A", "B", "B - A [95% CI]", "paired t p", title="per-episode means")
+    for m in c.means:
+        means.add_row(m.name, f"{m.mean_a:.3g}", f"{m.mean_b:.3g}", f"{m.diff:+.3g} [{m.ci95[0]:+.3g}, {m.ci95[1]:+.3g}]", f"{m.p:.3g}")
+    ends = Table("termination", "A", "B", title="terminations")
+    for kind, (a, b) in c.terminations.items():
+        ends.add_row(kind, str(a), str(b))
+    for table in (rates, means, ends):
+        console.print(table)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(dataclasses.asdict(c), indent=2, default=str))
+        console.print(f"comparison: {out}", highlight=False)
+
+
 STUDY_PHASES = ("train", "closed", "open", "sensitivity", "report", "all", "plan")
 
 

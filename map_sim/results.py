@@ -196,19 +196,20 @@ def _differences(old: dict, new: dict) -> str:
     for key in RUN_FIELDS:
         if old.get(key) != new.get(key):
             if key == "config_hash" and isinstance(old.get("config"), dict) and isinstance(new.get("config"), dict):
-                diffs = _config_diff(old["config"], new["config"]) or [("(hash only)", old.get(key), new.get(key))]
+                diffs = config_differences(old["config"], new["config"]) or [("(hash only)", old.get(key), new.get(key))]
                 out += [f"config.{k} {a!r} here, {b!r} now" for k, a, b in diffs]
             else:
                 out.append(f"{key} {old.get(key)!r} here, {new.get(key)!r} now")
     return "; ".join(out)
 
 
-def _config_diff(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+def config_differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, a's value, b's value) of every leaf where two nested config dicts differ."""
     out = []
     for k in sorted(set(a) | set(b)):
         x, y = a.get(k), b.get(k)
         if isinstance(x, dict) and isinstance(y, dict):
-            out += _config_diff(x, y, f"{prefix}{k}.")
+            out += config_differences(x, y, f"{prefix}{k}.")
         elif x != y:
             out.append((f"{prefix}{k}", x, y))
     return out
