@@ -834,7 +834,7 @@ def study(
                     chosen, report or root / "STUDY.md", runner.closed_results(chosen, root), runner.open_results(chosen, root),
                     [f"map-sim study --suite {name} --out {root}" + (f" --report {report}" if report else "")], package_versions(),
                     runner.sensitivity_results(chosen, root) if chosen.sweeps else None,
-                    None if chosen.shipped_weights else runner.training_cost(chosen, root),
+                    None if chosen.shipped_weights else runner.training_cost(chosen, root), runner.paired_results(chosen, root),
                 )
                 console.print(f"report: {path}", highlight=False)
     except KeyboardInterrupt:

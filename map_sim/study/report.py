@@ -399,11 +399,31 @@ def training_table(cost: dict[str, dict]) -> list[str]:
     return lines
 
 
+PAIRED_METRICS = (("success", "success"), ("collision", "collisions"), ("offroad", "off-road"))
+
+
+def paired_table(family: str, comparisons: list[tuple[str, str, int, object]]) -> list[str]:
+    """Each head against its reference on the same episodes (``runner.paired_results``): for
+    success, collisions and off-road, the count with each, the discordant episodes and the
+    exact McNemar p."""
+    if not comparisons:
+        return []
+    header = " | ".join(f"{label} A → B | only A / only B | p" for _, label in PAIRED_METRICS)
+    lines = [f"### {family}: paired by episode (A the reference, B the head; exact McNemar test)", "",
+             f"| B | A | seed | episodes | {header} |", "|---|---|---|---|" + "---|" * (3 * len(PAIRED_METRICS))]
+    for head, ref, seed, c in comparisons:
+        rates = {r.name: r for r in c.rates}
+        cells = [f"{r.a} → {r.b} | {r.only_a} / {r.only_b} | {r.p:.2g}" for r in (rates[name] for name, _ in PAIRED_METRICS)]
+        lines.append(f"| {head} | {ref} | {seed} | {len(c.paired)} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], opened: dict[str, dict[str, dict]],
                  commands: list[str], versions: dict[str, str], sensitivity: dict[str, dict] | None = None,
-                 training: dict[str, dict] | None = None) -> Path:
+                 training: dict[str, dict] | None = None, paired: dict[str, list] | None = None) -> Path:
     """STUDY.md at ``path`` and its figures beside it (``figures/``); ``sensitivity`` as
-    ``runner.sensitivity_phase`` returns it, ``training`` as ``runner.training_cost`` does."""
+    ``runner.sensitivity_phase`` returns it, ``training`` as ``runner.training_cost`` does,
+    ``paired`` as ``runner.paired_results`` does."""
     path = Path(path)
     recipe = suite.recipe
     lines = [f"# Study `{suite.name}`", "",
@@ -440,7 +460,8 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
                       f"The scenes of {source}'s open-loop table below, driven instead of scored: the open-loop and "
                       "closed-loop rankings of this family compare identical inputs.", ""]
         if family in closed:
-            lines += closed_tables(family, closed[family]) + alpha_table(family, closed[family])
+            lines += closed_tables(family, closed[family]) + paired_table(family, (paired or {}).get(family, []))
+            lines += alpha_table(family, closed[family])
             figure = alpha_figure(path.parent / "figures" / f"{family}-alpha.png", family, closed[family])
             if figure:
                 lines += [f"![{family}: MAP's α by command and speed]({figure.relative_to(path.parent)})", ""]

@@ -20,7 +20,7 @@ from typing import Callable
 from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
 from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
-from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family
+from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family, twin_of
 
 def head_dir(root: Path, head: str, seed: int) -> Path:
     return Path(root) / "train" / head / f"seed{seed}"
@@ -325,6 +325,32 @@ def closed_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
                                                               rows[_label(p, k)])) for k in suite.training_seeds]
                 rows[pooled_label(p)] = pooled_summary(pooled_label(p), parts)
         out[family] = rows
+    return out
+
+
+def reference_of(suite: Suite, head: str) -> str | None:
+    """The head ``head`` is compared with episode by episode: a cooperative head's no-fusion
+    twin, any other head's ``map`` (the paper's head); None for ``map`` itself or where the
+    suite lacks the reference."""
+    ref = twin_of(head) or (None if head == "map" else "map")
+    return ref if ref in suite.heads else None
+
+
+def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int, object]]]:
+    """``{family: [(head, reference, training seed, compare.RunComparison)]}``: each head
+    against ``reference_of`` it on the episodes both drove, training seed against the same
+    training seed (with ``share_episodes`` seed k of every head drives the same share)."""
+    from map_sim.compare import compare_runs
+
+    out = {}
+    for family in suite.families:
+        base = Path(root) / "closed" / family
+        out[family] = [
+            (head, ref, seed, compare_runs(_row_dir(base, ref, seed), _row_dir(base, head, seed)))
+            for head in suite.heads
+            if (ref := reference_of(suite, head)) is not None and suite.drives(family, head) and suite.drives(family, ref)
+            for seed in suite.training_seeds
+        ]
     return out
 
 

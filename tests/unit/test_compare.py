@@ -76,3 +76,29 @@ def test_the_command_prints_the_tables_writes_json_and_fails_in_one_line(tmp_pat
     assert_one_line_error(invoke("compare", a, tmp_path / "missing"), "missing/episodes.jsonl: not found")
     (tmp_path / "a" / "episodes.jsonl").write_text('{"seed": 1}\n{"seed": 2}\n')
     assert_one_line_error(invoke("compare", a, b), "a/episodes.jsonl:1: field 'scenario' missing")
+
+
+def test_a_study_pairs_each_head_with_its_reference_seed_by_seed_and_tabulates_it(tmp_path):
+    import dataclasses
+
+    from map_sim.study.report import paired_table
+    from map_sim.study.runner import paired_results, reference_of
+    from map_sim.study.suites import QUICK
+
+    suite = dataclasses.replace(QUICK, families=("intersection-v2",), heads=("map", "map-occ", "map-v2x-bev", "univ2x-head-v2x-bev"),
+                                training_seeds=(0, 1))
+    # univ2x-head-v2x-bev's twin univ2x-head is not in the suite: no reference, no row
+    assert [reference_of(suite, h) for h in suite.heads] == [None, "map", "map", None]
+    base = tmp_path / "closed" / "intersection-v2"
+    for seed in (0, 1):
+        write_run(base / "map" / f"seed{seed}", [1, 1, 0, 0], [1.0] * 4, seeds=[10 + seed, 12 + seed, 14 + seed, 16 + seed])
+        write_run(base / "map-occ" / f"seed{seed}", [1, 1, 1, seed], [1.0] * 4, seeds=[10 + seed, 12 + seed, 14 + seed, 16 + seed])
+        write_run(base / "map-v2x-bev" / f"seed{seed}", [0, 0, 0, 0], [1.0] * 4, seeds=[10 + seed, 12 + seed, 14 + seed, 16 + seed])
+    rows = paired_results(suite, tmp_path)["intersection-v2"]
+    assert [(h, r, s) for h, r, s, _ in rows] == [("map-occ", "map", 0), ("map-occ", "map", 1), ("map-v2x-bev", "map", 0), ("map-v2x-bev", "map", 1)]
+    success = [next(x for x in c.rates if x.name == "success") for *_, c in rows]
+    assert [(x.a, x.b, x.only_a, x.only_b) for x in success] == [(2, 3, 0, 1), (2, 4, 0, 2), (2, 0, 2, 0), (2, 0, 2, 0)]
+    table = paired_table("intersection-v2", rows)
+    assert table[0] == "### intersection-v2: paired by episode (A the reference, B the head; exact McNemar test)"
+    assert "| map-occ | map | 1 | 4 | 2 → 4 | 0 / 2 | 0.5 | 0 → 0 | 0 / 0 | 1 | 0 → 0 | 0 / 0 | 1 |" in table  # p = 2 · 0.5²
+    assert paired_table("intersection-v2", []) == []
