@@ -125,21 +125,22 @@ DAGGER_8_MEAN = Recipe("dagger-8-mean", DAGGER_8.rounds, plan_head="mean")
 
 # Small enough for CI and `map-sim study --quick`: an expert round and one fine-tuning round
 # (seed 1009 is the validation episode: seed % 10 == 9, map_sim/dataset.py), with the study
-# recipe's plan head.
+# recipe's plan head and NLL term.
+STUDY_NLL = 0.1  # the study's Gaussian NLL weight (dagger-8-nll-consolidated; measured at round 0, not tuned)
 TINY = Recipe(
     "tiny",
     (
         Round((Collection("expert", 6, 1004),), 1, 1e-3),
         Round((Collection("dagger-1", 3, 1010),), 1, 3e-4, 3, True),
     ),
-    plan_head="mean",
+    gaussian_nll=STUDY_NLL,
 )
 
 # The `paper` config (UniV2X's planner size, ~6 M parameters, ~40x the small config's training
 # cost a sample here) by round 0 of map's recipe: the expert's 200 episodes, 8 epochs. Its peer
 # is the shipped `map-round0`, the small config by the same round. No DAgger rounds: each one
 # would add hours of CPU.
-PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper", plan_head="mean")  # as the study's heads
+PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper", gaussian_nll=STUDY_NLL)  # as the study's heads
 
 # map's recipe with DAgger labels that commit (README, "Where the shipped map loses its routes"):
 # at a learner's stalls the expert's fresh labels flip between go and stay, the committed ones
@@ -155,15 +156,17 @@ DAGGER_8_CONSOLIDATED = Recipe(
     (*DAGGER_8.rounds, Round((), 1, 3e-4, 3, True, ("expert", "dagger-5", "dagger-6", "dagger-7", "dagger-8"))),
 )
 
-# The study's recipe since the twenty-seventh session: the shipped heads' (dagger-8-consolidated)
+# The study's recipe in the twenty-seventh session: the shipped heads' (dagger-8-consolidated)
 # with σ and ρ removed. It extends dagger-8-mean by round 9, so a study chain begun by that one
 # is carried on (``extends``), its rounds 0-8 kept.
 DAGGER_8_MEAN_CONSOLIDATED = Recipe("dagger-8-mean-consolidated", DAGGER_8_CONSOLIDATED.rounds, plan_head="mean")
 
-# The other way issue 17 allows: the shipped heads' recipe with σ and ρ supervised by the
-# Gaussian NLL at the weight measured at round 0 (README, "Measured at round 0"; not tuned),
-# to decide on dev between σ and ρ removed and supervised for the study.
-DAGGER_8_NLL_CONSOLIDATED = Recipe("dagger-8-nll-consolidated", DAGGER_8_CONSOLIDATED.rounds, gaussian_nll=0.1)
+# The study's recipe since the twenty-eighth session: the shipped heads' recipe with σ and ρ
+# supervised by the Gaussian NLL at the weight measured at round 0 (README, "Measured at round
+# 0"; not tuned). Chosen on dev over dagger-8-mean-consolidated (σ and ρ removed) by a rule fixed
+# before its numbers (README, "The third way, σ and ρ supervised"): map seed 0's round 9
+# succeeded in 103 of 150 dev episodes against the mean head's 61 (exact McNemar p 1.6e-8).
+DAGGER_8_NLL_CONSOLIDATED = Recipe("dagger-8-nll-consolidated", DAGGER_8_CONSOLIDATED.rounds, gaussian_nll=STUDY_NLL)
 
 RECIPES = {r.name: r for r in (DAGGER_8_CONSOLIDATED, DAGGER_8, DAGGER_8_MEAN, DAGGER_8_MEAN_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED,
                                DAGGER_8_COMMIT, TINY, PAPER_ROUND0)}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from map_sim.study.recipe import DAGGER_8_CONSOLIDATED, DAGGER_8_MEAN_CONSOLIDATED, PAPER_ROUND0, TINY, Recipe
+from map_sim.study.recipe import DAGGER_8_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED, PAPER_ROUND0, TINY, Recipe
 
 
 @dataclass(frozen=True)
@@ -247,7 +247,7 @@ QUICK = Suite(
 # The study of issue 17 as far as it is built: the paper's head, its two ablations, the
 # UniV2X-style head, the ego-status-only MLP, the collision-aware MAP and the cooperative heads
 # (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes, and MAP fed its map), three training seeds
-# each of the shipped recipe with σ and ρ removed (dagger-8-mean-consolidated), on the generated intersections and roundabouts, the SUMO junction
+# each of the shipped recipe with σ and ρ supervised by a Gaussian NLL (dagger-8-nll-consolidated), on the generated intersections and roundabouts, the SUMO junction
 # (a simulator the heads were not trained in, without the signals channel they never saw) and
 # the intersections' exported test episodes replayed. Sized so that its evaluation runs in
 # under two hours on this machine's two workers (``map-sim study --phase plan``): a head's three
@@ -262,7 +262,7 @@ FULL = Suite(
            "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
-    recipe=DAGGER_8_MEAN_CONSOLIDATED,
+    recipe=DAGGER_8_NLL_CONSOLIDATED,
     episodes=100,
     openloop_episodes=20,
     sweeps=EGO_SWEEPS + MAP_SWEEPS + V2X_SWEEPS,

@@ -266,14 +266,15 @@ def test_the_shipped_heads_of_map_s_recipe_state_its_seeds():
 
 
 
-def test_the_study_trains_every_head_by_the_shipped_recipe_with_sigma_and_rho_removed():
+def test_the_study_trains_every_head_by_the_shipped_recipe_with_sigma_and_rho_supervised():
     import dataclasses
 
     from map_sim.study.suites import FULL, QUICK
 
-    assert FULL.recipe == dataclasses.replace(DAGGER_8_CONSOLIDATED, name="dagger-8-mean-consolidated", plan_head="mean")
-    assert DAGGER_8_CONSOLIDATED.plan_head == "gaussian"
-    assert QUICK.recipe.plan_head == "mean" and FULL.recipe_of("map-paper").plan_head == "mean"
+    assert FULL.recipe == dataclasses.replace(DAGGER_8_CONSOLIDATED, name="dagger-8-nll-consolidated", gaussian_nll=0.1)
+    assert DAGGER_8_CONSOLIDATED.plan_head == "gaussian" and not DAGGER_8_CONSOLIDATED.gaussian_nll
+    for recipe in (QUICK.recipe, FULL.recipe_of("map-paper")):
+        assert (recipe.plan_head, recipe.gaussian_nll) == ("gaussian", 0.1)
 
 
 def test_the_chain_command_runs_a_recipe_and_names_its_checkpoint(tmp_path, recorded, monkeypatch):

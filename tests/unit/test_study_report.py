@@ -83,7 +83,8 @@ def test_the_report_holds_the_recipe_the_tables_and_the_figure(tmp_path):
     text = path.read_text()
     assert "| 1 | dagger-1: 3 from 1010 | 1 | 0.0003 | 3 | round 0 |" in text  # TINY's fine-tune round
     assert "- Closed loop: 4 test episodes of intersection-v2 per row; open loop: the expert's first 1 test episodes" in text
-    assert "each trained by recipe `tiny` (`map_sim/study/recipe.py`; config `small`, plan head `mean`, DAgger labels by `expert`)" in text
+    assert ("each trained by recipe `tiny` (`map_sim/study/recipe.py`; config `small`, plan head `gaussian` with σ and ρ "
+            "supervised by a Gaussian NLL at weight 0.1, DAgger labels by `expert`)") in text
     assert "| map/seed1 | 10 | 0.40 [0.30, 0.50]" in text and "| univ2x-head/seed1 | 3.5 |" in text
     assert "![intersection-v2: open-loop L2 against closed-loop collision rate](figures/intersection-v2-l2-vs-collision.png)" in text
     assert (tmp_path / "figures" / "intersection-v2-l2-vs-collision.png").read_bytes()[:4] == b"\x89PNG"
