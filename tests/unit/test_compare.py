@@ -85,10 +85,10 @@ def test_a_study_pairs_each_head_with_its_reference_seed_by_seed_and_tabulates_i
     from map_sim.study.runner import paired_results, reference_of
     from map_sim.study.suites import QUICK
 
-    suite = dataclasses.replace(QUICK, families=("intersection-v2",), heads=("map", "map-occ", "map-v2x-bev", "univ2x-head-v2x-bev"),
+    suite = dataclasses.replace(QUICK, families=("intersection-v2",), heads=("map", "map-occ", "map-v2x-bev", "univ2x-head-v2x-bev", "map-paper"),
                                 training_seeds=(0, 1))
-    # univ2x-head-v2x-bev's twin univ2x-head is not in the suite: no reference, no row
-    assert [reference_of(suite, h) for h in suite.heads] == [None, "map", "map", None]
+    # univ2x-head-v2x-bev's twin univ2x-head is not in the suite, map-paper has its own recipe: no reference, no row
+    assert [reference_of(suite, h) for h in suite.heads] == [None, "map", "map", None, None]
     base = tmp_path / "closed" / "intersection-v2"
     for seed in (0, 1):
         write_run(base / "map" / f"seed{seed}", [1, 1, 0, 0], [1.0] * 4, seeds=[10 + seed, 12 + seed, 14 + seed, 16 + seed])
