@@ -10,13 +10,13 @@ Timing metrics are left out: they measure the machine, not the planner.
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from map_sim.metrics.aggregate import METRICS  # importing aggregate registers every metric
-from map_sim.results import EpisodeFileError, config_differences, read_episodes
+from map_sim.results import config_differences, read_episodes, read_run_file
 
 
 @dataclass(frozen=True)
@@ -73,18 +73,17 @@ def mcnemar_p(only_a: int, only_b: int) -> float:
 
 
 def paired_mean(name: str, a: list[float], b: list[float]) -> MeanComparison:
-    """``MeanComparison`` of two equally long per-episode series, paired by position."""
-    from scipy.stats import t as student_t
+    """``MeanComparison`` of two equally long per-episode series, paired by position (scipy's
+    paired t test and its interval)."""
+    from scipy.stats import ttest_rel
 
-    n = len(a)
-    diffs = [y - x for x, y in zip(a, b)]
-    diff = sum(diffs) / n
-    sd = math.sqrt(sum((d - diff) ** 2 for d in diffs) / (n - 1)) if n > 1 else 0.0
-    if sd == 0.0:  # every difference the same: no spread to test against
-        return MeanComparison(name, sum(a) / n, sum(b) / n, diff, (diff, diff), 1.0 if diff == 0 else 0.0)
-    half = float(student_t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
-    p = float(2 * student_t.sf(abs(diff) / (sd / math.sqrt(n)), n - 1))
-    return MeanComparison(name, sum(a) / n, sum(b) / n, diff, (diff - half, diff + half), p)
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    diff = float((b - a).mean())
+    if len(a) < 2 or np.ptp(b - a) == 0:  # every difference the same: no spread to test against
+        return MeanComparison(name, float(a.mean()), float(b.mean()), diff, (diff, diff), 1.0 if diff == 0 else 0.0)
+    test = ttest_rel(b, a)
+    ci = test.confidence_interval(0.95)
+    return MeanComparison(name, float(a.mean()), float(b.mean()), diff, (float(ci.low), float(ci.high)), float(test.pvalue))
 
 
 def _load(run_dir: Path) -> tuple[dict, dict[int, dict]]:
@@ -94,11 +93,7 @@ def _load(run_dir: Path) -> tuple[dict, dict[int, dict]]:
     for path in (episodes, run_file):
         if not path.is_file():
             raise FileNotFoundError(f"{path}: not found (a map-sim bench --out directory holds it)")
-    try:
-        run = json.loads(run_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EpisodeFileError(f"{run_file}: not a run description ({exc})") from None
-    return run, {r["seed"]: r for r in read_episodes(episodes).records}
+    return read_run_file(run_file), {r["seed"]: r for r in read_episodes(episodes).records}
 
 
 def compare_runs(dir_a: Path, dir_b: Path) -> RunComparison:

@@ -84,6 +84,18 @@ def check_record(record: object, where: str) -> dict:
     return record
 
 
+def read_run_file(path: Path) -> dict:
+    """A results directory's ``run.json``; EpisodeFileError naming it where it is not a run
+    description (not JSON, or not an object)."""
+    try:
+        run = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise EpisodeFileError(f"{path}: not a run description ({exc})") from None
+    if not isinstance(run, dict):
+        raise EpisodeFileError(f"{path}: not a run description")
+    return run
+
+
 @dataclasses.dataclass(frozen=True)
 class EpisodeLines:
     """What an ``episodes.jsonl`` holds: its valid ``records`` with their 1-based file ``lines``,
@@ -146,11 +158,9 @@ class EpisodeWriter:
         if not path.exists():
             return
         try:
-            old = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise EpisodeFileError(f"{path}: not a run description ({exc}); choose another --out") from None
-        if not isinstance(old, dict):
-            raise EpisodeFileError(f"{path}: not a run description; choose another --out")
+            old = read_run_file(path)
+        except EpisodeFileError as exc:
+            raise EpisodeFileError(f"{exc}; choose another --out") from None
         diff = _differences(old, self.run)
         if diff:
             raise EpisodeFileError(f"{self.dir} holds episodes of another run ({diff}); choose another --out")

@@ -16,10 +16,14 @@ import math
 import statistics
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from map_sim.planner_trace import SPEED_BANDS
 from map_sim.study.recipe import window_note
 from map_sim.study.suites import Suite, replayed_family, twin_of
+
+if TYPE_CHECKING:
+    from map_sim.compare import RunComparison
 
 CLOSED = (("success_rate", "success"), ("collision_rate", "collision"), ("at_fault_collision_rate", "at fault"),
           ("offroad_rate", "off-road"), ("route_completion", "completion"))
@@ -402,7 +406,7 @@ def training_table(cost: dict[str, dict]) -> list[str]:
 PAIRED_METRICS = (("success", "success"), ("collision", "collisions"), ("offroad", "off-road"))
 
 
-def paired_table(family: str, comparisons: list[tuple[str, str, int, object]]) -> list[str]:
+def paired_table(family: str, comparisons: list[tuple[str, str, int, RunComparison]]) -> list[str]:
     """Each head against its reference on the same episodes (``runner.paired_results``): for
     success, collisions and off-road, the count with each, the discordant episodes and the
     exact McNemar p."""

@@ -15,12 +15,16 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
 from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family, twin_of
+
+if TYPE_CHECKING:
+    from map_sim.compare import RunComparison
+
 
 def head_dir(root: Path, head: str, seed: int) -> Path:
     return Path(root) / "train" / head / f"seed{seed}"
@@ -337,7 +341,7 @@ def reference_of(suite: Suite, head: str) -> str | None:
     return ref if ref in suite.heads and suite.recipe_of(ref) is suite.recipe_of(head) else None
 
 
-def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int, object]]]:
+def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int, RunComparison]]]:
     """``{family: [(head, reference, training seed, compare.RunComparison)]}``: each head
     against ``reference_of`` it on the episodes both drove, training seed against the same
     training seed (with ``share_episodes`` seed k of every head drives the same share)."""

@@ -74,6 +74,8 @@ def test_the_command_prints_the_tables_writes_json_and_fails_in_one_line(tmp_pat
     stored = json.loads((tmp_path / "cmp.json").read_text())
     assert next(r for r in stored["rates"] if r["name"] == "success")["only_b"] == 5
     assert_one_line_error(invoke("compare", a, tmp_path / "missing"), "missing/episodes.jsonl: not found")
+    (tmp_path / "b" / "run.json").write_text("[]")  # JSON, but not a run description
+    assert_one_line_error(invoke("compare", a, b), "b/run.json: not a run description")
     (tmp_path / "a" / "episodes.jsonl").write_text('{"seed": 1}\n{"seed": 2}\n')
     assert_one_line_error(invoke("compare", a, b), "a/episodes.jsonl:1: field 'scenario' missing")
 
