@@ -261,10 +261,19 @@ def read_spd(
         samples[seq] = first.tolist()
     frames = {s: f for s, f in frames.items() if s in samples}
     units = {}
-    has_side = (root / "infrastructure-side" / "data_info.json").is_file()  # a vehicle-only download has none
-    for seq in sorted(s for s in frames if paired.get(s) and has_side):
+    info_path = root / "infrastructure-side" / "data_info.json"
+    with_units = [s for s in sorted(frames) if paired.get(s)]
+    infra = None
+    if with_units and info_path.is_file():  # a vehicle-only download has none
         try:
-            units[seq] = read_units(root, paired[seq])
+            infra = read_infra_frames(info_path)
+        except SpdFormatError as exc:  # the vehicle side still replays, without any units
+            if not skip_bad:
+                raise
+            skipped.append(f"{exc} (every sequence's roadside units left out)")
+    for seq in with_units if infra is not None else ():
+        try:
+            units[seq] = read_units(root, infra, paired[seq])
         except SpdFormatError as exc:  # the vehicle side still replays, without its units
             if not skip_bad:
                 raise
@@ -272,14 +281,20 @@ def read_spd(
     return SpdReplays(root, frames, samples, maps, skipped, units)
 
 
-def read_units(root: Path, pairs: dict[str, str]) -> tuple[InfraUnit, ...]:
-    """The units of infrastructure sequences ``pairs`` (sequence -> its first paired frame id),
-    from ``infrastructure-side/data_info.json`` and each frame's virtual-LiDAR-to-world calib."""
-    info_path = root / "infrastructure-side" / "data_info.json"
+def read_infra_frames(info_path: Path) -> dict[str, dict]:
+    """``infrastructure-side/data_info.json``'s rows by frame id, read once for every sequence
+    (the published table holds every unit frame of the dataset)."""
     rows = load_json(info_path)
     if not isinstance(rows, list):
         raise SpdFormatError(info_path, "(root)", "expected a list of frames")
-    by_id = {str(r.get("frame_id")): r for r in rows if isinstance(r, dict)}
+    return {str(r.get("frame_id")): r for r in rows if isinstance(r, dict)}
+
+
+def read_units(root: Path, by_id: dict[str, dict], pairs: dict[str, str]) -> tuple[InfraUnit, ...]:
+    """The units of infrastructure sequences ``pairs`` (sequence -> its first paired frame id),
+    from the infrastructure table ``by_id`` (``read_infra_frames``) and each frame's
+    virtual-LiDAR-to-world calib."""
+    info_path = root / "infrastructure-side" / "data_info.json"
     side = root / "infrastructure-side"
     units = []
     for seq, fid in sorted(pairs.items()):

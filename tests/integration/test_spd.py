@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -309,6 +310,38 @@ def test_a_root_without_its_infrastructure_side_reads_without_units(spd, tmp_pat
     with pytest.raises(SpdFormatError, match="virtuallidar_to_world"):
         read_spd(broken)
     assert read_spd(broken, skip_bad=True).units == {}
+    (broken / "infrastructure-side" / "data_info.json").write_text("{}")
+    with pytest.raises(SpdFormatError, match=r"infrastructure-side.data_info.json: \(root\): expected a list of frames"):
+        read_spd(broken)
+    lenient = read_spd(broken, skip_bad=True)
+    assert lenient.units == {} and lenient.samples == read_spd(spd).samples
+    assert [m for m in lenient.skipped if "units left out" in m] == [
+        f"{broken / 'infrastructure-side' / 'data_info.json'}: (root): expected a list of frames (every sequence's roadside units left out)"]
+
+
+def test_the_infrastructure_table_is_read_once_for_every_sequence(spd, tmp_path, monkeypatch):
+    """The published infrastructure table holds every unit frame of the dataset: reading it
+    once per sequence would cost the whole file each time. The root's one sequence is split in
+    two here, both paired with the same unit."""
+    import map_sim.dair.reader as reader
+
+    root = tmp_path / "two"
+    shutil.copytree(spd, root)
+    veh, coop = (root / "vehicle-side/data_info.json", root / "cooperative/data_info.json")
+    rows, pairs = json.loads(veh.read_text()), json.loads(coop.read_text())
+    second = {r["frame_id"] for r in rows[len(rows) // 2:]}
+    for r in rows:
+        r["sequence_id"] = "0001" if r["frame_id"] in second else r["sequence_id"]
+    for p in pairs:
+        p["vehicle_sequence"] = "0001" if p["vehicle_frame"] in second else p["vehicle_sequence"]
+    veh.write_text(json.dumps(rows)), coop.write_text(json.dumps(pairs))
+    reads = []
+    real = reader.load_json
+    monkeypatch.setattr(reader, "load_json", lambda path: reads.append(Path(path).relative_to(root).as_posix()) or real(path))
+    replays = read_spd(root)
+    (a,), (b,) = replays.units["0000"], replays.units["0001"]
+    assert sorted(replays.units) == ["0000", "0001"] and a.sequence == b.sequence and np.array_equal(a.world_lidar, b.world_lidar)
+    assert reads.count("infrastructure-side/data_info.json") == 1
 
 
 def test_open_loop_with_v2x_hands_the_policy_the_recorded_units_messages(spd, scored, monkeypatch):
