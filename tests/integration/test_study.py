@@ -254,6 +254,6 @@ def test_a_shipped_weights_suite_trains_nothing_and_drives_the_files_that_ship(t
     assert not (root / "train").exists()
     rows = closed_phase(shipped, root, LocalExecutor())["intersection-v2"]
     assert rows["map/seed0"]["checkpoint_sha256"] == file_sha256(shipped_checkpoint("map"))
-    unshipped = dataclasses.replace(shipped, heads=("map", "univ2x-head-v2x-bev"))
-    with pytest.raises(FileNotFoundError, match="univ2x-head-v2x-bev ships none yet"):
+    unshipped = dataclasses.replace(shipped, heads=("map", "map-paper"))
+    with pytest.raises(FileNotFoundError, match="map-paper ships none yet"):
         train_phase(unshipped, root)

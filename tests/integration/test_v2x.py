@@ -137,7 +137,7 @@ def test_a_planner_that_ignores_the_link_drives_exactly_as_without_it():
 def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_path):
     from map_sim.dataset import SampleSet, collect
     from policies.map.checkpoint import load_checkpoint
-    from policies.map.policy import MapPolicy, MapV2xMapPolicy, Univ2xHeadV2xBevPolicy
+    from policies.map.policy import MapPolicy, MapV2xMapPolicy
     from policies.map.train import TrainConfig, train
     from tests.cli_runner import invoke
 
@@ -151,8 +151,6 @@ def test_a_cooperative_head_trains_on_fused_bevs_and_drives_with_the_link(tmp_pa
         MapPolicy(checkpoint=tmp_path / "coop.safetensors")
     with pytest.raises(ValueError, match="trained with cooperative input 'bev', not 'map'"):
         MapV2xMapPolicy(checkpoint=tmp_path / "coop.safetensors")  # the head of the unit's map payload
-    with pytest.raises(FileNotFoundError, match="no shipped checkpoint for univ2x-head-v2x-bev: pass --checkpoint"):
-        Univ2xHeadV2xBevPolicy()
     r = invoke("bench", "--scenario", SCENARIO, "--split", "dev", "--episodes", "1", "--policy", "map-v2x-bev",
                "--checkpoint", tmp_path / "coop.safetensors", "--no-calibrate", "--v2x", "bev", "--latency-ms", "100",
                "--time-limit", "3", "--workers", "1", "--out", tmp_path / "bench")
