@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import json
 import shutil
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
 from map_sim.policy import file_sha256
+from map_sim.study.lock import held
 
 COMPLETE = "COMPLETE"  # marker file of a finished collection
 PIN = "recipe.json"  # what a working directory is being trained by
@@ -313,50 +315,54 @@ def run_recipe(
     for rnd in pinned["rounds"]:
         if not rnd["train_on"]:
             del rnd["train_on"]  # likewise
-    pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
-                          "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
-    emit = on_event or (lambda event: None)
-    last_round = len(recipe.rounds) - 1
-    final = round_checkpoint(workdir, last_round)
-    if round_kept(workdir, last_round):
-        # A finished chain is kept whole even where its data is gone (only checkpoints and
-        # markers survive a lost machine): nothing is left to train, so nothing is collected.
-        emit(RecipeEvent("kept", last_round, str(final)))
-        return final
-    if cooperative:
-        shared_data = None  # the expert's data carries the fused BEV: its own
-    data: list[Path] = []
-    for k, rnd in enumerate(recipe.rounds):
-        previous = round_checkpoint(workdir, k - 1) if k else None
-        for c in rnd.collections:
-            out = collection_dir(workdir, k, c.name, shared_data)
-            data.append(out)
-            if (out / COMPLETE).exists():
+    with held(workdir):  # one process per chain: a second is refused (WorkdirBusy)
+        pin_workdir(workdir, {"recipe": pinned, "scenario": scenario, "fusion": fusion, "driver": driver,
+                              "seed": seed, "bev_signals": bev_signals, "trainer": trainer, **cooperative})
+        emit = on_event or (lambda event: None)
+        last_round = len(recipe.rounds) - 1
+        final = round_checkpoint(workdir, last_round)
+        if round_kept(workdir, last_round):
+            # A finished chain is kept whole even where its data is gone (only checkpoints and
+            # markers survive a lost machine): nothing is left to train, so nothing is collected.
+            emit(RecipeEvent("kept", last_round, str(final)))
+            return final
+        if cooperative:
+            shared_data = None  # the expert's data carries the fused BEV: its own
+        data: list[Path] = []
+        for k, rnd in enumerate(recipe.rounds):
+            previous = round_checkpoint(workdir, k - 1) if k else None
+            for c in rnd.collections:
+                out = collection_dir(workdir, k, c.name, shared_data)
+                data.append(out)
+                # A collection shared by every chain (under shared_data) may be under way in
+                # another process: wait for it, then keep what it made.
+                with held(out.parent, wait=True) if out.parent != workdir / "data" else nullcontext():
+                    if (out / COMPLETE).exists():
+                        emit(RecipeEvent("kept", k, str(out)))
+                        continue
+                    if out.exists():
+                        shutil.rmtree(out)  # unfinished: collection is deterministic, so start it again
+                    emit(RecipeEvent("collect", k, f"{c.episodes} episodes from seed {c.seed} into {out}"))
+                    meta = collect(
+                        scenario, c.episodes, c.seed, out, executor, config, on_episode,
+                        driver="expert" if k == 0 else driver, driver_checkpoint=previous, retries=retries,
+                        labeller=recipe.labeller if k else "expert",  # round 0's expert drives: nothing to label
+                    )
+                    if meta["failed"]:
+                        raise RuntimeError(f"{out}: {len(meta['failed'])} episode(s) failed, e.g. seed {meta['failed'][0]['seed']}: "
+                                           f"{meta['failed'][0]['reason']}; rerun to collect it again")
+                    (out / COMPLETE).touch()
+            out = round_checkpoint(workdir, k)
+            if round_kept(workdir, k):
                 emit(RecipeEvent("kept", k, str(out)))
                 continue
-            if out.exists():
-                shutil.rmtree(out)  # unfinished: collection is deterministic, so start it again
-            emit(RecipeEvent("collect", k, f"{c.episodes} episodes from seed {c.seed} into {out}"))
-            meta = collect(
-                scenario, c.episodes, c.seed, out, executor, config, on_episode,
-                driver="expert" if k == 0 else driver, driver_checkpoint=previous, retries=retries,
-                labeller=recipe.labeller if k else "expert",  # round 0's expert drives: nothing to label
+            chosen = [d for d in data if d.name in rnd.train_on] if rnd.train_on else list(data)
+            emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(chosen)} collection(s) into {out}"))
+            last = train(
+                chosen, recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
+                init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
+                threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head, gaussian_nll=recipe.gaussian_nll,
             )
-            if meta["failed"]:
-                raise RuntimeError(f"{out}: {len(meta['failed'])} episode(s) failed, e.g. seed {meta['failed'][0]['seed']}: "
-                                   f"{meta['failed'][0]['reason']}; rerun to collect it again")
-            (out / COMPLETE).touch()
-        out = round_checkpoint(workdir, k)
-        if round_kept(workdir, k):
-            emit(RecipeEvent("kept", k, str(out)))
-            continue
-        chosen = [d for d in data if d.name in rnd.train_on] if rnd.train_on else list(data)
-        emit(RecipeEvent("train", k, f"{rnd.epochs} epoch(s) on {len(chosen)} collection(s) into {out}"))
-        last = train(
-            chosen, recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
-            init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
-            threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head, gaussian_nll=recipe.gaussian_nll,
-        )
-        # the round's training time (resumes included) and the file it finished with
-        round_finished(workdir, k).write_text(json.dumps({"train_s": last.get("elapsed_s"), "sha256": file_sha256(out)}))
-    return final
+            # the round's training time (resumes included) and the file it finished with
+            round_finished(workdir, k).write_text(json.dumps({"train_s": last.get("elapsed_s"), "sha256": file_sha256(out)}))
+        return final

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Callable
 from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
 from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
+from map_sim.study.lock import WorkdirBusy
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family, twin_of
 
 if TYPE_CHECKING:
@@ -49,7 +50,9 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
                 on_event: Callable[[str], None] | None = None, on_episode: Callable | None = None,
                 on_epoch: Callable | None = None) -> dict[tuple[str, int], Path]:
     """Train (or resume, or keep) every head × training seed; their final checkpoints.
-    ``on_event`` gets a line per head and seed and per recipe step."""
+    ``on_event`` gets a line per head and seed and per recipe step. A chain another process is
+    training (``map_sim.study.lock``) is skipped and left out of the result, so the same
+    command started twice trains two chains at a time."""
     say = on_event or (lambda line: None)
     if suite.shipped_weights:
         say(f"suite {suite.name} drives the shipped weights: nothing to train")
@@ -60,11 +63,14 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
             workdir = head_dir(root, head, seed)
             recipe = suite.recipe_of(head)
             say(f"{head} seed {seed}: {recipe.name} in {workdir}")
-            done[(head, seed)] = run_recipe(
-                recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
-                retries=retries, threads=threads, shared_data=Path(root) / "train" / "expert-data", v2x=HEADS[head].v2x,
-                on_event=lambda e: say(f"  {e}"), on_episode=on_episode, on_epoch=on_epoch,
-            )
+            try:
+                done[(head, seed)] = run_recipe(
+                    recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
+                    retries=retries, threads=threads, shared_data=Path(root) / "train" / "expert-data", v2x=HEADS[head].v2x,
+                    on_event=lambda e: say(f"  {e}"), on_episode=on_episode, on_epoch=on_epoch,
+                )
+            except WorkdirBusy as busy:  # a second `study --phase train` shares the work this way
+                say(f"  skipped: {busy}")
     return done
 
 

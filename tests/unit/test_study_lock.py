@@ -1,0 +1,76 @@
+"""One process per training directory (``map_sim.study.lock``): a second is refused, naming
+the holder; a shared collection is waited for; a killed holder leaves nothing locked; and the
+study's train phase moves past a chain another process trains, so the same command started
+twice splits the work."""
+
+import dataclasses
+import subprocess
+import sys
+
+import pytest
+
+from map_sim.study.lock import WorkdirBusy, held
+from map_sim.study.recipe import run_recipe
+from map_sim.study.runner import head_dir, train_phase
+from map_sim.study.suites import QUICK
+from tests.unit.test_study_recipe import TWO_ROUNDS, recorded  # noqa: F401 (a fixture)
+
+HOLD = """
+import sys, time
+from map_sim.study.lock import held
+with held(sys.argv[1]):
+    print("in", flush=True)
+    sys.stdin.readline()  # hold until told
+    print("out", flush=True)
+"""
+
+
+@pytest.fixture
+def holder(tmp_path):
+    """Another process holding ``tmp_path / 'chain'`` until its stdin gets a line."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / "chain")], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "in\n"
+    yield proc
+    proc.kill()
+    proc.wait()
+
+
+def test_a_held_directory_is_refused_naming_its_holder_and_freed_when_the_holder_is_killed(tmp_path, holder):
+    with pytest.raises(WorkdirBusy, match=rf"chain: being trained by another process \(pid {holder.pid}\)"):
+        with held(tmp_path / "chain"):
+            pass
+    holder.kill()
+    holder.wait()
+    with held(tmp_path / "chain"):  # the kernel dropped the dead holder's lock
+        pass
+
+
+def test_a_waiting_process_starts_only_once_the_holder_is_done(tmp_path, holder):
+    holder.stdin.write("go\n")
+    holder.stdin.flush()
+    with held(tmp_path / "chain", wait=True):
+        # the holder prints "out" before it lets go, so it must be on the pipe by now
+        assert holder.stdout.readline() == "out\n"
+
+
+def test_a_chain_another_process_trains_is_refused_before_anything_runs(tmp_path, holder, recorded):
+    calls, _ = recorded
+    with pytest.raises(WorkdirBusy, match=f"pid {holder.pid}"):
+        run_recipe(TWO_ROUNDS, tmp_path / "chain", "intersection-v2", "adaptive", "map")
+    assert calls == [] and not (tmp_path / "chain" / "recipe.json").exists()
+
+
+def test_the_train_phase_moves_past_a_chain_another_process_trains(tmp_path, recorded):
+    calls, _ = recorded
+    suite = dataclasses.replace(QUICK, recipe=TWO_ROUNDS, heads=("map", "univ2x-head"), training_seeds=(0, 1))
+    busy = head_dir(tmp_path, "map", 1)
+    lines = []
+    with held(busy):
+        done = train_phase(suite, tmp_path, on_event=lines.append)
+    assert sorted(done) == [("map", 0), ("univ2x-head", 0), ("univ2x-head", 1)]
+    assert any(line.startswith(f"  skipped: {busy}: being trained by another process") for line in lines)
+    # the expert's episodes are collected once for all chains, and map seed 1 trained nothing
+    assert [c[1] for c in calls if c[0] == "collect"].count("expert") == 1
+    assert not (busy / "round0.safetensors").exists()
+    assert sorted(train_phase(suite, tmp_path)) == [("map", 0), ("map", 1), ("univ2x-head", 0), ("univ2x-head", 1)]
