@@ -273,16 +273,17 @@ FULL = Suite(
     sweep_heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ"),
 )
 
-# The V2X link's sweep on the weights that ship today (issue 18): the cooperative MAPs that ship
-# and their no-fusion twin, the shipped `map`, all made by map's recipe (dagger-8-consolidated, one
-# training seed each), closed loop on the generated intersections and the SUMO junction, and every V2X
-# knob on 30 test episodes of the intersections. What the full study measures across three
-# seeds of its own training, this measures now, on the files a researcher gets.
+# The V2X link's sweep on the weights that ship today (issue 18): the cooperative heads that
+# ship and their no-fusion twins (the shipped `map` and `univ2x-head`), all made by map's recipe
+# (dagger-8-consolidated, one training seed each), closed loop on the generated intersections and
+# the SUMO junction, and every V2X knob on 30 test episodes of the intersections. What the full
+# study measures across three seeds of its own training, this measures now, on the files a
+# researcher gets.
 V2X_SHIPPED = Suite(
     "v2x-shipped",
     train_scenario="intersection-v2",
     families=("intersection-v2", "sumo-intersection-v1"),
-    heads=("map", "map-v2x-bev", "map-v2x-boxes", "map-v2x-map"),
+    heads=("map", "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head", "univ2x-head-v2x-bev"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0,),
     recipe=DAGGER_8_CONSOLIDATED,
@@ -295,17 +296,17 @@ V2X_SHIPPED = Suite(
     note="the shipped weights, one training seed per head: no spread across seeds",
 )
 
-# Issue 17's questions asked now of the weights that ship, for the two heads made by the shipped
-# recipe (dagger-8-consolidated, one training seed each): MAP and the collision-aware MAP, with
-# the expert and constant velocity, on the full study's families, and the ego-status and
-# map-perception sweeps on 30 test episodes of the intersections. Heads by other recipes
-# (ad-mlp, map-sumo at dagger-8; the ablations' round 0; univ2x-head's law-v1 data) stay out: a
-# report compares heads that went through one recipe.
+# Issue 17's questions asked now of the weights that ship, for the no-fusion heads made by the
+# shipped recipe (dagger-8-consolidated, one training seed each): MAP, the collision-aware MAP
+# and the UniV2X-style head, with the expert and constant velocity, on the full study's
+# families, and the ego-status and map-perception sweeps on 30 test episodes of the
+# intersections. Heads by other recipes (ad-mlp, map-sumo at dagger-8; the ablations' round 0)
+# stay out: a report compares heads that went through one recipe.
 SHIPPED = Suite(
     "shipped",
     train_scenario="intersection-v2",
     families=FULL.families,
-    heads=("map", "map-occ"),
+    heads=("map", "map-occ", "univ2x-head"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0,),
     recipe=DAGGER_8_CONSOLIDATED,
@@ -315,7 +316,7 @@ SHIPPED = Suite(
     sweep_family="intersection-v2",
     sweep_episodes=30,
     shipped_weights=True,
-    note="the shipped weights of the two heads made by the shipped recipe, one training seed each: no spread "
+    note="the shipped weights of the no-fusion heads made by the shipped recipe, one training seed each: no spread "
          "across seeds (the three-seed study is --suite full)",
 )
 

@@ -142,8 +142,8 @@ class Univ2xHeadPolicy(MapPolicy):
     name, fusion = "univ2x-head", "univ2x"
     shipped_file = "univ2x-head-small-intersection.safetensors"
     shipped_recipe = (
-        "DAgger chain, 8 rounds, intersection-v2 train seeds 1000-1199 and 1400-2359 (train maps only), "
-        "tracker law v1, before the feed-forward (not like for like with map, law v3)"
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train "
+        "seeds 1000-1199 and 1400-2359 (train maps only), tracker law v3"
     )
 
 
@@ -226,8 +226,11 @@ class Univ2xHeadV2xBevPolicy(Univ2xHeadPolicy):
     """The UniV2X-style head with the unit's BEV added to the ego's (``--v2x bev``)."""
 
     name, cooperative = "univ2x-head-v2x-bev", "bev"
-    shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head univ2x-head-v2x-bev (map's recipe, ideal link)"
+    shipped_file = "univ2x-head-v2x-bev-small-intersection.safetensors"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train "
+        "seeds 1000-1199 and 1400-2359 (train maps only), the roadside unit's BEV fused over an ideal link, tracker law v3"
+    )
 
 
 class Univ2xHeadV2xBoxesPolicy(Univ2xHeadPolicy):
