@@ -283,7 +283,7 @@ V2X_SHIPPED = Suite(
     "v2x-shipped",
     train_scenario="intersection-v2",
     families=("intersection-v2", "sumo-intersection-v1"),
-    heads=("map", "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head", "univ2x-head-v2x-bev"),
+    heads=("map", "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0,),
     recipe=DAGGER_8_CONSOLIDATED,

@@ -237,5 +237,8 @@ class Univ2xHeadV2xBoxesPolicy(Univ2xHeadPolicy):
     """The UniV2X-style head with the unit's boxes drawn into the ego's agents layer (``--v2x boxes``)."""
 
     name, cooperative = "univ2x-head-v2x-boxes", "boxes"
-    shipped_file = None
-    shipped_recipe = "none shipped yet: --checkpoint from map-sim chain --head univ2x-head-v2x-boxes (map's recipe, ideal link)"
+    shipped_file = "univ2x-head-v2x-boxes-small-intersection.safetensors"
+    shipped_recipe = (
+        "DAgger chain, 8 rounds and a consolidation round (dagger-8-consolidated, map's recipe), intersection-v2 train "
+        "seeds 1000-1199 and 1400-2359 (train maps only), the roadside unit's boxes fused over an ideal link, tracker law v3"
+    )

@@ -35,7 +35,7 @@ def test_a_shipped_weights_suite_is_one_training_seed_per_head():
 
     with pytest.raises(ValueError, match="training_seeds must be"):
         dataclasses.replace(V2X_SHIPPED, training_seeds=(0, 1))
-    assert V2X_SHIPPED.shipped_weights and V2X_SHIPPED.cooperative_heads == ("map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev")
+    assert V2X_SHIPPED.shipped_weights and V2X_SHIPPED.cooperative_heads == ("map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes")
     assert all(sweep.v2x for sweep in V2X_SHIPPED.sweeps)  # the link's sweep, on the files that ship
 
 
