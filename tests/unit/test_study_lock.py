@@ -6,11 +6,13 @@ twice splits the work."""
 import dataclasses
 import subprocess
 import sys
+import threading
+import time
 
 import pytest
 
 from map_sim.study.lock import WorkdirBusy, held
-from map_sim.study.recipe import run_recipe
+from map_sim.study.recipe import COMPLETE, run_recipe
 from map_sim.study.runner import head_dir, train_phase
 from map_sim.study.suites import QUICK
 from tests.unit.test_study_recipe import TWO_ROUNDS, recorded  # noqa: F401 (a fixture)
@@ -25,12 +27,17 @@ with held(sys.argv[1]):
 """
 
 
-@pytest.fixture
-def holder(tmp_path):
-    """Another process holding ``tmp_path / 'chain'`` until its stdin gets a line."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / "chain")], stdin=subprocess.PIPE,
+def hold(directory):
+    """Another process holding ``directory`` until its stdin gets a line."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(directory)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline() == "in\n"
+    return proc
+
+
+@pytest.fixture
+def holder(tmp_path):
+    proc = hold(tmp_path / "chain")
     yield proc
     proc.kill()
     proc.wait()
@@ -74,3 +81,29 @@ def test_the_train_phase_moves_past_a_chain_another_process_trains(tmp_path, rec
     assert [c[1] for c in calls if c[0] == "collect"].count("expert") == 1
     assert not (busy / "round0.safetensors").exists()
     assert sorted(train_phase(suite, tmp_path)) == [("map", 0), ("map", 1), ("univ2x-head", 0), ("univ2x-head", 1)]
+
+
+def test_a_shared_collection_under_way_in_another_process_is_waited_for_and_kept(tmp_path, recorded):
+    """While another process holds the shared expert data, a chain needing it waits; the
+    collection that process finished is then kept, not collected a second time."""
+    calls, _ = recorded
+    proc = hold(tmp_path / "expert")
+    try:
+        chain = threading.Thread(target=run_recipe, args=(TWO_ROUNDS, tmp_path / "a", "intersection-v2", "adaptive", "map"),
+                                 kwargs={"shared_data": tmp_path / "expert"})
+        chain.start()
+        time.sleep(0.5)  # ample time for a chain that did not wait to collect the expert data itself
+        assert calls == []
+        done = tmp_path / "expert" / "expert"
+        done.mkdir()
+        (done / "meta.json").write_text("{}")
+        (done / COMPLETE).touch()  # as the other process leaves it
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+        chain.join(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not chain.is_alive()
+    assert [c[:2] for c in calls] == [("train", "round0.safetensors"), ("collect", "dagger-1a"), ("collect", "dagger-1b"),
+                                      ("train", "round1.safetensors")]
