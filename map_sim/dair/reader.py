@@ -273,7 +273,7 @@ def read_spd(
             skipped.append(f"{exc} (every sequence's roadside units left out)")
     for seq in with_units if infra is not None else ():
         try:
-            units[seq] = read_units(root, infra, paired[seq])
+            units[seq] = read_units(info_path, infra, paired[seq])
         except SpdFormatError as exc:  # the vehicle side still replays, without its units
             if not skip_bad:
                 raise
@@ -290,12 +290,11 @@ def read_infra_frames(info_path: Path) -> dict[str, dict]:
     return {str(r.get("frame_id")): r for r in rows if isinstance(r, dict)}
 
 
-def read_units(root: Path, by_id: dict[str, dict], pairs: dict[str, str]) -> tuple[InfraUnit, ...]:
+def read_units(info_path: Path, by_id: dict[str, dict], pairs: dict[str, str]) -> tuple[InfraUnit, ...]:
     """The units of infrastructure sequences ``pairs`` (sequence -> its first paired frame id),
-    from the infrastructure table ``by_id`` (``read_infra_frames``) and each frame's
-    virtual-LiDAR-to-world calib."""
-    info_path = root / "infrastructure-side" / "data_info.json"
-    side = root / "infrastructure-side"
+    from ``info_path``'s table ``by_id`` (``read_infra_frames``) and each frame's
+    virtual-LiDAR-to-world calib, which lies beside it."""
+    side = info_path.parent
     units = []
     for seq, fid in sorted(pairs.items()):
         if fid not in by_id:

@@ -268,6 +268,26 @@ def pin_workdir(workdir: Path, run: dict) -> None:
     path.write_text(json.dumps(run, indent=2))
 
 
+def ensure_collection(out: Path, k: int, c: Collection, emit: Callable[[RecipeEvent], None], shared: bool,
+                      collect_into: Callable[[], dict]) -> None:
+    """Collection ``c`` of round ``k`` finished in ``out``: kept where it is, else collected
+    again from scratch by ``collect_into`` (collection is deterministic). A ``shared`` one (a
+    study's expert data, under ``shared_data``) may be under way in another process: it is
+    waited for, then what that process made is kept."""
+    with held(out.parent, wait=True) if shared else nullcontext():
+        if (out / COMPLETE).exists():
+            emit(RecipeEvent("kept", k, str(out)))
+            return
+        if out.exists():
+            shutil.rmtree(out)  # unfinished: start it again
+        emit(RecipeEvent("collect", k, f"{c.episodes} episodes from seed {c.seed} into {out}"))
+        meta = collect_into()
+        if meta["failed"]:
+            raise RuntimeError(f"{out}: {len(meta['failed'])} episode(s) failed, e.g. seed {meta['failed'][0]['seed']}: "
+                               f"{meta['failed'][0]['reason']}; rerun to collect it again")
+        (out / COMPLETE).touch()
+
+
 def run_recipe(
     recipe: Recipe,
     workdir: Path,
@@ -334,24 +354,14 @@ def run_recipe(
             for c in rnd.collections:
                 out = collection_dir(workdir, k, c.name, shared_data)
                 data.append(out)
-                # A collection shared by every chain (under shared_data) may be under way in
-                # another process: wait for it, then keep what it made.
-                with held(out.parent, wait=True) if out.parent != workdir / "data" else nullcontext():
-                    if (out / COMPLETE).exists():
-                        emit(RecipeEvent("kept", k, str(out)))
-                        continue
-                    if out.exists():
-                        shutil.rmtree(out)  # unfinished: collection is deterministic, so start it again
-                    emit(RecipeEvent("collect", k, f"{c.episodes} episodes from seed {c.seed} into {out}"))
-                    meta = collect(
+                ensure_collection(
+                    out, k, c, emit, shared=out.parent != workdir / "data",
+                    collect_into=lambda: collect(  # called at once, in this iteration
                         scenario, c.episodes, c.seed, out, executor, config, on_episode,
                         driver="expert" if k == 0 else driver, driver_checkpoint=previous, retries=retries,
                         labeller=recipe.labeller if k else "expert",  # round 0's expert drives: nothing to label
-                    )
-                    if meta["failed"]:
-                        raise RuntimeError(f"{out}: {len(meta['failed'])} episode(s) failed, e.g. seed {meta['failed'][0]['seed']}: "
-                                           f"{meta['failed'][0]['reason']}; rerun to collect it again")
-                    (out / COMPLETE).touch()
+                    ),
+                )
             out = round_checkpoint(workdir, k)
             if round_kept(workdir, k):
                 emit(RecipeEvent("kept", k, str(out)))

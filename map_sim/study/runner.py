@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING, Callable
 
 from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
-from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
 from map_sim.study.lock import WorkdirBusy
+from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family, twin_of
 
 if TYPE_CHECKING:
