@@ -258,7 +258,10 @@ FULL = Suite(
     "full",
     train_scenario="intersection-v2",
     families=("intersection-v2", "roundabout-v2", "sumo-intersection-v1", "spd-replay-v1@intersection-v2"),
-    heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ",
+    # The train phase trains the heads in this order (a chain is ~100 min here), so the paper's
+    # comparison (MAP against the UniV2X-style head) and the collision-aware fix have their three
+    # seeds first, then the ablations and the baseline MLP, then the cooperative heads.
+    heads=("map", "univ2x-head", "map-occ", "map-no-pom", "map-no-ep", "ad-mlp",
            "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
@@ -270,7 +273,7 @@ FULL = Suite(
     sweep_episodes=30,
     share_episodes=True,
     sweep_seeds=(0,),
-    sweep_heads=("map", "map-no-pom", "map-no-ep", "univ2x-head", "ad-mlp", "map-occ"),
+    sweep_heads=("map", "univ2x-head", "map-occ", "map-no-pom", "map-no-ep", "ad-mlp"),
 )
 
 # The V2X link's sweep on the weights that ship today (issue 18): the cooperative heads that
