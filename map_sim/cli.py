@@ -782,7 +782,7 @@ def print_study_plan(suite, workers: int) -> None:
 
 @app.command()
 def study(
-    suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick | v2x-shipped (the V2X sweep on the shipped weights) | shipped (map, map-occ and univ2x-head as shipped: closed and open loop, ego-status and map sweeps)."),
+    suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick | v2x-full (the cooperative heads' three seeds, on the chains of full beside OUT) | v2x-shipped (the V2X sweep on the shipped weights) | shipped (map, map-occ and univ2x-head as shipped: closed and open loop, ego-status and map sweeps)."),
     quick: bool = typer.Option(False, "--quick", help="The quick suite, a run of minutes (same as --suite quick)."),
     phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all | plan (count the evaluation's episodes and estimate its time; runs nothing)."),
     out: Optional[Path] = typer.Option(None, help="Results root (default runs/study/SUITE); rerun to resume."),

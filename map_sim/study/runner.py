@@ -1,7 +1,8 @@
 """The study's phases (``map-sim study``), each resumable and runnable on its own.
 
 ``train``: every head of the suite by its recipe, once per training seed, into
-``ROOT/train/<head>/seed<k>/`` (the expert's round-0 data once, in ``ROOT/train/expert-data``).
+``ROOT/train/<head>/seed<k>/`` (the expert's round-0 data once, in ``ROOT/train/expert-data``;
+for a suite that ``trains_with`` another, that one's ``ROOT/../<other>/train``).
 ``closed``: every baseline and every trained checkpoint on the suite's test episodes of each
 family, into ``ROOT/closed/<family>/<policy>[/seed<k>]`` (``bench.run_bench``: episodes already
 written are kept), with every planner call traced (MAP's α by command and speed). ``open``: the expert's test episodes of each family exported once as SPD
@@ -27,8 +28,16 @@ if TYPE_CHECKING:
     from map_sim.compare import RunComparison
 
 
-def head_dir(root: Path, head: str, seed: int) -> Path:
-    return Path(root) / "train" / head / f"seed{seed}"
+def train_dir(suite: Suite, root: Path) -> Path:
+    """Where ``suite``'s chains are for results root ``root``: ``root/train``, or for a suite
+    that trains with another the other's beside it (``root/../<other>/train``, so the default
+    ``runs/study/<suite>`` roots find each other)."""
+    return (Path(root).parent / suite.trains_with if suite.trains_with else Path(root)) / "train"
+
+
+def head_dir(train: Path, head: str, seed: int) -> Path:
+    """A chain's working directory in the training directory ``train`` (``train_dir``)."""
+    return Path(train) / head / f"seed{seed}"
 
 
 def head_checkpoint(suite: Suite, root: Path, head: str, seed: int) -> Path:
@@ -43,7 +52,7 @@ def head_checkpoint(suite: Suite, root: Path, head: str, seed: int) -> Path:
         except FileNotFoundError:
             raise FileNotFoundError(f"suite {suite.name} drives the shipped weights, and {head} ships none yet "
                                     f"(policies/map/checkpoints/MODEL_CARD.md)") from None
-    return head_dir(root, head, seed) / f"round{len(suite.recipe_of(head).rounds) - 1}.safetensors"
+    return head_dir(train_dir(suite, root), head, seed) / f"round{len(suite.recipe_of(head).rounds) - 1}.safetensors"
 
 
 def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retries: int = 1,
@@ -57,16 +66,16 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
     if suite.shipped_weights:
         say(f"suite {suite.name} drives the shipped weights: nothing to train")
         return trained(suite, root)
-    done = {}
+    done, train = {}, train_dir(suite, root)
     for head in suite.heads:
         for seed in suite.training_seeds:
-            workdir = head_dir(root, head, seed)
+            workdir = head_dir(train, head, seed)
             recipe = suite.recipe_of(head)
             say(f"{head} seed {seed}: {recipe.name} in {workdir}")
             try:
                 done[(head, seed)] = run_recipe(
                     recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
-                    retries=retries, threads=threads, shared_data=Path(root) / "train" / "expert-data", v2x=HEADS[head].v2x,
+                    retries=retries, threads=threads, shared_data=train / "expert-data", v2x=HEADS[head].v2x,
                     on_event=lambda e: say(f"  {e}"), on_episode=on_episode, on_epoch=on_epoch,
                 )
             except WorkdirBusy as busy:  # a second `study --phase train` shares the work this way
@@ -81,12 +90,13 @@ def training_cost(suite: Suite, root: Path) -> dict[str, dict]:
     ``"expert-data"``: ``{"collect_s", "unknown"}`` for round 0's expert episodes, collected
     once for all heads. ``unknown`` counts the rounds and collections whose time was not kept."""
     out: dict[str, dict] = {}
-    shared = sorted((Path(root) / "train" / "expert-data").glob(f"*/{COMPLETE}"))
+    train = train_dir(suite, root)
+    shared = sorted((train / "expert-data").glob(f"*/{COMPLETE}"))
     times = [recorded_seconds(done.parent / "meta.json", "elapsed_s") for done in shared]
     out["expert-data"] = {"collect_s": sum(t for t in times if t is not None), "unknown": times.count(None)}
     for head in suite.heads:
         for seed in suite.training_seeds:
-            workdir = head_dir(root, head, seed)
+            workdir = head_dir(train, head, seed)
             rounds = [recorded_seconds(done, "train_s") for done in sorted(workdir.glob(f"round*.safetensors.{COMPLETE}"))]
             collected = [recorded_seconds(done.parent / "meta.json", "elapsed_s") for done in sorted((workdir / "data").glob(f"*/{COMPLETE}"))]
             out.setdefault(head, {})[seed] = {

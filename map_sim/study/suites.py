@@ -143,7 +143,10 @@ class Suite:
 
     With ``shipped_weights`` nothing is trained: each head drives the weights it ships
     (``policies/map/checkpoints``, made by ``recipe``; the model card says how), as its one
-    training seed 0, so its rows have no spread across seeds."""
+    training seed 0, so its rows have no spread across seeds. With ``trains_with`` the suite's
+    chains are those of the suite so named (by the same recipe, scenario and seeds), in its
+    training directory beside this suite's results root, so a head the two share is trained
+    once (``runner.train_dir``)."""
 
     name: str
     train_scenario: str
@@ -161,6 +164,7 @@ class Suite:
     sweep_seeds: tuple[int, ...] | None = None
     sweep_heads: tuple[str, ...] | None = None
     shipped_weights: bool = False
+    trains_with: str = ""
     note: str = ""
 
     @property
@@ -189,6 +193,8 @@ class Suite:
             raise ValueError(f"suite {self.name}: sweep_seeds {self.sweep_seeds} must be among the training seeds {self.training_seeds}")
         if self.shipped_weights and self.training_seeds != (0,):
             raise ValueError(f"suite {self.name}: shipped weights are one training seed each: training_seeds must be (0,)")
+        if self.trains_with and self.shipped_weights:
+            raise ValueError(f"suite {self.name}: a suite of shipped weights trains nothing, with {self.trains_with} or alone")
         if self.sweep_heads is not None and not set(self.sweep_heads) <= set(self.heads):
             raise ValueError(f"suite {self.name}: sweep_heads {self.sweep_heads} must be among the heads {self.heads}")
 
@@ -244,36 +250,34 @@ QUICK = Suite(
     note="a smoke-sized run of the whole pipeline (minutes): its numbers mean nothing",
 )
 
-# The study of issue 17 as far as it is built: the paper's head, its two ablations, the
-# UniV2X-style head, the ego-status-only MLP, the collision-aware MAP and the cooperative heads
-# (MAP and the UniV2X-style head fed the roadside unit's BEV or boxes, and MAP fed its map), three training seeds
-# each of the shipped recipe with σ and ρ supervised by a Gaussian NLL (dagger-8-nll-consolidated), on the generated intersections and roundabouts, the SUMO junction
-# (a simulator the heads were not trained in, without the signals channel they never saw) and
-# the intersections' exported test episodes replayed. Sized so that its evaluation runs in
-# under two hours on this machine's two workers (``map-sim study --phase plan``): a head's three
-# seeds share each family's 100 test episodes, and the sweeps run training seed 0 of the
-# no-fusion heads (the cooperative heads: over their link) on 30 episodes. Its training phase
-# is ~90 min per BEV head and seed here (2 threads, alone; round 9 adds ~5).
+# The study of issue 17: the paper's head, its two ablations, the UniV2X-style head, the
+# ego-status-only MLP and the collision-aware MAP, three training seeds each of the shipped
+# recipe with σ and ρ supervised by a Gaussian NLL (dagger-8-nll-consolidated), on the generated
+# intersections and roundabouts, the SUMO junction (a simulator the heads were not trained in,
+# without the signals channel they never saw) and the intersections' exported test episodes
+# replayed. Sized so that its evaluation runs in under two hours on this machine's two workers
+# (``map-sim study --phase plan``): a head's three seeds share each family's 100 test episodes,
+# and the sweeps run training seed 0 on 30 episodes. Its training phase is ~90 min per BEV head
+# and seed here (2 threads, alone; round 9 adds ~5). The cooperative heads' three seeds are
+# their own suite, V2X_FULL, which drives this one's chains of their twins.
 FULL = Suite(
     "full",
     train_scenario="intersection-v2",
     families=("intersection-v2", "roundabout-v2", "sumo-intersection-v1", "spd-replay-v1@intersection-v2"),
     # The train phase trains the heads in this order (a chain is ~100 min here), so the paper's
     # comparison (MAP against the UniV2X-style head) and the collision-aware fix have their three
-    # seeds first, then the ablations and the baseline MLP, then the cooperative heads.
-    heads=("map", "univ2x-head", "map-occ", "map-no-pom", "map-no-ep", "ad-mlp",
-           "map-v2x-bev", "map-v2x-boxes", "map-v2x-map", "univ2x-head-v2x-bev", "univ2x-head-v2x-boxes"),
+    # seeds first, then the ablations and the baseline MLP.
+    heads=("map", "univ2x-head", "map-occ", "map-no-pom", "map-no-ep", "ad-mlp"),
     baselines=("expert", "constant-velocity"),
     training_seeds=(0, 1, 2),
     recipe=DAGGER_8_NLL_CONSOLIDATED,
     episodes=100,
     openloop_episodes=20,
-    sweeps=EGO_SWEEPS + MAP_SWEEPS + V2X_SWEEPS,
+    sweeps=EGO_SWEEPS + MAP_SWEEPS,
     sweep_family="intersection-v2",
     sweep_episodes=30,
     share_episodes=True,
     sweep_seeds=(0,),
-    sweep_heads=("map", "univ2x-head", "map-occ", "map-no-pom", "map-no-ep", "ad-mlp"),
 )
 
 # The V2X link's sweep on the weights that ship today (issue 18): the cooperative heads that
@@ -297,6 +301,28 @@ V2X_SHIPPED = Suite(
     sweep_episodes=30,
     shipped_weights=True,
     note="the shipped weights, one training seed per head: no spread across seeds",
+)
+
+# The V2X link's sweep across three training seeds of the study's recipe: the cooperative heads
+# beside their no-fusion twins, whose chains are the full suite's (trains_with), so `map` and
+# `univ2x-head` are trained once for both; families, episodes and sweeps as v2x-shipped's, a
+# head's seeds sharing each family's test episodes as in the full suite.
+V2X_FULL = Suite(
+    "v2x-full",
+    train_scenario=FULL.train_scenario,
+    families=V2X_SHIPPED.families,
+    heads=V2X_SHIPPED.heads,
+    baselines=V2X_SHIPPED.baselines,
+    training_seeds=FULL.training_seeds,
+    recipe=FULL.recipe,
+    episodes=V2X_SHIPPED.episodes,
+    openloop_episodes=V2X_SHIPPED.openloop_episodes,
+    sweeps=V2X_SWEEPS,
+    sweep_family="intersection-v2",
+    sweep_episodes=V2X_SHIPPED.sweep_episodes,
+    share_episodes=True,
+    sweep_seeds=(0,),
+    trains_with=FULL.name,
 )
 
 # Issue 17's questions asked now of the weights that ship, for the no-fusion heads made by the
@@ -323,4 +349,4 @@ SHIPPED = Suite(
          "across seeds (the three-seed study is --suite full)",
 )
 
-SUITES = {s.name: s for s in (QUICK, FULL, V2X_SHIPPED, SHIPPED)}
+SUITES = {s.name: s for s in (QUICK, FULL, V2X_FULL, V2X_SHIPPED, SHIPPED)}

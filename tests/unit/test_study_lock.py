@@ -71,7 +71,7 @@ def test_a_chain_another_process_trains_is_refused_before_anything_runs(tmp_path
 def test_the_train_phase_moves_past_a_chain_another_process_trains(tmp_path, recorded):
     calls, _ = recorded
     suite = dataclasses.replace(QUICK, recipe=TWO_ROUNDS, heads=("map", "univ2x-head"), training_seeds=(0, 1))
-    busy = head_dir(tmp_path, "map", 1)
+    busy = head_dir(tmp_path / "train", "map", 1)
     lines = []
     with held(busy):
         done = train_phase(suite, tmp_path, on_event=lines.append)

@@ -6,6 +6,7 @@ import pytest
 
 from map_sim.study.runner import open_families
 from map_sim.study.suites import QUICK, SUITES, replayed_family
+from tests.unit.test_study_recipe import recorded  # noqa: F401 (a fixture)
 
 
 def test_a_replay_family_names_the_family_whose_exports_it_drives():
@@ -52,3 +53,33 @@ def test_a_shipped_weights_suite_drives_files_made_by_its_own_recipe():
         for head in suite.heads:
             assert f"({suite.recipe.name}" in load_entry_point(GROUP, head).shipped_recipe, (suite.name, head)
     assert SUITES["shipped"].heads == ("map", "map-occ", "univ2x-head") and not SUITES["shipped"].cooperative_heads
+
+
+def test_a_suite_that_trains_with_another_keeps_its_chains_and_trains_only_its_own_heads(tmp_path, recorded):
+    from map_sim.study.runner import train_phase, trained
+    from tests.unit.test_study_recipe import TWO_ROUNDS
+
+    calls, _ = recorded
+    first = dataclasses.replace(QUICK, name="first", recipe=TWO_ROUNDS, heads=("map",), training_seeds=(0,))
+    second = dataclasses.replace(first, name="second", heads=("map", "univ2x-head"), trains_with="first")
+    train_phase(first, tmp_path / "first")
+    calls.clear()
+    done = train_phase(second, tmp_path / "second")
+    assert done == trained(second, tmp_path / "second")
+    assert done[("map", 0)] == tmp_path / "first" / "train" / "map" / "seed0" / "round1.safetensors"
+    assert done[("univ2x-head", 0)].parent == tmp_path / "first" / "train" / "univ2x-head" / "seed0"
+    # map was kept, the expert's episodes were not collected again, and nothing went beside the second root
+    assert [c[1] for c in calls] == ["round0.safetensors", "dagger-1a", "dagger-1b", "round1.safetensors"]
+    assert not (tmp_path / "second" / "train").exists()
+
+
+def test_a_suite_trains_with_one_of_the_same_recipe_scenario_and_seeds():
+    from map_sim.study.suites import V2X_FULL, V2X_SHIPPED
+
+    assert V2X_FULL.trains_with == "full"
+    for suite in SUITES.values():
+        if suite.trains_with:
+            other = SUITES[suite.trains_with]
+            assert (suite.recipe, suite.train_scenario, suite.training_seeds) == (other.recipe, other.train_scenario, other.training_seeds)
+    with pytest.raises(ValueError, match="trains nothing"):
+        dataclasses.replace(V2X_SHIPPED, trains_with="full")
