@@ -765,6 +765,20 @@ def compare(
 STUDY_PHASES = ("train", "closed", "open", "sensitivity", "report", "all", "plan")
 
 
+def print_training_progress(suite, root: Path) -> None:
+    """Where each of ``suite``'s chains stands in its training directory under ``root``."""
+    from map_sim.study.runner import train_dir, training_progress
+
+    chains = training_progress(suite, root)
+    table = Table("head", "seed", "rounds", "train min", "collect min", "state", title=f"suite {suite.name}: the train phase in {train_dir(suite, root)}")
+    for c in chains:
+        table.add_row(c.head, str(c.seed), f"{c.rounds_done}/{c.rounds}", f"{c.train_s / 60:.0f}", f"{c.collect_s / 60:.0f}", c.state)
+    console.print(table)
+    done = sum(c.state == "finished" for c in chains)
+    console.print(f"{done} of {len(chains)} chains finished, {sum(c.held_by is not None for c in chains)} being trained now",
+                  highlight=False)
+
+
 def print_study_plan(suite, workers: int) -> None:
     """The evaluation phases' work for ``suite`` and its estimated wall time on ``workers``."""
     from map_sim.study.budget import evaluation_work, wall_hours
@@ -784,7 +798,7 @@ def print_study_plan(suite, workers: int) -> None:
 def study(
     suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick | v2x-full (the cooperative heads' three seeds, on the chains of full beside OUT) | v2x-shipped (the V2X sweep on the shipped weights) | shipped (map, map-occ and univ2x-head as shipped: closed and open loop, ego-status and map sweeps)."),
     quick: bool = typer.Option(False, "--quick", help="The quick suite, a run of minutes (same as --suite quick)."),
-    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all | plan (count the evaluation's episodes and estimate its time; runs nothing)."),
+    phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all | plan (where each training chain stands; the evaluation's episodes and estimated time; runs nothing)."),
     out: Optional[Path] = typer.Option(None, help="Results root (default runs/study/SUITE); rerun to resume."),
     report: Optional[Path] = typer.Option(None, help="Where STUDY.md goes (default OUT/STUDY.md), its figures beside it."),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
@@ -809,10 +823,13 @@ def study(
     if phase not in STUDY_PHASES:
         fail(f"--phase: unknown phase {phase!r}; valid: {', '.join(STUDY_PHASES)}")
     chosen = SUITES[name]
+    root = out or Path("runs") / "study" / name
     if phase == "plan":
+        if not chosen.shipped_weights:
+            print_training_progress(chosen, root)
         print_study_plan(chosen, workers or 2)
         return
-    root = check_out_dir(out or Path("runs") / "study" / name, "--out")
+    root = check_out_dir(root, "--out")
     phases = ("train", "closed", "open", "sensitivity", "report") if phase == "all" else (phase,)
     pool = open_executor(executor, workers, ray_address, None, chosen.episodes) if set(phases) - {"report"} else None
     try:

@@ -50,3 +50,20 @@ def held(directory: Path, wait: bool = False) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def held_by(directory: Path) -> str | None:
+    """The pid (as the lock file has it) of the process holding ``directory`` now; None where
+    none does (or the directory was never held). Takes and drops the lock to find out, so it
+    never waits (a train phase asking for the directory in that instant moves past it, as it
+    would past any holder, and trains it on its next run)."""
+    lock = Path(directory) / LOCK
+    if not lock.exists():
+        return None
+    with open(lock) as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return f.read().strip() or "unknown"
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return None

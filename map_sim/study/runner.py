@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
 from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
-from map_sim.study.lock import WorkdirBusy
+from map_sim.study.lock import WorkdirBusy, held_by
 from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
 from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family, twin_of
 
@@ -103,6 +104,35 @@ def training_cost(suite: Suite, root: Path) -> dict[str, dict]:
                 "train_s": sum(t for t in rounds if t is not None), "collect_s": sum(t for t in collected if t is not None),
                 "rounds": len(rounds), "unknown": (rounds + collected).count(None)}
     return out
+
+
+@dataclass(frozen=True)
+class ChainProgress:
+    """Where one head × training seed's chain stands: ``rounds_done`` of ``rounds`` marked
+    finished, the seconds of training and collection they kept (``training_cost``), and
+    ``held_by``, the pid of the process training it now (None: none is)."""
+
+    head: str
+    seed: int
+    rounds_done: int
+    rounds: int
+    train_s: float
+    collect_s: float
+    held_by: str | None
+
+    @property
+    def state(self) -> str:
+        if self.held_by is not None:
+            return f"training now (pid {self.held_by})"
+        return "finished" if self.rounds_done == self.rounds else "started" if self.rounds_done else "not started"
+
+
+def training_progress(suite: Suite, root: Path) -> list[ChainProgress]:
+    """Every chain of ``suite``'s train phase as it stands on disk (``map-sim study --phase plan``)."""
+    cost, train = training_cost(suite, root), train_dir(suite, root)
+    return [ChainProgress(head, seed, c["rounds"], len(suite.recipe_of(head).rounds), c["train_s"], c["collect_s"],
+                          held_by(head_dir(train, head, seed)))
+            for head in suite.heads for seed, c in cost[head].items()]
 
 
 def trained(suite: Suite, root: Path) -> dict[tuple[str, int], Path]:

@@ -62,3 +62,13 @@ def test_the_full_suite_is_planned_within_its_two_hours():
     from map_sim.study.suites import FULL
 
     assert budget.wall_hours(budget.evaluation_work(FULL), workers=2) <= 2.0
+
+
+def test_the_plan_says_where_the_training_stands_and_creates_nothing(tmp_path):
+    from tests.cli_runner import invoke
+
+    result = invoke("study", "--suite", "quick", "--phase", "plan", "--out", tmp_path / "quick")
+    assert result.exit_code == 0, result.stderr
+    assert "0 of 4 chains finished, 0 being trained now" in result.stdout and "not started" in result.stdout
+    assert "estimated wall time on 2 worker(s)" in result.stdout
+    assert not (tmp_path / "quick").exists()

@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from map_sim.study.lock import WorkdirBusy, held
+from map_sim.study.lock import WorkdirBusy, held, held_by
 from map_sim.study.recipe import COMPLETE, run_recipe
-from map_sim.study.runner import head_dir, train_phase
+from map_sim.study.runner import head_dir, train_phase, training_progress
 from map_sim.study.suites import QUICK
 from tests.unit.test_study_recipe import TWO_ROUNDS, recorded  # noqa: F401 (a fixture)
 
@@ -107,3 +107,27 @@ def test_a_shared_collection_under_way_in_another_process_is_waited_for_and_kept
     assert not chain.is_alive()
     assert [c[:2] for c in calls] == [("train", "round0.safetensors"), ("collect", "dagger-1a"), ("collect", "dagger-1b"),
                                       ("train", "round1.safetensors")]
+
+
+def test_the_holder_of_a_directory_is_found_without_waiting_and_gone_once_it_exits(tmp_path, holder):
+    assert held_by(tmp_path / "chain") == str(holder.pid)
+    assert held_by(tmp_path / "never-held") is None and not (tmp_path / "never-held").exists()
+    holder.kill()
+    holder.wait()
+    assert held_by(tmp_path / "chain") is None
+    with held(tmp_path / "chain"):  # asking took nothing away
+        pass
+
+
+def test_the_training_progress_says_which_chains_are_finished_under_way_or_not_started(tmp_path, recorded):
+    suite = dataclasses.replace(QUICK, recipe=TWO_ROUNDS, heads=("map", "univ2x-head"), training_seeds=(0, 1))
+    train_phase(dataclasses.replace(suite, heads=("map",)), tmp_path)
+    (head_dir(tmp_path / "train", "map", 1) / f"round1.safetensors.{COMPLETE}").unlink()  # as if stopped in round 1
+    proc = hold(head_dir(tmp_path / "train", "univ2x-head", 0))
+    try:
+        progress = {(c.head, c.seed): (c.rounds_done, c.rounds, c.state) for c in training_progress(suite, tmp_path)}
+    finally:
+        proc.kill()
+        proc.wait()
+    assert progress == {("map", 0): (2, 2, "finished"), ("map", 1): (1, 2, "started"),
+                        ("univ2x-head", 0): (0, 2, f"training now (pid {proc.pid})"), ("univ2x-head", 1): (0, 2, "not started")}
