@@ -634,7 +634,7 @@ def recipe_progress():
 @app.command()
 def chain(
     out: Path = typer.Option(..., help="Working directory (data/<collection>/, round<k>.safetensors); rerun to resume."),
-    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8-consolidated (the shipped map's, the default: dagger-8 and a ninth round on the expert data and the last four collections) | dagger-8 (eight DAgger rounds) | dagger-8-mean (dagger-8 without σ, ρ) | dagger-8-mean-consolidated (the full study's: the default without σ, ρ) | dagger-8-nll-consolidated (the default with σ, ρ supervised by a Gaussian NLL) | dagger-8-commit (dagger-8 labelled by expert-commit) | tiny | paper-round0 (map-paper's own, its default)."),
+    recipe: Optional[str] = typer.Option(None, help="Recipe (map_sim/study/recipe.py): dagger-8-consolidated (the shipped map's, the default: dagger-8 and a ninth round on the expert data and the last four collections) | dagger-8 (eight DAgger rounds) | dagger-8-mean (dagger-8 without σ, ρ) | dagger-8-mean-consolidated (the full study's: the default without σ, ρ) | dagger-8-nll-consolidated (the default with σ, ρ supervised by a Gaussian NLL) | dagger-8-commit (dagger-8 labelled by expert-commit) | tiny | nll-round0 (round 0 of dagger-8-nll-consolidated) | paper-round0 (map-paper's own, its default: nll-round0 with the paper config)."),
     scenario: str = typer.Option("intersection-v2", help="Scenario whose train split every round collects."),
     head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config) | map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes (cooperative)."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
@@ -796,7 +796,7 @@ def print_study_plan(suite, workers: int) -> None:
 
 @app.command()
 def study(
-    suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick | v2x-full (the cooperative heads' three seeds, on the chains of full beside OUT) | v2x-shipped (the V2X sweep on the shipped weights) | shipped (map, map-occ and univ2x-head as shipped: closed and open loop, ego-status and map sweeps)."),
+    suite: str = typer.Option("full", help="Suite (map_sim/study/suites.py): full | quick | v2x-full (the cooperative heads' three seeds, on the chains of full beside OUT) | v2x-shipped (the V2X sweep on the shipped weights) | shipped (map, map-occ and univ2x-head as shipped: closed and open loop, ego-status and map sweeps) | paper (the paper config against the small one, round 0 of the study's recipe)."),
     quick: bool = typer.Option(False, "--quick", help="The quick suite, a run of minutes (same as --suite quick)."),
     phase: str = typer.Option("all", help="train (heads by the suite's recipe) | closed | open | sensitivity (evaluation) | report | all | plan (where each training chain stands; the evaluation's episodes and estimated time; runs nothing)."),
     out: Optional[Path] = typer.Option(None, help="Results root (default runs/study/SUITE); rerun to resume."),

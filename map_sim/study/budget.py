@@ -33,6 +33,11 @@ CLOSED_EPISODE_S = {
 CLOSED_EPISODE_S[REPLAY_SCENARIO] = CLOSED_EPISODE_S["intersection-v2"]
 # seconds per sequence scored open loop: (cold, warm)
 OPEN_SEQUENCE_S = {"intersection-v2": (2.19, 0.40), "roundabout-v2": (1.02, 0.41), "sumo-intersection-v1": (2.63, 0.50)}
+# benchmarks/bench_map.py, 2 threads, batch 1 (README's speed table): a plan of the `paper`
+# config takes 143.4 ms at the median against the small config's 18.6. A paper-config head's
+# episode costs constant velocity's (the simulator's share) plus the small head's planning share
+# times this, and its open-loop sequence the small head's warm cost times this. Not timed.
+PAPER_PLAN_FACTOR = 143.4 / 18.6
 
 
 @dataclass(frozen=True)
@@ -49,17 +54,28 @@ class Work:
     seconds: float
 
 
-def episode_s(family: str, policy: str) -> float:
-    """Seconds of one closed-loop episode of ``policy`` on ``family`` (a replay family: its replays')."""
+def plan_factor(suite: Suite, policy: str) -> float:
+    """How many times a small-config head's planning time ``policy`` takes: PAPER_PLAN_FACTOR
+    for a head trained with the paper config, else 1."""
+    return PAPER_PLAN_FACTOR if policy in suite.heads and suite.recipe_of(policy).config == "paper" else 1.0
+
+
+def episode_s(family: str, policy: str, factor: float = 1.0) -> float:
+    """Seconds of one closed-loop episode of ``policy`` on ``family`` (a replay family: its
+    replays'); a learned head's planning share times ``factor`` (``plan_factor``)."""
     costs = CLOSED_EPISODE_S[REPLAY_SCENARIO if replayed_family(family) else family]
-    return costs.get(policy, costs[LEARNED])
+    if policy in costs:
+        return costs[policy]
+    simulator = costs["constant-velocity"]
+    return simulator + (costs[LEARNED] - simulator) * factor
 
 
-def _open_s(family: str, rows: int, sequences: int, first: bool = True) -> float:
-    """Seconds to score ``rows`` rows on ``sequences`` sequences in one process: the first row
-    of a phase (``first``) builds each map's world raster, the others find it cached."""
+def _open_s(family: str, factors: list[float], sequences: int, first: bool = True) -> float:
+    """Seconds to score rows of planning cost ``factors`` (``plan_factor``) on ``sequences``
+    sequences in one process: the first row of a phase (``first``) builds each map's world
+    raster, the others find it cached."""
     cold, warm = OPEN_SEQUENCE_S[family]
-    return sequences * (rows * warm + (cold - warm) * (first and rows > 0))
+    return sequences * (sum(factors) * warm + (cold - warm) * (first and len(factors) > 0))
 
 
 def closed_work(suite: Suite) -> list[Work]:
@@ -69,7 +85,7 @@ def closed_work(suite: Suite) -> list[Work]:
         rows = [(p, seed) for p, seed in suite.rows() if suite.drives(family, p)]
         shares = [(p, len(shared_seeds(range(episodes), suite.share_of(seed)))) for p, seed in rows]
         out.append(Work("closed", family, f"{episodes} test episodes", len(rows), sum(n for _, n in shares),
-                        sum(n * episode_s(family, p) for p, n in shares)))
+                        sum(n * episode_s(family, p, plan_factor(suite, p)) for p, n in shares)))
     return out
 
 
@@ -79,7 +95,8 @@ def open_work(suite: Suite) -> list[Work]:
         n = suite.openloop_episodes
         out.append(Work("open", family, "export (expert)", 1, n, n * episode_s(family, "expert")))
         rows = [(p, seed) for p, seed in suite.rows() if suite.drives(family, p) and suite.scored_open_loop(p, seed)]
-        out.append(Work("open", family, f"{n} sequences", len(rows), len(rows) * n, _open_s(family, len(rows), n)))
+        out.append(Work("open", family, f"{n} sequences", len(rows), len(rows) * n,
+                        _open_s(family, [plan_factor(suite, p) for p, _ in rows], n)))
     return out
 
 
@@ -94,12 +111,12 @@ def sensitivity_work(suite: Suite) -> list[Work]:
         driven |= {(p, seed, sweep.run_name(level)) for p, seed, level in runs}
         out.append(Work("sensitivity", family, f"{sweep.name}: {len(sweep.levels)} levels x {suite.sweep_episodes} episodes",
                         len(rows), len(runs) * suite.sweep_episodes,
-                        sum(suite.sweep_episodes * episode_s(family, p) for p, _, _ in runs)))
+                        sum(suite.sweep_episodes * episode_s(family, p, plan_factor(suite, p)) for p, _, _ in runs)))
         if sweep.open_loop:
             scored = [(p, seed, level) for p, seed, level in runs if suite.scored_open_loop(p, seed)]
             out.append(Work("sensitivity", family, f"{sweep.name}: open loop, {len(sweep.levels)} levels",
                             len({(p, seed) for p, seed, _ in scored}), len(scored) * n_open,
-                            _open_s(family, len(scored), n_open, not opened)))
+                            _open_s(family, [plan_factor(suite, p) for p, _, _ in scored], n_open, not opened)))
             opened = opened or bool(scored)
     return out
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import shutil
 from contextlib import nullcontext
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -90,6 +90,12 @@ class Recipe:
     def collections(self) -> tuple[Collection, ...]:
         return tuple(c for r in self.rounds for c in r.collections)
 
+    def trains_as(self, other: Recipe) -> bool:
+        """Whether ``other`` is this recipe for another model config: the same rounds, data,
+        labels and objective (``paper-round0`` and ``nll-round0``), so that two heads trained
+        by the two differ by their config alone."""
+        return replace(self, name=other.name, config=other.config) == other
+
 
 def window_note(train_on: tuple[str, ...]) -> str:
     """What a table cell adds after a round's collections for its ``Round.train_on`` window:
@@ -138,11 +144,15 @@ TINY = Recipe(
     gaussian_nll=STUDY_NLL,
 )
 
+# Round 0 of the study's recipe (dagger-8-nll-consolidated): the expert's 200 episodes, 8
+# epochs, σ and ρ supervised; the small config's peer of the `paper` config below.
+NLL_ROUND0 = Recipe("nll-round0", (DAGGER_8.rounds[0],), gaussian_nll=STUDY_NLL)
+
 # The `paper` config (UniV2X's planner size, ~6 M parameters, ~40x the small config's training
-# cost a sample here) by round 0 of map's recipe: the expert's 200 episodes, 8 epochs. Its peer
-# is the shipped `map-round0`, the small config by the same round. No DAgger rounds: each one
-# would add hours of CPU.
-PAPER_ROUND0 = Recipe("paper-round0", (DAGGER_8.rounds[0],), config="paper", gaussian_nll=STUDY_NLL)  # as the study's heads
+# cost a sample here) by round 0 of the study's recipe. Its peer is `map` by nll-round0, the
+# small config by the same round (the `paper` suite). No DAgger rounds: each one would add
+# hours of CPU.
+PAPER_ROUND0 = replace(NLL_ROUND0, name="paper-round0", config="paper")
 
 # map's recipe with DAgger labels that commit (README, "Where the shipped map loses its routes"):
 # at a learner's stalls the expert's fresh labels flip between go and stay, the committed ones
@@ -171,7 +181,7 @@ DAGGER_8_MEAN_CONSOLIDATED = Recipe("dagger-8-mean-consolidated", DAGGER_8_CONSO
 DAGGER_8_NLL_CONSOLIDATED = Recipe("dagger-8-nll-consolidated", DAGGER_8_CONSOLIDATED.rounds, gaussian_nll=STUDY_NLL)
 
 RECIPES = {r.name: r for r in (DAGGER_8_CONSOLIDATED, DAGGER_8, DAGGER_8_MEAN, DAGGER_8_MEAN_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED,
-                               DAGGER_8_COMMIT, TINY, PAPER_ROUND0)}
+                               DAGGER_8_COMMIT, TINY, NLL_ROUND0, PAPER_ROUND0)}
 
 
 @dataclass(frozen=True)

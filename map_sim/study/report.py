@@ -444,7 +444,7 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
              f"`{suite.train_scenario}`'s train split, training seeds {', '.join(map(str, suite.training_seeds))}"
              + "".join(f"; {h} by its own recipe `{suite.recipe_of(h).name}` (config `{suite.recipe_of(h).config}`, "
                        f"{len(suite.recipe_of(h).rounds)} round(s))" for h in suite.heads if suite.recipe_of(h) is not recipe) + ".",
-             f"- Baselines: {', '.join(suite.baselines)}.",
+             f"- Baselines: {', '.join(suite.baselines) or 'none'}.",
              f"- Closed loop: {suite.episodes} test episodes of {', '.join(f for f in suite.families if not replayed_family(f))} "
              + ("per cell, shared by each head's training seeds" if suite.share_episodes else "per row")
              + f"; open loop: the expert's first {suite.openloop_episodes} test episodes of each of them, exported as "

@@ -381,10 +381,11 @@ def closed_results(suite: Suite, root: Path) -> dict[str, dict[str, dict]]:
 def reference_of(suite: Suite, head: str) -> str | None:
     """The head ``head`` is compared with episode by episode: a cooperative head's no-fusion
     twin, any other head's ``map`` (the paper's head); None for ``map`` itself, where the
-    suite lacks the reference, or where the two went through different recipes (``map-paper``'s
-    own): heads are compared only through the same recipe."""
+    suite lacks the reference, or where the two went through different recipes: heads are
+    compared only through the same recipe, or one that differs by the model config alone
+    (``map-paper``'s ``paper-round0`` against ``nll-round0``: ``Recipe.trains_as``)."""
     ref = twin_of(head) or (None if head == "map" else "map")
-    return ref if ref in suite.heads and suite.recipe_of(ref) is suite.recipe_of(head) else None
+    return ref if ref in suite.heads and suite.recipe_of(ref).trains_as(suite.recipe_of(head)) else None
 
 
 def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int, RunComparison]]]:

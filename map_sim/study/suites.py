@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from map_sim.study.recipe import DAGGER_8_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED, PAPER_ROUND0, TINY, Recipe
+from map_sim.study.recipe import DAGGER_8_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED, NLL_ROUND0, PAPER_ROUND0, TINY, Recipe
 
 
 @dataclass(frozen=True)
@@ -349,4 +349,23 @@ SHIPPED = Suite(
          "across seeds (the three-seed study is --suite full)",
 )
 
-SUITES = {s.name: s for s in (QUICK, FULL, V2X_FULL, V2X_SHIPPED, SHIPPED)}
+# The `paper` config (UniV2X's planner size) as its own row (issue 17's fidelity item): MAP at
+# that size and at the small config's, both by round 0 of the study's recipe (nll-round0 and
+# paper-round0 differ by the config alone, so the two are paired episode by episode), training
+# seed 0, closed loop on the intersections and their exported test episodes replayed, and
+# open loop on those. Round 0 only: the paper config trains at ~40x the small one's cost a
+# sample here (README, "The paper config's row").
+PAPER = Suite(
+    "paper",
+    train_scenario=FULL.train_scenario,
+    families=("intersection-v2", "spd-replay-v1@intersection-v2"),
+    heads=("map", "map-paper"),
+    baselines=(),
+    training_seeds=(0,),
+    recipe=NLL_ROUND0,
+    episodes=FULL.episodes,
+    openloop_episodes=FULL.openloop_episodes,
+    note="round 0 of the study's recipe only, one training seed: the paper config against the small one, nothing more",
+)
+
+SUITES = {s.name: s for s in (QUICK, FULL, V2X_FULL, V2X_SHIPPED, SHIPPED, PAPER)}

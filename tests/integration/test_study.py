@@ -257,3 +257,24 @@ def test_a_shipped_weights_suite_trains_nothing_and_drives_the_files_that_ship(t
     unshipped = dataclasses.replace(shipped, heads=("map", "map-paper"))
     with pytest.raises(FileNotFoundError, match="map-paper ships none yet"):
         train_phase(unshipped, root)
+
+
+def test_a_suite_of_heads_alone_is_evaluated_paired_and_reported(tmp_path):
+    import dataclasses
+
+    from map_sim.results import package_versions
+    from map_sim.runs.executors import LocalExecutor
+    from map_sim.study import runner
+    from map_sim.study.report import write_report
+
+    heads = dataclasses.replace(MICRO, name="micro-heads", families=("intersection-v2",), heads=("map", "univ2x-head"),
+                                baselines=(), sweeps=(), sweep_family="", sweep_episodes=0, shipped_weights=True)
+    root = tmp_path / "study"
+    closed = runner.closed_phase(heads, root, LocalExecutor())
+    assert list(closed["intersection-v2"]) == ["map/seed0", "univ2x-head/seed0"]
+    opened = runner.open_phase(heads, root, LocalExecutor())
+    paired = runner.paired_results(heads, root)
+    assert [(h, ref, seed) for h, ref, seed, _ in paired["intersection-v2"]] == [("univ2x-head", "map", 0)]
+    report = write_report(heads, root / "STUDY.md", closed, opened, ["map-sim study --suite micro-heads"], package_versions(),
+                          paired=paired).read_text()
+    assert "- Baselines: none." in report and "paired by episode" in report

@@ -72,3 +72,14 @@ def test_the_plan_says_where_the_training_stands_and_creates_nothing(tmp_path):
     assert "0 of 4 chains finished, 0 being trained now" in result.stdout and "not started" in result.stdout
     assert "estimated wall time on 2 worker(s)" in result.stdout
     assert not (tmp_path / "quick").exists()
+
+
+def test_a_paper_config_head_costs_its_planning_share_times_the_measured_factor():
+    from map_sim.study.suites import PAPER
+
+    closed = {w.family: w.seconds for w in budget.closed_work(PAPER)}
+    # 100 episodes of map at 1.16 s; of map-paper at 0.28 s (constant velocity's) + 0.88 s x 143.4 / 18.6
+    assert closed["intersection-v2"] == pytest.approx(100 * 1.16 + 100 * (0.28 + 0.88 * 143.4 / 18.6))
+    scored = [w for w in budget.open_work(PAPER) if w.what == "20 sequences"][0]
+    # the first row builds the rasters (2.19 - 0.40 s a sequence), each row then 0.40 s times its factor
+    assert scored.seconds == pytest.approx(20 * (0.40 * (1 + 143.4 / 18.6) + 2.19 - 0.40))

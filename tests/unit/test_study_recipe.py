@@ -314,7 +314,7 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8-consolidated, dagger-8, dagger-8-mean, dagger-8-mean-consolidated, dagger-8-nll-consolidated, dagger-8-commit, tiny, paper-round0"),
+    (("--recipe", "nope"), "--recipe: unknown recipe 'nope'; valid: dagger-8-consolidated, dagger-8, dagger-8-mean, dagger-8-mean-consolidated, dagger-8-nll-consolidated, dagger-8-commit, tiny, nll-round0, paper-round0"),
     (("--head", "nope"), "--head: unknown head 'nope'; valid: map, map-no-pom, map-no-ep, univ2x-head, ad-mlp, map-occ, map-paper, map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes"),
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),

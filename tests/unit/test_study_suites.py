@@ -83,3 +83,16 @@ def test_a_suite_trains_with_one_of_the_same_recipe_scenario_and_seeds():
             assert (suite.recipe, suite.train_scenario, suite.training_seeds) == (other.recipe, other.train_scenario, other.training_seeds)
     with pytest.raises(ValueError, match="trains nothing"):
         dataclasses.replace(V2X_SHIPPED, trains_with="full")
+
+
+def test_the_paper_config_is_paired_with_the_small_one_trained_by_the_same_round():
+    from map_sim.study.recipe import DAGGER_8_NLL_CONSOLIDATED, NLL_ROUND0, PAPER_ROUND0
+    from map_sim.study.runner import reference_of
+    from map_sim.study.suites import FULL, PAPER
+
+    assert NLL_ROUND0.rounds == DAGGER_8_NLL_CONSOLIDATED.rounds[:1] and NLL_ROUND0.gaussian_nll == DAGGER_8_NLL_CONSOLIDATED.gaussian_nll
+    assert PAPER_ROUND0.trains_as(NLL_ROUND0) and (PAPER_ROUND0.config, NLL_ROUND0.config) == ("paper", "small")
+    assert not DAGGER_8_NLL_CONSOLIDATED.trains_as(NLL_ROUND0)
+    assert PAPER.recipe_of("map-paper") is PAPER_ROUND0 and reference_of(PAPER, "map-paper") == "map"
+    # beside map's whole chain the paper config's round 0 is compared with nothing
+    assert reference_of(dataclasses.replace(FULL, heads=(*FULL.heads, "map-paper")), "map-paper") is None
