@@ -23,6 +23,17 @@ console = Console()
 err = Console(stderr=True)
 
 WORKERS_HELP = "Workers (processes or Ray actors); default one per core, at most one per episode."
+DEVICE_HELP = "Torch device the network trains on: cpu, or cuda[:N] where one is here (episodes are still collected on CPU workers)."
+
+
+def checked_device(device: str) -> None:
+    """Fail in one line unless torch has ``device`` here (checked before any episode runs)."""
+    from map_sim.devices import torch_device
+
+    try:
+        torch_device(device)
+    except ValueError as exc:
+        fail(str(exc))
 TABLE_METRICS = (
     "success_rate",
     "collision_rate",
@@ -540,6 +551,7 @@ def train(
     lr: float = typer.Option(1e-3, min=1e-7),
     seed: int = typer.Option(0, min=0),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
     shift_px: int = typer.Option(0, min=0, help="Lateral shift augmentation: up to this many BEV cells either way (half the samples)."),
     speed_dropout: float = typer.Option(0.0, min=0.0, max=1.0, help="Chance per training sample that its ego speed and longitudinal acceleration read 0 (the plan must come from the BEV)."),
     speed_dropout_below: float = typer.Option(float("inf"), min=0.0, help="--speed-dropout only for samples slower than this (m/s)."),
@@ -575,6 +587,7 @@ def train(
         run_training = load_entry_point("map_sim.trainers", trainer)
     except UnknownNameError as exc:
         fail(f"--trainer: {exc}")
+    checked_device(device)
     with progress_bar(TextColumn("{task.fields[loss]}")) as progress:
         task = progress.add_task("training", total=None, loss="")
 
@@ -595,7 +608,7 @@ def train(
         try:
             run_training(
                 data, config, out, fusion=fusion, epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                threads=threads, shift_px=shift_px, speed_dropout=speed_dropout, speed_dropout_below=speed_dropout_below, speed_noise=speed_noise, oversample_starts=oversample_starts, start_below=start_below, collision_loss=collision_loss, gaussian_nll=gaussian_nll,
+                threads=threads, device=device, shift_px=shift_px, speed_dropout=speed_dropout, speed_dropout_below=speed_dropout_below, speed_noise=speed_noise, oversample_starts=oversample_starts, start_below=start_below, collision_loss=collision_loss, gaussian_nll=gaussian_nll,
                 mask_targets=mask_targets, drop_channels=drop_channels, plan_head=plan_head, resume=resume, on_step=on_step, on_epoch=on_epoch, init_from=init_from,
                 overwrite=overwrite, allow_test_split=allow_test_split,
             )
@@ -639,6 +652,7 @@ def chain(
     head: str = typer.Option("map", help="Head to train, which also drives the DAgger rounds: map | map-no-pom | map-no-ep | univ2x-head | ad-mlp | map-occ (collision-aware) | map-paper (the paper-size config) | map-v2x-bev, map-v2x-boxes, map-v2x-map, univ2x-head-v2x-bev, univ2x-head-v2x-boxes (cooperative)."),
     seed: int = typer.Option(0, min=0, help="Training seed (the episodes are the recipe's)."),
     threads: int = typer.Option(2, min=1, help="torch CPU threads."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
     executor: Optional[str] = typer.Option(None, help=EXECUTOR_HELP),
     workers: Optional[int] = typer.Option(None, min=1, help=WORKERS_HELP),
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
@@ -670,13 +684,15 @@ def chain(
         get_scenario(scenario)
     except UnknownNameError as exc:
         fail(f"--scenario: {exc}")
+    checked_device(device)
     root = check_out_dir(out, "--out")
     chosen = RECIPES[recipe]
     pool = open_executor(executor, workers, ray_address, None, max(c.episodes for c in chosen.collections))
     try:
         with stop_on_sigterm(), recipe_progress() as callbacks:
             last = run_recipe(chosen, root, scenario, HEADS[head].fusion, head, seed=seed, executor=pool,
-                              retries=retries, bev_signals=bev_signals, threads=threads, v2x=HEADS[head].v2x, **callbacks)
+                              retries=retries, bev_signals=bev_signals, threads=threads, device=device, v2x=HEADS[head].v2x,
+                              **callbacks)
     except KeyboardInterrupt:
         resumable_stop(root)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
@@ -806,6 +822,7 @@ def study(
     ray_address: Optional[str] = typer.Option(None, help="Connect to this Ray cluster (default: start a local Ray)."),
     retries: int = typer.Option(1, min=0, help="Reruns of an episode that raised, timed out or lost its worker."),
     threads: int = typer.Option(2, min=1, help="torch CPU threads of the training phase."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP + " The training phase only."),
 ) -> None:
     """Train the suite's heads, evaluate them and the baselines closed and open loop and under
     corrupted ego status and map perception, write STUDY.md.
@@ -831,12 +848,14 @@ def study(
         return
     root = check_out_dir(root, "--out")
     phases = ("train", "closed", "open", "sensitivity", "report") if phase == "all" else (phase,)
+    if "train" in phases:
+        checked_device(device)
     pool = open_executor(executor, workers, ray_address, None, chosen.episodes) if set(phases) - {"report"} else None
     try:
         with stop_on_sigterm():
             if "train" in phases:
                 with recipe_progress() as callbacks:
-                    runner.train_phase(chosen, root, pool, threads, retries, **callbacks)
+                    runner.train_phase(chosen, root, pool, threads, retries, device=device, **callbacks)
             if "closed" in phases:
                 with counter("closed loop") as tick:
                     runner.closed_phase(chosen, root, pool, retries, on_episode=tick)

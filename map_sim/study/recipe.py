@@ -310,6 +310,7 @@ def run_recipe(
     retries: int = 1,
     bev_signals: bool = False,
     threads: int = 2,
+    device: str = "cpu",
     shared_data: Path | None = None,
     trainer: str = "map",
     v2x: str = "none",
@@ -381,7 +382,8 @@ def run_recipe(
             last = train(
                 chosen, recipe.config, out, fusion=fusion, resume=True, on_epoch=on_epoch,
                 init_from=previous if rnd.fine_tune else None, epochs=rnd.epochs, lr=rnd.lr, seed=seed,
-                threads=threads, shift_px=rnd.shift_px, plan_head=recipe.plan_head, gaussian_nll=recipe.gaussian_nll,
+                threads=threads, device=device, shift_px=rnd.shift_px, plan_head=recipe.plan_head,
+                gaussian_nll=recipe.gaussian_nll,
             )
             # the round's training time (resumes included) and the file it finished with
             round_finished(workdir, k).write_text(json.dumps({"train_s": last.get("elapsed_s"), "sha256": file_sha256(out)}))

@@ -58,7 +58,7 @@ def head_checkpoint(suite: Suite, root: Path, head: str, seed: int) -> Path:
 
 def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retries: int = 1,
                 on_event: Callable[[str], None] | None = None, on_episode: Callable | None = None,
-                on_epoch: Callable | None = None) -> dict[tuple[str, int], Path]:
+                on_epoch: Callable | None = None, device: str = "cpu") -> dict[tuple[str, int], Path]:
     """Train (or resume, or keep) every head × training seed; their final checkpoints.
     ``on_event`` gets a line per head and seed and per recipe step. A chain another process is
     training (``map_sim.study.lock``) is skipped and left out of the result, so the same
@@ -76,7 +76,7 @@ def train_phase(suite: Suite, root: Path, executor=None, threads: int = 2, retri
             try:
                 done[(head, seed)] = run_recipe(
                     recipe, workdir, suite.train_scenario, HEADS[head].fusion, head, seed=seed, executor=executor,
-                    retries=retries, threads=threads, shared_data=train / "expert-data", v2x=HEADS[head].v2x,
+                    retries=retries, threads=threads, device=device, shared_data=train / "expert-data", v2x=HEADS[head].v2x,
                     on_event=lambda e: say(f"  {e}"), on_episode=on_episode, on_epoch=on_epoch,
                 )
             except WorkdirBusy as busy:  # a second `study --phase train` shares the work this way

@@ -30,7 +30,7 @@ def save_checkpoint(path: Path, model: MapNet, info: dict | None = None) -> None
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"format": FORMAT, "config": json.dumps(model.cfg.to_dict()), "info": json.dumps(info or {})}
     tmp = path.with_name(path.name + ".tmp")
-    save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp), metadata=meta)
+    save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(tmp), metadata=meta)
     tmp.replace(path)
 
 
@@ -81,4 +81,5 @@ def save_training_state(path: Path, state: dict) -> None:
 
 def load_training_state(path: Path) -> dict | None:
     p = state_path(path)
-    return torch.load(p, weights_only=True) if p.exists() else None
+    # on the CPU whatever device wrote it: the optimizer moves its state to its parameters'
+    return torch.load(p, weights_only=True, map_location="cpu") if p.exists() else None

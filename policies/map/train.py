@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from map_sim.dataset import SampleSet, test_split_datasets
+from map_sim.devices import torch_device
 from policies.map.checkpoint import load_checkpoint, load_training_state, save_checkpoint, save_training_state
 from policies.map.config import COLLISION_LOSSES, MASK_TARGETS, PLAN_HEADS, get_config
 from policies.map.losses import map_targets, occupied_cells, total_loss
@@ -32,6 +33,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     seed: int = 0
     threads: int = 2
+    device: str = "cpu"  # a torch device ("cuda", "cuda:1"): where the network trains; the data stays on the CPU
     grad_clip: float = 1.0
     shift_px: int = 0  # lateral shift augmentation: up to this many BEV cells either way
     shift_probability: float = 0.5
@@ -133,15 +135,16 @@ def epoch_pool(train_set: SampleSet, cfg: TrainConfig) -> np.ndarray:
     return pool
 
 
-def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    """numpy batch from SampleSet.batch -> tensors the model and losses take."""
+def to_torch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """numpy batch from SampleSet.batch -> tensors the model and losses take, on ``device``."""
     out = {k: torch.from_numpy(np.ascontiguousarray(batch[k])).float() for k in TENSOR_FIELDS}
     out["bev"] = torch.from_numpy(batch["bev"]).float()
     out["masks"] = torch.from_numpy(batch["masks"])
     out["command"] = torch.from_numpy(batch["command"]).long()
     out["future_valid"] = torch.from_numpy(batch["future_valid"]).bool()
     out["obstacles_valid"] = torch.from_numpy(batch["obstacles_valid"]).bool()
-    return out
+    return {k: v.to(device) for k, v in out.items()}
+
 
 
 def _ratios(inter: np.ndarray, union: np.ndarray) -> np.ndarray:
@@ -159,6 +162,7 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
     """Open-loop validation: L2 (m) per future step and averaged, ADE, map IoU per class, and for
     the collision-aware head the IoU of its future occupancy (``losses.occupied_cells``, valid steps)."""
     model.eval()
+    device = next(model.parameters()).device
     sq_err = np.zeros(model.cfg.future_steps)
     counts = np.zeros(model.cfg.future_steps)
     inter = np.zeros(model.cfg.map_classes)
@@ -166,23 +170,23 @@ def evaluate(model: MapNet, data: SampleSet, batch_size: int = 64) -> dict:
     occ_inter = np.zeros(model.cfg.future_steps)
     occ_union = np.zeros(model.cfg.future_steps)
     for start in range(0, len(data), batch_size):
-        b = to_torch(data.batch(np.arange(start, min(start + batch_size, len(data)))))
+        b = to_torch(data.batch(np.arange(start, min(start + batch_size, len(data)))), device)
         out = model(b["bev"], b["ego_status"], b["command"])
         err = torch.linalg.norm(out.traj - b["future_xy"], dim=-1)  # (B, T)
         valid = b["future_valid"]
-        sq_err += (err * valid).sum(0).numpy()
-        counts += valid.sum(0).numpy()
+        sq_err += (err * valid).sum(0).cpu().numpy()
+        counts += valid.sum(0).cpu().numpy()
         if out.mask_logits:  # the ego-status MLP maps nothing: its IoU stays NaN
             soft, _ = map_targets(b["masks"], out.mask_logits[-1].shape[-1], model.cfg.loss.mask_targets)
             pred, gt = torch.sigmoid(out.mask_logits[-1]) > 0.5, soft > 0.5
-            inter += (pred & gt).sum((0, 2, 3)).numpy()
-            union += (pred | gt).sum((0, 2, 3)).numpy()
+            inter += (pred & gt).sum((0, 2, 3)).cpu().numpy()
+            union += (pred | gt).sum((0, 2, 3)).cpu().numpy()
         if out.occupancy_logits is not None:
             gt = occupied_cells(b, out.occupancy_logits.shape[-1], float(data.meta["grid"]["resolution"])) > 0.5
             pred = torch.sigmoid(out.occupancy_logits) > 0.5
             steps = b["future_valid"][:, :, None, None]  # past the episode's end nothing is recorded
-            occ_inter += (pred & gt & steps).sum((0, 2, 3)).numpy()
-            occ_union += ((pred | gt) & steps).sum((0, 2, 3)).numpy()
+            occ_inter += (pred & gt & steps).sum((0, 2, 3)).cpu().numpy()
+            occ_union += ((pred | gt) & steps).sum((0, 2, 3)).cpu().numpy()
     l2 = sq_err / np.maximum(counts, 1)
     iou = _ratios(inter, union)
     occupancy = {}
@@ -231,6 +235,7 @@ def train(
     if test_data and not allow_test_split:
         raise ValueError(f"--data: train refuses test episodes: {'; '.join(test_data)}; pass --allow-test-split to use them")
     torch.set_num_threads(cfg.threads)
+    device = torch_device(cfg.device)
     train_set, val_set = SampleSet.open(data_dir, "train"), SampleSet.open(data_dir, "val")
     if len(train_set) == 0 or len(val_set) == 0:
         raise ValueError(f"{_names(data_dir)}: need training and validation episodes (seed % 10 == 9 is validation)")
@@ -266,6 +271,7 @@ def train(
         model, _ = load_checkpoint(init_from)
         if model.cfg != model_cfg:
             raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
+    model.to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.oversample_starts < 1:
         raise ValueError(f"--oversample-starts: must be >= 1, got {cfg.oversample_starts}")
@@ -280,8 +286,9 @@ def train(
         model, _ = load_checkpoint(out)
         if model.cfg != model_cfg:
             raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
+        model.to(device)
         optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        optimizer.load_state_dict(state["optimizer"])
+        optimizer.load_state_dict(state["optimizer"])  # its state follows the parameters' device
         start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])
 
     for epoch in range(start_epoch, cfg.epochs):
@@ -303,7 +310,7 @@ def train(
             if cfg.speed_dropout:
                 batch = drop_speed(batch, speed_dropped(batch["ego_status"][:, 0], speed_rng, cfg.speed_dropout,
                                                         cfg.speed_dropout_below))
-            b = to_torch(batch)
+            b = to_torch(batch, device)
             out_ = model(b["bev"], b["ego_status"], b["command"])
             terms = total_loss(out_, b, model_cfg.loss, resolution)
             for group in optimizer.param_groups:

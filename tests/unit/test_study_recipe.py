@@ -1,6 +1,7 @@
 """Training recipes run by ``run_recipe``: which collections and trainings a run asks for, what
 a rerun keeps, and what it refuses, with collection and training replaced by recorders."""
 
+import dataclasses
 import json
 
 import pytest
@@ -34,9 +35,10 @@ def recorded(monkeypatch):
         (out / "meta.json").write_text("{}")
         return {"failed": [{"seed": seed, "reason": "boom"}] if out.name in failing else []}
 
-    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, shift_px, plan_head, gaussian_nll):
+    def train(data, config, out, *, fusion, resume, on_epoch, init_from, epochs, lr, seed, threads, device, shift_px, plan_head, gaussian_nll):
         calls.append(("train", out.name, [d.name for d in data], init_from and init_from.name, epochs, lr, shift_px)
-                     + (() if plan_head == "gaussian" else (plan_head,)) + (() if not gaussian_nll else (f"nll={gaussian_nll}",)))
+                     + (() if plan_head == "gaussian" else (plan_head,)) + (() if not gaussian_nll else (f"nll={gaussian_nll}",))
+                     + (() if device == "cpu" else (f"device={device}",)))
         out.write_bytes(b"weights")
         return {"epoch": epochs, "elapsed_s": 2.5 * epochs}  # the last epoch's record, as the trainer returns it
 
@@ -319,9 +321,23 @@ def test_the_paper_head_is_trained_by_its_own_recipe_at_the_paper_size(tmp_path,
     (("--scenario", "nope"), "--scenario:"),
     (("--head", "map-paper", "--recipe", "dagger-8"), "--recipe: head map-paper is trained by its own recipe paper-round0, not dagger-8"),
     (("--recipe", "paper-round0"), "--recipe: paper-round0 trains the paper config, which only its own head takes"),
+    (("--device", "nope"), "--device: 'nope' is not a torch device (cpu, cuda, cuda:N)"),
+    (("--device", "meta"), "--device: meta: only cpu and cuda are supported"),
+    (("--device", "cuda:99"), "--device: cuda:99: "),  # no CUDA here, or not 100 devices
 ])
 def test_the_chain_command_refuses_bad_flags_in_one_line(tmp_path, args, message):
-    assert_one_line_error(invoke("chain", "--out", tmp_path, *args), message)
+    assert_one_line_error(invoke("chain", "--out", tmp_path / "chain", *args), message)
+    assert not (tmp_path / "chain").exists()  # refused before anything was written
+
+
+def test_the_training_device_reaches_every_round_s_trainer(tmp_path, recorded):
+    from map_sim.study.runner import train_phase
+    from map_sim.study.suites import QUICK
+
+    calls, _ = recorded
+    train_phase(dataclasses.replace(QUICK, recipe=TWO_ROUNDS, heads=("map",), training_seeds=(0,)), tmp_path, device="cuda:1")
+    trained = [c for c in calls if c[0] == "train"]
+    assert len(trained) == 2 and all(c[-1] == "device=cuda:1" for c in trained)
 
 
 def test_a_cooperative_head_collects_with_its_payload_and_keeps_its_expert_data_to_itself(tmp_path, recorded, monkeypatch):
