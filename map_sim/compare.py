@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -96,12 +97,33 @@ def _load(run_dir: Path) -> tuple[dict, dict[int, dict]]:
     return read_run_file(run_file), {r["seed"]: r for r in read_episodes(episodes).records}
 
 
-def compare_runs(dir_a: Path, dir_b: Path) -> RunComparison:
-    """Compare the episodes two bench directories both ran. Refused (ValueError naming the
-    file and field) where they are not the same episodes: another scenario, or a seed whose
-    map differs; or where they share no seed."""
-    run_a, by_seed_a = _load(dir_a)
-    run_b, by_seed_b = _load(dir_b)
+def _load_pooled(run_dirs: Sequence[Path]) -> tuple[dict, dict[int, dict]]:
+    """One side of a comparison split across directories that drove disjoint episodes of one
+    scenario (a head's training seeds sharing a family's episodes): the first's run.json and
+    every directory's episodes. ValueError naming the file where two drove the same seed."""
+    run, by_seed = _load(run_dirs[0])
+    for run_dir in run_dirs[1:]:
+        other, more = _load(run_dir)
+        if other.get("scenario") != run.get("scenario"):
+            raise ValueError(f"{Path(run_dir) / 'run.json'}: field 'scenario' is {other.get('scenario')!r}, "
+                             f"{Path(run_dirs[0]) / 'run.json'} has {run.get('scenario')!r}: not one pool of episodes")
+        twice = sorted(set(by_seed) & set(more))
+        if twice:
+            raise ValueError(f"{Path(run_dir) / 'episodes.jsonl'}: seed {twice[0]} is driven by another directory of "
+                             "the pool too: a pool's directories drive disjoint episodes")
+        by_seed.update(more)
+    return run, by_seed
+
+
+def compare_runs(dir_a: Path | Sequence[Path], dir_b: Path | Sequence[Path]) -> RunComparison:
+    """Compare the episodes two bench directories both ran; either side may be a list of
+    directories that drove disjoint episodes, pooled as one run (``_load_pooled``; its label
+    and config are its first's). Refused (ValueError naming the file and field) where they are
+    not the same episodes: another scenario, or a seed whose map differs; or where they share
+    no seed."""
+    pools = [[Path(d)] if isinstance(d, (str, Path)) else [Path(p) for p in d] for d in (dir_a, dir_b)]
+    (run_a, by_seed_a), (run_b, by_seed_b) = (_load_pooled(pool) for pool in pools)
+    dir_a, dir_b = (pool[0] for pool in pools)
     if run_a.get("scenario") != run_b.get("scenario"):
         raise ValueError(f"{Path(dir_b) / 'run.json'}: field 'scenario' is {run_b.get('scenario')!r}, "
                          f"{Path(dir_a) / 'run.json'} has {run_a.get('scenario')!r}: not the same episodes")

@@ -406,10 +406,10 @@ def training_table(cost: dict[str, dict]) -> list[str]:
 PAIRED_METRICS = (("success", "success"), ("collision", "collisions"), ("offroad", "off-road"))
 
 
-def paired_table(family: str, comparisons: list[tuple[str, str, int, RunComparison]]) -> list[str]:
-    """Each head against its reference on the same episodes (``runner.paired_results``): for
-    success, collisions and off-road, the count with each, the discordant episodes and the
-    exact McNemar p."""
+def paired_table(family: str, comparisons: list[tuple[str, str, int | str, RunComparison]]) -> list[str]:
+    """Each head against its reference on the same episodes (``runner.paired_results``; a
+    seed ``pooled``: the seeds pooled): for success, collisions and off-road, the count with
+    each, the discordant episodes and the exact McNemar p."""
     if not comparisons:
         return []
     header = " | ".join(f"{label} A → B | only A / only B | p" for _, label in PAIRED_METRICS)

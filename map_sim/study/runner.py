@@ -388,20 +388,32 @@ def reference_of(suite: Suite, head: str) -> str | None:
     return ref if ref in suite.heads and suite.recipe_of(ref).trains_as(suite.recipe_of(head)) else None
 
 
-def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int, RunComparison]]]:
+POOLED = "pooled"
+
+
+def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int | str, RunComparison]]]:
     """``{family: [(head, reference, training seed, compare.RunComparison)]}``: each head
     against ``reference_of`` it on the episodes both drove, training seed against the same
-    training seed (with ``share_episodes`` seed k of every head drives the same share)."""
+    training seed (with ``share_episodes`` seed k of every head drives the same share), and
+    where the seeds share the episodes, the head's seeds pooled against the reference's
+    (seed ``POOLED``): every episode of the family, each driven by the same training seed of
+    the two."""
     from map_sim.compare import compare_runs
+
+    pooled = suite.share_episodes and len(suite.training_seeds) > 1
+
+    def seeds(base: Path, policy: str) -> list[Path]:
+        return [_row_dir(base, policy, k) for k in suite.training_seeds]
 
     out = {}
     for family in suite.families:
         base = Path(root) / "closed" / family
         out[family] = [
-            (head, ref, seed, compare_runs(_row_dir(base, ref, seed), _row_dir(base, head, seed)))
+            (head, ref, seed, compare_runs(seeds(base, ref), seeds(base, head)) if seed == POOLED
+             else compare_runs(_row_dir(base, ref, seed), _row_dir(base, head, seed)))
             for head in suite.heads
             if (ref := reference_of(suite, head)) is not None and suite.drives(family, head) and suite.drives(family, ref)
-            for seed in suite.training_seeds
+            for seed in (*suite.training_seeds, *((POOLED,) if pooled else ()))
         ]
     return out
 

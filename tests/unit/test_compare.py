@@ -104,3 +104,19 @@ def test_a_study_pairs_each_head_with_its_reference_seed_by_seed_and_tabulates_i
     assert table[0] == "### intersection-v2: paired by episode (A the reference, B the head; exact McNemar test)"
     assert "| map-occ | map | 1 | 4 | 2 → 4 | 0 / 2 | 0.5 | 0 → 0 | 0 / 0 | 1 | 0 → 0 | 0 / 0 | 1 |" in table  # p = 2 · 0.5²
     assert paired_table("intersection-v2", []) == []
+
+
+def test_a_side_split_across_directories_of_disjoint_episodes_is_pooled_as_one_run(tmp_path):
+    # seeds 0, 2, 4 by one training seed of each side and 1, 3, 5 by the other
+    a = [write_run(tmp_path / "a0", [1, 0, 1], [0.5] * 3, seeds=[0, 2, 4]), write_run(tmp_path / "a1", [0, 0, 1], [0.5] * 3, seeds=[1, 3, 5])]
+    b = [write_run(tmp_path / "b0", [1, 1, 1], [0.5] * 3, seeds=[0, 2, 4], policy="map-occ"),
+         write_run(tmp_path / "b1", [1, 1, 0], [0.5] * 3, seeds=[1, 3, 5], policy="map-occ")]
+    c = compare_runs(a, b)
+    assert (c.a, c.b, c.paired) == ("map", "map-occ", (0, 1, 2, 3, 4, 5))
+    success = next(r for r in c.rates if r.name == "success")
+    # a succeeds on 0, 4, 5; b on 0, 1, 2, 3, 4: only a on 5, only b on 1, 2, 3
+    assert (success.a, success.b, success.only_a, success.only_b, success.p) == (3, 5, 1, 3, pytest.approx(10 / 16))
+    with pytest.raises(ValueError, match=r"a2/episodes.jsonl: seed 4 is driven by another directory of the pool too"):
+        compare_runs([*a, write_run(tmp_path / "a2", [1], [0.5], seeds=[4])], b)
+    with pytest.raises(ValueError, match=r"a3/run.json: field 'scenario' is 'roundabout-v2'.*not one pool of episodes"):
+        compare_runs([*a, write_run(tmp_path / "a3", [1], [0.5], seeds=[9], scenario="roundabout-v2")], b)

@@ -167,3 +167,26 @@ def test_the_training_phase_cost_is_summed_from_what_each_round_and_collection_k
     assert "| map | 1 | 2 | 1.00 | 0.25 | 1.25 |" in lines
     assert "| expert episodes (round 0, shared) | | | | 0.50 | 0.50 |" in lines
     assert "Total: **1.75 h** and 1 round(s) or collection(s) whose time was not kept (finished before times were recorded)." in lines
+
+
+def test_heads_whose_seeds_share_the_episodes_are_also_paired_with_their_seeds_pooled(tmp_path):
+    import dataclasses
+
+    from map_sim.study.report import paired_table
+    from map_sim.study.runner import paired_results
+    from tests.unit.test_compare import write_run
+
+    suite = dataclasses.replace(QUICK, families=("intersection-v2",), share_episodes=True)  # map, univ2x-head; seeds 0, 1
+    base = tmp_path / "closed" / "intersection-v2"
+    # seed 0 drives episodes 0 and 2, seed 1 episodes 1 and 3
+    write_run(base / "map" / "seed0", [1, 1], [0.5] * 2, seeds=[0, 2])
+    write_run(base / "map" / "seed1", [1, 0], [0.5] * 2, seeds=[1, 3])
+    write_run(base / "univ2x-head" / "seed0", [0, 1], [0.5] * 2, seeds=[0, 2], policy="univ2x-head")
+    write_run(base / "univ2x-head" / "seed1", [0, 0], [0.5] * 2, seeds=[1, 3], policy="univ2x-head")
+    rows = paired_results(suite, tmp_path)["intersection-v2"]
+    assert [(h, ref, seed, len(c.paired)) for h, ref, seed, c in rows] == [
+        ("univ2x-head", "map", 0, 2), ("univ2x-head", "map", 1, 2), ("univ2x-head", "map", "pooled", 4)]
+    success = next(r for r in rows[2][3].rates if r.name == "success")
+    assert (success.a, success.b, success.only_a, success.only_b) == (3, 1, 2, 0)  # episodes 0 and 1
+    assert "| univ2x-head | map | pooled | 4 | 3 → 1 | 2 / 0 | 0.5 |" in "\n".join(paired_table("intersection-v2", rows))
+    assert [seed for _, _, seed, _ in paired_results(dataclasses.replace(suite, share_episodes=False), tmp_path)["intersection-v2"]] == [0, 1]
