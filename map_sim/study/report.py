@@ -14,13 +14,13 @@ from __future__ import annotations
 import json
 import math
 import statistics
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from map_sim.planner_trace import SPEED_BANDS
 from map_sim.study.recipe import window_note
-from map_sim.study.suites import Suite, replayed_family, twin_of
+from map_sim.study.suites import POOLED, Suite, replayed_family, twin_of
 
 if TYPE_CHECKING:
     from map_sim.compare import RunComparison
@@ -406,6 +406,48 @@ def training_table(cost: dict[str, dict]) -> list[str]:
 PAIRED_METRICS = (("success", "success"), ("collision", "collisions"), ("offroad", "off-road"))
 
 
+@dataclass(frozen=True)
+class Question:
+    """A question the report answers from ``head`` paired with ``reference`` (``runner.
+    paired_results``) on the episodes where ``metric`` is 1: ``answers`` says what it is when
+    the reference has more of them at exact McNemar p < ``ALPHA``, when it has fewer, and when
+    the two do not separate."""
+
+    title: str
+    head: str
+    reference: str
+    metric: str
+    answers: tuple[str, str, str]
+
+
+ALPHA = 0.05
+QUESTIONS = (
+    Question("MAP's collision weakness (the paper: MAP collides more than UniV2X)", "univ2x-head", "map", "collision",
+             ("reproduces: MAP collides more", "reversed: MAP collides less", "not separable")),
+    Question("the collision-aware MAP as its fix", "map-occ", "map", "collision",
+             ("fixes it: the collision-aware MAP collides less", "worse: the collision-aware MAP collides more", "not separable")),
+)
+
+
+def question_lines(comparisons: dict[str, list[tuple[str, str, int | str, RunComparison]]]) -> list[str]:
+    """One line per question and family where the pair was driven: the reference's and the
+    head's counts, the discordant episodes, p and the answer, on the seeds pooled where there
+    are several (else the one seed)."""
+    lines = []
+    for q in QUESTIONS:
+        for family, rows in comparisons.items():
+            pairs = {seed: c for head, ref, seed, c in rows if (head, ref) == (q.head, q.reference)}
+            if not pairs:
+                continue
+            seed = POOLED if POOLED in pairs else next(iter(pairs))
+            r = next(r for r in pairs[seed].rates if r.name == q.metric)
+            answer = q.answers[2] if r.p >= ALPHA else q.answers[0] if r.a > r.b else q.answers[1]
+            lines.append(f"- {q.title}, {family}: {q.reference} {r.a} and {q.head} {r.b} of {len(pairs[seed].paired)} "
+                         f"episodes ({'seeds pooled' if seed == POOLED else f'training seed {seed}'}; only {q.reference} "
+                         f"{r.only_a}, only {q.head} {r.only_b}; exact McNemar p = {r.p:.2g}): **{answer}** at p < {ALPHA:g}.")
+    return lines
+
+
 def paired_table(family: str, comparisons: list[tuple[str, str, int | str, RunComparison]]) -> list[str]:
     """Each head against its reference on the same episodes (``runner.paired_results``; a
     seed ``pooled``: the seeds pooled): for success, collisions and off-road, the count with
@@ -477,6 +519,11 @@ def write_report(suite: Suite, path: Path, closed: dict[str, dict[str, dict]], o
                                          closed[family], open_loop)
             lines += [f"![{family}: open-loop L2 against closed-loop collision rate]({figure.relative_to(path.parent)})", ""]
             rankings += ranking_lines(family, head_means(closed[family], open_loop))
+    answered = question_lines(paired or {})
+    if answered:
+        lines += ["## The paper's questions, closed loop", "",
+                  f"Each line is its own test at p < {ALPHA:g}, not corrected for the {len(answered)} lines here: "
+                  "an answer that holds on one family alone is a lead, not a finding.", "", *answered, ""]
     if rankings:
         lines += ["## Open-loop against closed-loop ranking", "", *rankings, ""]
     if sensitivity:

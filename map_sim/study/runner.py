@@ -23,7 +23,7 @@ from map_sim.bench import pooled_summary
 from map_sim.results import read_episodes
 from map_sim.study.lock import WorkdirBusy, held_by
 from map_sim.study.recipe import COMPLETE, recorded_seconds, run_recipe
-from map_sim.study.suites import HEADS, REPLAY_SCENARIO, Suite, replayed_family, twin_of
+from map_sim.study.suites import HEADS, POOLED, REPLAY_SCENARIO, Suite, replayed_family, twin_of
 
 if TYPE_CHECKING:
     from map_sim.compare import RunComparison
@@ -386,9 +386,6 @@ def reference_of(suite: Suite, head: str) -> str | None:
     (``map-paper``'s ``paper-round0`` against ``nll-round0``: ``Recipe.trains_as``)."""
     ref = twin_of(head) or (None if head == "map" else "map")
     return ref if ref in suite.heads and suite.recipe_of(ref).trains_as(suite.recipe_of(head)) else None
-
-
-POOLED = "pooled"
 
 
 def paired_results(suite: Suite, root: Path) -> dict[str, list[tuple[str, str, int | str, RunComparison]]]:

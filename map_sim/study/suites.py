@@ -109,6 +109,7 @@ V2X_SWEEPS = (
 
 
 REPLAY_SCENARIO = "spd-replay-v1"
+POOLED = "pooled"  # in place of a training seed: a head's seeds that shared the episodes, as one run
 OPEN_LOOP_BASELINES = ("constant-velocity",)
 
 

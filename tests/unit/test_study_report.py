@@ -190,3 +190,29 @@ def test_heads_whose_seeds_share_the_episodes_are_also_paired_with_their_seeds_p
     assert (success.a, success.b, success.only_a, success.only_b) == (3, 1, 2, 0)  # episodes 0 and 1
     assert "| univ2x-head | map | pooled | 4 | 3 → 1 | 2 / 0 | 0.5 |" in "\n".join(paired_table("intersection-v2", rows))
     assert [seed for _, _, seed, _ in paired_results(dataclasses.replace(suite, share_episodes=False), tmp_path)["intersection-v2"]] == [0, 1]
+
+
+def test_the_paper_s_questions_are_answered_from_the_pooled_pairs_where_there_are_any():
+    from map_sim.compare import RateComparison, RunComparison, mcnemar_p
+    from map_sim.study.report import question_lines
+
+    def pair(a, b, only_a, only_b, n=100):
+        rate = RateComparison("collision", a, b, only_a, only_b, mcnemar_p(only_a, only_b))
+        return RunComparison("A", "B", "intersection-v2", tuple(range(n)), (), (), (), (rate,), (), {})
+
+    lines = question_lines({
+        "intersection-v2": [("univ2x-head", "map", 0, pair(5, 9, 1, 5, 34)),  # a seed's share says the opposite...
+                            ("univ2x-head", "map", "pooled", pair(20, 10, 15, 5)),  # ...the pooled pair is the answer
+                            ("map-occ", "map", 0, pair(10, 9, 4, 3))],
+        "roundabout-v2": [("map-occ", "map", 0, pair(12, 3, 10, 1))],
+    })
+    assert mcnemar_p(15, 5) < 0.05 < mcnemar_p(4, 3)
+    assert lines == [
+        "- MAP's collision weakness (the paper: MAP collides more than UniV2X), intersection-v2: map 20 and univ2x-head 10 of "
+        f"100 episodes (seeds pooled; only map 15, only univ2x-head 5; exact McNemar p = {mcnemar_p(15, 5):.2g}): "
+        "**reproduces: MAP collides more** at p < 0.05.",
+        "- the collision-aware MAP as its fix, intersection-v2: map 10 and map-occ 9 of 100 episodes (training seed 0; only "
+        "map 4, only map-occ 3; exact McNemar p = 1): **not separable** at p < 0.05.",
+        "- the collision-aware MAP as its fix, roundabout-v2: map 12 and map-occ 3 of 100 episodes (training seed 0; only "
+        f"map 10, only map-occ 1; exact McNemar p = {mcnemar_p(10, 1):.2g}): **fixes it: the collision-aware MAP collides less** at p < 0.05.",
+    ]
