@@ -431,20 +431,18 @@ QUESTIONS = (
 
 def question_lines(comparisons: dict[str, list[tuple[str, str, int | str, RunComparison]]]) -> list[str]:
     """One line per question and family where the pair was driven: the reference's and the
-    head's counts, the discordant episodes, p and the answer, on the seeds pooled where there
-    are several (else the one seed)."""
+    head's counts, the discordant episodes, p and the answer, on the seeds pooled where the
+    seeds shared the episodes, else one line per training seed."""
     lines = []
     for q in QUESTIONS:
         for family, rows in comparisons.items():
             pairs = {seed: c for head, ref, seed, c in rows if (head, ref) == (q.head, q.reference)}
-            if not pairs:
-                continue
-            seed = POOLED if POOLED in pairs else next(iter(pairs))
-            r = next(r for r in pairs[seed].rates if r.name == q.metric)
-            answer = q.answers[2] if r.p >= ALPHA else q.answers[0] if r.a > r.b else q.answers[1]
-            lines.append(f"- {q.title}, {family}: {q.reference} {r.a} and {q.head} {r.b} of {len(pairs[seed].paired)} "
-                         f"episodes ({'seeds pooled' if seed == POOLED else f'training seed {seed}'}; only {q.reference} "
-                         f"{r.only_a}, only {q.head} {r.only_b}; exact McNemar p = {r.p:.2g}): **{answer}** at p < {ALPHA:g}.")
+            for seed in [POOLED] if POOLED in pairs else list(pairs):
+                r = next(r for r in pairs[seed].rates if r.name == q.metric)
+                answer = q.answers[2] if r.p >= ALPHA else q.answers[0] if r.a > r.b else q.answers[1]
+                lines.append(f"- {q.title}, {family}: {q.reference} {r.a} and {q.head} {r.b} of {len(pairs[seed].paired)} "
+                             f"episodes ({'seeds pooled' if seed == POOLED else f'training seed {seed}'}; only {q.reference} "
+                             f"{r.only_a}, only {q.head} {r.only_b}; exact McNemar p = {r.p:.2g}): **{answer}** at p < {ALPHA:g}.")
     return lines
 
 

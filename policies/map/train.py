@@ -146,7 +146,6 @@ def to_torch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -
     return {k: v.to(device) for k, v in out.items()}
 
 
-
 def _ratios(inter: np.ndarray, union: np.ndarray) -> np.ndarray:
     """IoU from summed intersections and unions, NaN where the union is empty."""
     return np.where(union > 0, inter / np.maximum(union, 1), np.nan)

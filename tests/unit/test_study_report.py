@@ -206,6 +206,8 @@ def test_the_paper_s_questions_are_answered_from_the_pooled_pairs_where_there_ar
                             ("map-occ", "map", 0, pair(10, 9, 4, 3))],
         "roundabout-v2": [("map-occ", "map", 0, pair(12, 3, 10, 1))],
     })
+    unshared = question_lines({"intersection-v2": [("univ2x-head", "map", 0, pair(5, 9, 1, 5)), ("univ2x-head", "map", 1, pair(5, 5, 2, 2))]})
+    assert [line.split("episodes (")[1].split(";")[0] for line in unshared] == ["training seed 0", "training seed 1"]
     assert mcnemar_p(15, 5) < 0.05 < mcnemar_p(4, 3)
     assert lines == [
         "- MAP's collision weakness (the paper: MAP collides more than UniV2X), intersection-v2: map 20 and univ2x-head 10 of "
