@@ -1,6 +1,7 @@
 """Suite definitions: replay families and what a suite refuses."""
 
 import dataclasses
+import json
 
 import pytest
 
@@ -96,3 +97,15 @@ def test_the_paper_config_is_paired_with_the_small_one_trained_by_the_same_round
     assert PAPER.recipe_of("map-paper") is PAPER_ROUND0 and reference_of(PAPER, "map-paper") == "map"
     # beside map's whole chain the paper config's round 0 is compared with nothing
     assert reference_of(dataclasses.replace(FULL, heads=(*FULL.heads, "map-paper")), "map-paper") is None
+
+
+def test_the_paper_suite_trains_both_sizes_on_one_collection_of_expert_episodes(tmp_path, recorded):
+    from map_sim.study.runner import train_phase
+    from map_sim.study.suites import PAPER
+
+    calls, _ = recorded
+    done = train_phase(PAPER, tmp_path)
+    assert sorted(done) == [("map", 0), ("map-paper", 0)]
+    assert [c[:2] for c in calls] == [("collect", "expert"), ("train", "round0.safetensors"), ("train", "round0.safetensors")]
+    configs = [json.loads((tmp_path / "train" / head / "seed0" / "recipe.json").read_text())["recipe"]["config"] for head in ("map", "map-paper")]
+    assert configs == ["small", "paper"]
