@@ -34,6 +34,8 @@ def checked_device(device: str) -> None:
         torch_device(device)
     except ValueError as exc:
         fail(str(exc))
+
+
 TABLE_METRICS = (
     "success_rate",
     "collision_rate",
@@ -846,10 +848,10 @@ def study(
             print_training_progress(chosen, root)
         print_study_plan(chosen, workers or 2)
         return
-    root = check_out_dir(root, "--out")
     phases = ("train", "closed", "open", "sensitivity", "report") if phase == "all" else (phase,)
     if "train" in phases:
         checked_device(device)
+    root = check_out_dir(root, "--out")
     pool = open_executor(executor, workers, ray_address, None, chosen.episodes) if set(phases) - {"report"} else None
     try:
         with stop_on_sigterm():

@@ -88,9 +88,11 @@ def test_evaluating_an_untrained_suite_names_the_train_phase(tmp_path, micro):
 @pytest.mark.parametrize(("args", "message"), [
     (("--suite", "nope"), "--suite: unknown suite 'nope'; valid: quick, full"),
     (("--phase", "nope"), "--phase: unknown phase 'nope'; valid: train, closed, open, sensitivity, report, all, plan"),
+    (("--phase", "train", "--device", "cuda:99"), "--device: cuda:99: "),  # no CUDA here, or not 100 devices
 ])
 def test_bad_flags_are_refused_in_one_line(tmp_path, args, message):
-    assert_one_line_error(invoke("study", "--out", tmp_path, *args), message)
+    assert_one_line_error(invoke("study", "--out", tmp_path / "study", *args), message)
+    assert not (tmp_path / "study").exists()  # refused before anything was written
 
 
 COOPERATIVE = Suite(
