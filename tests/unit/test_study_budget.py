@@ -83,4 +83,3 @@ def test_a_paper_config_head_costs_its_planning_share_times_the_measured_factor(
     scored = [w for w in budget.open_work(PAPER) if w.what == "20 sequences"][0]
     # the first row builds the rasters (2.19 - 0.40 s a sequence), each row then 0.40 s times its factor
     assert scored.seconds == pytest.approx(20 * (0.40 * (1 + 143.4 / 18.6) + 2.19 - 0.40))
-
