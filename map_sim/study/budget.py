@@ -33,11 +33,12 @@ CLOSED_EPISODE_S = {
 CLOSED_EPISODE_S[REPLAY_SCENARIO] = CLOSED_EPISODE_S["intersection-v2"]
 # seconds per sequence scored open loop: (cold, warm)
 OPEN_SEQUENCE_S = {"intersection-v2": (2.19, 0.40), "roundabout-v2": (1.02, 0.41), "sumo-intersection-v1": (2.63, 0.50)}
-# benchmarks/bench_map.py, 2 threads, batch 1 (README's speed table): a plan of the `paper`
-# config takes 143.4 ms at the median against the small config's 18.6. A paper-config head's
+# benchmarks/bench_map.py, 2 threads, batch 1 (README's speed table): a plan's median time by
+# model config against the small config's 18.6 ms (the paper config's 143.4 ms). A head's
 # episode costs constant velocity's (the simulator's share) plus the small head's planning share
-# times this, and its open-loop sequence the small head's warm cost times this. Not timed.
-PAPER_PLAN_FACTOR = 143.4 / 18.6
+# times its config's factor, and its open-loop sequence the small head's warm cost times it. The
+# paper config's episodes were not timed.
+PLAN_FACTORS = {"small": 1.0, "paper": 143.4 / 18.6}
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,9 @@ class Work:
 
 
 def plan_factor(suite: Suite, policy: str) -> float:
-    """How many times a small-config head's planning time ``policy`` takes: PAPER_PLAN_FACTOR
-    for a head trained with the paper config, else 1."""
-    return PAPER_PLAN_FACTOR if policy in suite.heads and suite.recipe_of(policy).config == "paper" else 1.0
+    """How many times a small-config head's planning time ``policy`` takes: its config's
+    PLAN_FACTORS entry for a head, 1 for a baseline (whose costs are its own)."""
+    return PLAN_FACTORS[suite.recipe_of(policy).config] if policy in suite.heads else 1.0
 
 
 def episode_s(family: str, policy: str, factor: float = 1.0) -> float:

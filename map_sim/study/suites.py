@@ -3,7 +3,7 @@ are scored on which families, closed loop and open loop (``map-sim study``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from map_sim.study.recipe import DAGGER_8_CONSOLIDATED, DAGGER_8_NLL_CONSOLIDATED, NLL_ROUND0, PAPER_ROUND0, TINY, Recipe
 
@@ -308,22 +308,9 @@ V2X_SHIPPED = Suite(
 # beside their no-fusion twins, whose chains are the full suite's (trains_with), so `map` and
 # `univ2x-head` are trained once for both; families, episodes and sweeps as v2x-shipped's, a
 # head's seeds sharing each family's test episodes as in the full suite.
-V2X_FULL = Suite(
-    "v2x-full",
-    train_scenario=FULL.train_scenario,
-    families=V2X_SHIPPED.families,
-    heads=V2X_SHIPPED.heads,
-    baselines=V2X_SHIPPED.baselines,
-    training_seeds=FULL.training_seeds,
-    recipe=FULL.recipe,
-    episodes=V2X_SHIPPED.episodes,
-    openloop_episodes=V2X_SHIPPED.openloop_episodes,
-    sweeps=V2X_SWEEPS,
-    sweep_family="intersection-v2",
-    sweep_episodes=V2X_SHIPPED.sweep_episodes,
-    share_episodes=True,
-    sweep_seeds=(0,),
-    trains_with=FULL.name,
+V2X_FULL = replace(
+    V2X_SHIPPED, name="v2x-full", shipped_weights=False, note="", training_seeds=FULL.training_seeds, recipe=FULL.recipe,
+    share_episodes=True, sweep_seeds=(0,), trains_with=FULL.name,
 )
 
 # Issue 17's questions asked now of the weights that ship, for the no-fusion heads made by the

@@ -270,14 +270,12 @@ def train(
         model, _ = load_checkpoint(init_from)
         if model.cfg != model_cfg:
             raise ValueError(f"{init_from}: trained with another config; fine-tune with its --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
-    model.to(device)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.oversample_starts < 1:
         raise ValueError(f"--oversample-starts: must be >= 1, got {cfg.oversample_starts}")
     pool = epoch_pool(train_set, cfg)
     steps_per_epoch = math.ceil(len(pool) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
-    start_epoch, history, elapsed = 0, [], 0.0
+    start_epoch, history, elapsed, state = 0, [], 0.0, None
     if resume and Path(out).exists():
         state = load_training_state(out)
         if state is None:
@@ -285,10 +283,11 @@ def train(
         model, _ = load_checkpoint(out)
         if model.cfg != model_cfg:
             raise ValueError(f"{out}: trained with another config; resume with the same --config/--fusion/--collision-loss/--gaussian-nll/--mask-targets/--drop-channels/--plan-head")
-        model.to(device)
-        optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        optimizer.load_state_dict(state["optimizer"])  # its state follows the parameters' device
         start_epoch, history, elapsed = int(state["epoch"]), list(state["history"]), float(state["elapsed_s"])
+    model.to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if state is not None:
+        optimizer.load_state_dict(state["optimizer"])  # its state follows the parameters' device
 
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.perf_counter()
